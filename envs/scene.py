@@ -10,7 +10,7 @@ needs no files and no asset directory. It holds
 * ``n_particles`` spherical "liquid" particles, each its own body with three slide joints
   (x, y, z; no rotation), so ``nq = nv = 7 + 3 * n_particles``.
 
-World frame: x points away from the robot, z up. The pitcher pours towards +y into the mug.
+World frame: x points away from the robot, z up. The pitcher pours towards -y into the mug.
 
 Choices and why
 ---------------
@@ -31,22 +31,35 @@ Collision filtering (contype / conaffinity bits)
     arm collides with nothing, the pitcher never touches mug or table.
 Containers
     rings of ``N_WALL_SEGMENTS = 16`` box walls (8 mm thick) on a box bottom. Mug: inner
-    radius 0.042 m, rim 0.086 m above the table (0.078 m inner height); it holds about 50
-    particles when almost full. Pitcher: inner radius 0.055 m, rim 0.125 m above its inner
-    bottom, with a spout on its +y side: the three wall segments facing +y are 15 mm lower
-    (a 6 cm wide notch) and a 2.5 cm long spout plate with two side walls leaves the notch,
-    tilted 15 degrees upwards. The outer end of the spout plate is the pouring edge (site
-    ``pour_edge``; the edge line is parallel to the pitcher's x axis). 100 particles fill
-    the pitcher up to about the notch ("full" = 100 %).
+    radius 0.042 m, inner height 0.060 m (rim 0.068 m above the table), at (0.55, -0.08) on
+    the table; it holds about 52 particles below its rim (almost full = ~50). Pitcher: inner
+    radius 0.055 m, inner height 0.115 m, with a spout on its local +x side: the three wall
+    segments facing +x are 2 cm lower (a 6 cm wide notch) and a spout plate with two side
+    walls leaves the notch, 2.5 cm beyond the outer wall, rising 15 degrees. The outer end
+    of the spout plate is the pouring edge (site ``pour_edge``; the edge line is parallel to
+    the pitcher's y axis). 100 particles settle to a fill height of ~8 cm, 1.5 cm below the
+    notch ("full" = 100 %). A visual-only handle sits 3 cm behind the local -x wall; the
+    hand points down onto it, and ``grasp_height`` moves the grip along the handle.
+Home pose
+    ``HOME_QPOS`` holds the pitcher upright with its spout towards -y (towards the mug), the
+    pouring edge 1.2 cm inside the mug's inner rim and 6.1 cm above it, the pitcher's outer
+    bottom 1.5 cm above the table. Tilting about the pouring edge (a rotation about the world
+    x axis through ``POUR_EDGE_HOME``) stays inside the joint limits up to at least 135
+    degrees (checked with 7-DoF inverse kinematics in 5 degree steps) and pours into the
+    mug. ``home_qpos(grasp_height)`` recomputes the pose for other grasp heights.
 Time step and solver
     2 ms (500 Hz; the original PyBullet simulation ran at 240 Hz). A falling particle moves
     at most ~3 mm per step at pouring speeds, far less than wall thickness + radius (18 mm),
     so nothing tunnels, and the contact time constant (default solref 0.02 s) is 10 steps,
-    which keeps the frictionless stack stiff enough without ringing. ``implicitfast``
+    which keeps the frictionless stack stiff enough without ringing (a settled full pitcher
+    shows at most 2.4 mm, on average 0.6 mm, of penetration). ``implicitfast``
     integrator (stable with the stiff joint servos and damping, supported by MJX), Newton
     solver (converges in a few iterations even with hundreds of contacts; CG is the
     alternative for large MJX batches), ``iterations=20``, ``ls_iterations=10``,
-    ``tolerance=1e-8``. MJX runs a fixed shape, so these iteration counts bound its cost.
+    ``tolerance=1e-8`` (a resting full pitcher converges in 1-2 iterations). MuJoCo C runs
+    the 100-particle scene at ~1100 steps/s on one core of the development machine (full
+    pitcher at rest, ~390 contacts), ~9700 steps/s with every particle parked. MJX runs a
+    fixed shape, so the iteration counts bound its cost.
 Arm
     Menagerie gains (kp 4500/3500/2000, kv = kp/10), force limits 87/12 N m, joint
     armature 0.1 and damping 1; ``gravcomp=1`` on the arm links, hand and pitcher (the
@@ -95,22 +108,24 @@ FLOOR_Z = -0.75
 WALL_THICKNESS = 0.008
 N_WALL_SEGMENTS = 16
 
-MUG_POS = (0.55, 0.10)  # (x, y) of the mug axis on the table
+MUG_POS = (0.55, -0.08)  # (x, y) of the mug axis on the table
 MUG_INNER_RADIUS = 0.042
 MUG_BOTTOM_THICKNESS = 0.008
-MUG_INNER_HEIGHT = 0.078
+MUG_INNER_HEIGHT = 0.060
 MUG_FLOOR_Z = TABLE_TOP_Z + MUG_BOTTOM_THICKNESS  # top of the mug's bottom plate
 MUG_RIM_Z = MUG_FLOOR_Z + MUG_INNER_HEIGHT
 
 PITCHER_INNER_RADIUS = 0.055
-PITCHER_HEIGHT = 0.125  # rim above the inner bottom (pitcher frame origin)
-SPOUT_NOTCH_DEPTH = 0.015
+PITCHER_HEIGHT = 0.115  # rim above the inner bottom (pitcher frame origin)
+SPOUT_NOTCH_DEPTH = 0.02
 SPOUT_LENGTH = 0.025
 SPOUT_TILT = math.radians(15.0)
 SPOUT_SIDE_HEIGHT = 0.015
-#: pitcher frame -> hand frame: pitcher z (up) = -hand x, pitcher x = hand z (pointing
-#: away from the wrist), pitcher y (spout) = hand y.
-PITCHER_QUAT_IN_HAND = (math.sqrt(0.5), 0.0, -math.sqrt(0.5), 0.0)
+HANDLE_OFFSET = 0.03  # handle bar behind the pitcher's outer wall (on its -x side)
+HANDLE_HALF_THICKNESS = 0.006
+#: pitcher frame -> hand frame (pi about the hand's x axis): pitcher x (spout) = hand x,
+#: pitcher y = -hand y, pitcher z (up) = -hand z. The hand points down onto the handle.
+PITCHER_QUAT_IN_HAND = (0.0, 1.0, 0.0, 0.0)
 TCP_OFFSET = 0.1034  # hand origin -> point between the fingertips, along hand z
 
 # --- parking ---------------------------------------------------------------------------
@@ -120,45 +135,74 @@ PARK_COLUMNS = 10
 
 
 def _notch_segments() -> tuple[int, ...]:
-    """Indices of the wall segments facing the spout (+y, angle pi/2)."""
-    k = round(N_WALL_SEGMENTS / 4)
-    return (k - 1, k, k + 1)
+    """Indices of the wall segments facing the spout (+x, angle 0)."""
+    return (N_WALL_SEGMENTS - 1, 0, 1)
 
 
 def _spout_half_width() -> float:
     """Half width (along x) of the notch opening at the inner wall radius."""
     seg = 2.0 * math.pi / N_WALL_SEGMENTS
-    edge = math.pi / 2 - 1.5 * seg  # angle of the last full-height segment's edge
-    return PITCHER_INNER_RADIUS * math.cos(edge)
+    edge = 1.5 * seg  # angle of the first full-height segment's edge
+    return PITCHER_INNER_RADIUS * math.sin(edge)
 
 
 def _spout_geometry() -> dict[str, float]:
-    """Spout plate in the pitcher frame: start y, plate centre, lip position."""
+    """Spout plate in the pitcher frame (spout along +x): start x, length, lip position."""
     notch_z = PITCHER_HEIGHT - SPOUT_NOTCH_DEPTH
     seg = 2.0 * math.pi / N_WALL_SEGMENTS
-    y0 = PITCHER_INNER_RADIUS * math.sin(math.pi / 2 - 1.5 * seg)  # plate starts inside
-    length = (PITCHER_INNER_RADIUS + WALL_THICKNESS - y0) + SPOUT_LENGTH
+    x0 = PITCHER_INNER_RADIUS * math.cos(1.5 * seg)  # the plate starts inside the wall
+    length = (PITCHER_INNER_RADIUS + WALL_THICKNESS - x0) + SPOUT_LENGTH
     c, s = math.cos(SPOUT_TILT), math.sin(SPOUT_TILT)
     return {
         "notch_z": notch_z,
-        "y0": y0,
+        "x0": x0,
         "length": length,
-        "lip_y": y0 + length * c,
+        "lip_x": x0 + length * c,
         "lip_z": notch_z + length * s,
     }
 
 
 #: the pouring edge (outer end of the spout plate, top surface) in the pitcher frame.
-POUR_EDGE_IN_PITCHER = (0.0, _spout_geometry()["lip_y"], _spout_geometry()["lip_z"])
+POUR_EDGE_IN_PITCHER = (_spout_geometry()["lip_x"], 0.0, _spout_geometry()["lip_z"])
 
 # --- home pose -------------------------------------------------------------------------
-#: where the pouring edge is at HOME: 1.2 cm inside the mug's inner rim (towards the
-#: pitcher), 3 cm above the rim. The pitcher is upright (its frame parallel to the world).
-POUR_EDGE_HOME = (MUG_POS[0], MUG_POS[1] - MUG_INNER_RADIUS + 0.012, MUG_RIM_Z + 0.055)
-PITCHER_HOME_POS = tuple(h - e for h, e in zip(POUR_EDGE_HOME, POUR_EDGE_IN_PITCHER, strict=True))
-#: joint configuration placing the pitcher at PITCHER_HOME_POS, upright, for the default
+#: yaw of the upright pitcher at HOME: its spout (local +x) points along world -y, towards
+#: the mug; tilting about the pouring edge (a line parallel to world x) pours into the mug.
+PITCHER_HOME_YAW = -math.pi / 2
+PITCHER_HOME_MAT = np.array(
+    [
+        [math.cos(PITCHER_HOME_YAW), -math.sin(PITCHER_HOME_YAW), 0.0],
+        [math.sin(PITCHER_HOME_YAW), math.cos(PITCHER_HOME_YAW), 0.0],
+        [0.0, 0.0, 1.0],
+    ]
+).round(15)
+#: where the pouring edge is at HOME: 1.2 cm inside the mug's inner rim (on the pitcher's
+#: side), at the height that leaves 1.5 cm between the upright pitcher's outer bottom and
+#: the table (the edge is then 6.1 cm above the mug's rim).
+PITCHER_HOME_CLEARANCE = 0.015
+POUR_EDGE_INSET = 0.012
+_spout_world = PITCHER_HOME_MAT[:, 0]
+POUR_EDGE_HOME = (
+    MUG_POS[0] - (MUG_INNER_RADIUS - POUR_EDGE_INSET) * _spout_world[0],
+    MUG_POS[1] - (MUG_INNER_RADIUS - POUR_EDGE_INSET) * _spout_world[1],
+    TABLE_TOP_Z + PITCHER_HOME_CLEARANCE + WALL_THICKNESS + POUR_EDGE_IN_PITCHER[2],
+)
+PITCHER_HOME_POS = tuple(
+    float(v) for v in np.asarray(POUR_EDGE_HOME) - PITCHER_HOME_MAT @ POUR_EDGE_IN_PITCHER
+)
+#: joint configuration placing the pitcher at PITCHER_HOME_POS / PITCHER_HOME_MAT for the default
 #: grasp_height 0.5 (``home_qpos(0.5)``; other grasp heights: ``home_qpos(h)``).
-HOME_QPOS = np.array([0.0, 0.0, 0.0, -1.5708, 0.0, 1.5708, 0.0])
+HOME_QPOS = np.array(
+    [
+        0.23134553734207325,
+        0.4526317758961352,
+        0.0,
+        -2.161176514210141,
+        0.0,
+        2.613808290106276,
+        2.58753999261459,
+    ]
+)
 
 
 # ======================================================================================
@@ -202,7 +246,9 @@ def _mug_xml() -> str:
         f'size="{_f(r_out, r_out, MUG_BOTTOM_THICKNESS / 2)}" '
         f'pos="0 0 {MUG_BOTTOM_THICKNESS / 2:.6g}"/>'
     ]
-    geoms += _ring_walls("mug", MUG_INNER_RADIUS, MUG_BOTTOM_THICKNESS, MUG_INNER_HEIGHT, "container")
+    geoms += _ring_walls(
+        "mug", MUG_INNER_RADIUS, MUG_BOTTOM_THICKNESS, MUG_INNER_HEIGHT, "container"
+    )
     body = "\n      ".join(geoms)
     return (
         f'<body name="mug" pos="{_f(MUG_POS[0], MUG_POS[1], TABLE_TOP_Z)}">\n      {body}\n'
@@ -217,13 +263,15 @@ def _pitcher_xml(grasp_height: float) -> str:
     sp = _spout_geometry()
     w = _spout_half_width()
     c, s = math.cos(SPOUT_TILT), math.sin(SPOUT_TILT)
-    # plate centre: mid-point of the plate's top surface, shifted down by t/2 along its normal
-    mid_y = sp["y0"] + 0.5 * sp["length"] * c
+    # mid-point of the spout plate's top surface; plate normal n in the (x, z) plane
+    mid_x = sp["x0"] + 0.5 * sp["length"] * c
     mid_z = sp["notch_z"] + 0.5 * sp["length"] * s
-    n = (-s, c)  # plate normal in (y, z)
-    plate_c = (mid_y - n[0] * t / 2, mid_z - n[1] * t / 2)
-    side_c = (mid_y + n[0] * SPOUT_SIDE_HEIGHT / 2, mid_z + n[1] * SPOUT_SIDE_HEIGHT / 2)
-    tilt = f"{SPOUT_TILT:.9g} 0 0"
+    n = (-s, c)
+    plate_c = (mid_x - n[0] * t / 2, mid_z - n[1] * t / 2)
+    side_c = (mid_x + n[0] * SPOUT_SIDE_HEIGHT / 2, mid_z + n[1] * SPOUT_SIDE_HEIGHT / 2)
+    tilt = f"0 {-SPOUT_TILT:.9g} 0"  # the plate rises towards +x
+    half_len = sp["length"] / 2
+    x_handle = -(r_out + HANDLE_OFFSET)
     geoms = [
         f'<geom name="pitcher_bottom" class="container" type="box" '
         f'size="{_f(r_out, r_out, t / 2)}" pos="0 0 {-t / 2:.6g}"/>'
@@ -239,18 +287,29 @@ def _pitcher_xml(grasp_height: float) -> str:
     )
     geoms += [
         f'<geom name="spout_plate" class="container" type="box" '
-        f'size="{_f(w + t, sp["length"] / 2, t / 2)}" pos="0 {_f(*plate_c)}" euler="{tilt}"/>',
+        f'size="{_f(half_len, w + t, t / 2)}" pos="{_f(plate_c[0], 0, plate_c[1])}" '
+        f'euler="{tilt}"/>',
         f'<geom name="spout_side_left" class="container" type="box" '
-        f'size="{_f(t / 2, sp["length"] / 2, SPOUT_SIDE_HEIGHT / 2)}" '
-        f'pos="{_f(-(w + t / 2), *side_c)}" euler="{tilt}"/>',
+        f'size="{_f(half_len, t / 2, SPOUT_SIDE_HEIGHT / 2)}" '
+        f'pos="{_f(side_c[0], w + t / 2, side_c[1])}" euler="{tilt}"/>',
         f'<geom name="spout_side_right" class="container" type="box" '
-        f'size="{_f(t / 2, sp["length"] / 2, SPOUT_SIDE_HEIGHT / 2)}" '
-        f'pos="{_f(w + t / 2, *side_c)}" euler="{tilt}"/>',
+        f'size="{_f(half_len, t / 2, SPOUT_SIDE_HEIGHT / 2)}" '
+        f'pos="{_f(side_c[0], -(w + t / 2), side_c[1])}" euler="{tilt}"/>',
+        # handle (visual only, collides with nothing)
+        f'<geom name="pitcher_handle" type="box" contype="0" conaffinity="0" density="0" '
+        f'rgba="0.3 0.3 0.35 1" size="{_f(HANDLE_HALF_THICKNESS, 0.012, PITCHER_HEIGHT / 2)}" '
+        f'pos="{_f(x_handle, 0, PITCHER_HEIGHT / 2)}"/>',
     ]
-    # pitcher frame origin in the hand frame: the grasp point on the pitcher's outer wall
-    # (pitcher frame (-r_out, 0, grasp_height*H)) lies at the TCP.
+    for k, zc in enumerate((0.015, PITCHER_HEIGHT - 0.015)):
+        geoms.append(
+            f'<geom name="pitcher_handle_arm{k}" type="box" contype="0" conaffinity="0" '
+            f'density="0" rgba="0.3 0.3 0.35 1" size="{_f(HANDLE_OFFSET / 2, 0.01, 0.006)}" '
+            f'pos="{_f(-(r_out + HANDLE_OFFSET / 2), 0, zc)}"/>'
+        )
+    # The TCP holds the handle at height grasp_height * PITCHER_HEIGHT: the grasp point
+    # (x_handle, 0, h) of the pitcher frame lies at the TCP (0, 0, TCP_OFFSET) of the hand.
     h = grasp_height * PITCHER_HEIGHT
-    pos = (h, 0.0, TCP_OFFSET + r_out)
+    pos = (-x_handle, 0.0, TCP_OFFSET + h)
     body = "\n          ".join(geoms)
     return (
         f'<body name="{PITCHER_BODY}" pos="{_f(*pos)}" quat="{_f(*PITCHER_QUAT_IN_HAND)}" '
@@ -299,6 +358,7 @@ def build_scene_xml(
     max_contact_points: int | None = None,
     max_geom_pairs: int | None = None,
     memory: str = "32M",
+    particle_damping: float = 0.0,
 ) -> str:
     """MJCF string of the pouring scene.
 
@@ -311,6 +371,8 @@ def build_scene_xml(
       max_contact_points, max_geom_pairs: MJX custom numerics (see module docstring);
         None leaves the numeric out (MJX then checks every pair).
       memory: ``<size memory>`` of MuJoCo C's arena (contacts, constraints).
+      particle_damping: viscous damping (N s/m) on the particles' slide joints, a crude
+        drag that slows the outflow; 0 by default.
     """
     if not 0.0 <= grasp_height <= 1.0:
         raise ValueError(f"grasp_height must lie in [0, 1], got {grasp_height}")
@@ -349,8 +411,7 @@ def build_scene_xml(
 
     home_qpos = np.concatenate([HOME_QPOS, park_positions(n_particles).ravel()])
     keyframe = (
-        f'<keyframe><key name="home" qpos="{_f(*home_qpos)}" ctrl="{_f(*HOME_QPOS)}"/>'
-        "</keyframe>"
+        f'<keyframe><key name="home" qpos="{_f(*home_qpos)}" ctrl="{_f(*HOME_QPOS)}"/></keyframe>'
     )
 
     return f"""<mujoco model="panda_pouring">
@@ -364,7 +425,7 @@ def build_scene_xml(
   {panda_default}
   <default>
     <default class="particle">
-      <joint type="slide" damping="0" armature="0" limited="false"/>
+      <joint type="slide" damping="{particle_damping:.6g}" armature="0" limited="false"/>
       <geom type="sphere" size="{PARTICLE_RADIUS:.6g}" density="{PARTICLE_DENSITY:.6g}"
           contype="1" conaffinity="1" condim="1" rgba="0.2 0.45 0.95 1"/>
     </default>
@@ -400,36 +461,39 @@ def load_model(**kwargs) -> mujoco.MjModel:
 # ======================================================================================
 # initial states
 # ======================================================================================
-def pitcher_lattice(max_points: int | None = None) -> np.ndarray:
-    """Packed (HCP-like) lattice of particle centres inside the upright pitcher.
-
-    Returned in the pitcher frame, bottom layer first, every centre at least 1.5 mm from
-    the walls and below the notch of the spout.
-    """
+def cylinder_lattice(
+    inner_radius: float, z_max: float, max_points: int | None = None
+) -> np.ndarray:
+    """Packed (HCP-like) lattice of particle centres in an upright cylinder whose inner
+    bottom is at z = 0: hexagonal layers 1 % wider than touching, every centre at least
+    1 mm from the wall, layer by layer from the bottom (inner points of a layer first) up to
+    centres at z <= z_max."""
     r = PARTICLE_RADIUS
-    s = 2.0 * r * 1.02  # in-plane spacing, 2 % gap
+    s = 2.0 * r * 1.01
     dz = s * math.sqrt(2.0 / 3.0)
-    rc = PITCHER_INNER_RADIUS - r - 0.0015
-    z_max = PITCHER_HEIGHT - SPOUT_NOTCH_DEPTH - r
+    rc = inner_radius - r - 0.001
     pts = []
     layer = 0
-    while True:
-        z = r + 0.001 + layer * dz
-        if z > z_max:
-            break
+    while (z := r + 0.0005 + layer * dz) <= z_max:
         shift = (0.0, 0.0) if layer % 2 == 0 else (s / 2, s / (2 * math.sqrt(3.0)))
         layer_pts = []
-        for j in range(-8, 9):
-            for i in range(-8, 9):
+        n = int(inner_radius / s) + 2
+        for j in range(-n, n + 1):
+            for i in range(-2 * n, 2 * n + 1):
                 x = (i + 0.5 * j) * s + shift[0]
                 y = j * s * math.sqrt(3.0) / 2 + shift[1]
                 if x * x + y * y <= rc * rc:
                     layer_pts.append((x, y, z))
-        layer_pts.sort(key=lambda p: (p[0] ** 2 + p[1] ** 2, p[1], p[0]))
+        layer_pts.sort(key=lambda p: (round(p[0] ** 2 + p[1] ** 2, 9), p[1], p[0]))
         pts += layer_pts
         layer += 1
-    out = np.asarray(pts)
+    out = np.asarray(pts).reshape(-1, 3)
     return out if max_points is None else out[:max_points]
+
+
+def pitcher_lattice(max_points: int | None = None) -> np.ndarray:
+    """Lattice inside the upright pitcher (pitcher frame), centres below the spout notch."""
+    return cylinder_lattice(PITCHER_INNER_RADIUS, PITCHER_HEIGHT - SPOUT_NOTCH_DEPTH, max_points)
 
 
 def _arm_kinematics(model: mujoco.MjModel, arm_qpos) -> mujoco.MjData:
@@ -551,48 +615,56 @@ def spilled(positions, data, n_active: int, body_id: int = PITCHER_BODY_ID):
 def home_qpos(
     grasp_height: float = 0.5,
     q_init: np.ndarray | None = None,
-    iters: int = 300,
     target_pos=None,
+    target_mat=None,
 ) -> np.ndarray:
-    """Arm configuration putting the pitcher upright at PITCHER_HOME_POS for a grasp height.
+    """Arm configuration putting the pitcher frame at ``target_pos`` / ``target_mat``
+    (default PITCHER_HOME_POS / PITCHER_HOME_MAT: upright) for a given grasp height.
 
-    Damped least squares on the pitcher frame's pose, with a weak pull towards ``q_init``
-    (default HOME_QPOS) in the null space, clipped to the joint ranges.
+    Bounded least squares on the pitcher frame's pose from ``q_init`` (default HOME_QPOS).
+    It first tries q3 = q5 = 0 (the arm in a vertical plane through the base, reachable
+    when the hand points straight down, as at HOME), then all seven joints.
     """
+    from scipy.optimize import least_squares
+
     model = load_model(n_particles=0, grasp_height=grasp_height)
     data = mujoco.MjData(model)
     q0 = np.array(HOME_QPOS if q_init is None else q_init, dtype=float)
-    q = q0.copy()
     lo, hi = model.jnt_range[:N_ARM, 0], model.jnt_range[:N_ARM, 1]
     target = np.asarray(PITCHER_HOME_POS if target_pos is None else target_pos)
-    jacp = np.zeros((3, model.nv))
-    jacr = np.zeros((3, model.nv))
-    for _ in range(iters):
+    target_mat = PITCHER_HOME_MAT if target_mat is None else np.asarray(target_mat)
+
+    def pose_error(q):
         data.qpos[:N_ARM] = q
         mujoco.mj_kinematics(model, data)
-        mujoco.mj_comPos(model, data)
-        pos = data.xpos[PITCHER_BODY_ID]
         mat = data.xmat[PITCHER_BODY_ID].reshape(3, 3)
-        err_p = target - pos
-        # rotation error (target = identity): axis-angle of mat^T, in world coordinates
-        quat = np.zeros(4)
-        mujoco.mju_mat2Quat(quat, mat.ravel())
-        err_r = np.zeros(3)
-        neg = np.zeros(4)
-        mujoco.mju_negQuat(neg, quat)
-        mujoco.mju_quat2Vel(err_r, neg, 1.0)
-        err = np.concatenate([err_p, err_r])
-        mujoco.mj_jacBody(model, data, jacp, jacr, PITCHER_BODY_ID)
-        jac = np.vstack([jacp, jacr])[:, :N_ARM]
-        lam = 1e-4
-        jjt = jac @ jac.T + lam * np.eye(6)
-        dq = jac.T @ np.linalg.solve(jjt, err)
-        null = np.eye(N_ARM) - jac.T @ np.linalg.solve(jjt, jac)
-        dq += 0.05 * null @ (q0 - q)
-        norm = np.linalg.norm(dq)
-        if norm > 0.1:
-            dq *= 0.1 / norm
-        q = np.clip(q + dq, lo, hi)
-        if np.linalg.norm(err) < 1e-10:
+        return np.concatenate([data.xpos[PITCHER_BODY_ID] - target, (mat - target_mat).ravel()])
+
+    best = None
+    for free in ((0, 1, 3, 5, 6), tuple(range(N_ARM))):
+        idx = np.array(free)
+        base = q0.copy()
+        if len(free) < N_ARM:
+            base[[2, 4]] = 0.0
+
+        def residual(x, idx=idx, base=base):
+            q = base.copy()
+            q[idx] = x
+            return pose_error(q)
+
+        sol = least_squares(
+            residual,
+            np.clip(base[idx], lo[idx], hi[idx]),
+            bounds=(lo[idx], hi[idx]),
+            xtol=1e-15,
+            ftol=1e-15,
+            gtol=1e-15,
+        )
+        q = base.copy()
+        q[idx] = sol.x
+        err = np.abs(pose_error(q)).max()
+        if best is None or err < best[0]:
+            best = (err, q)
+        if err < 1e-9:
             break
-    return q
+    return best[1]
