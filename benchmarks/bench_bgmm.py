@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import time
@@ -89,60 +90,76 @@ def jax_fitter(prior, iters, dtype):
     return jax.jit(one), jax.jit(jax.vmap(one))
 
 
+def bench_case(n: int, dc: int, dw: int, args, dtype) -> dict:
+    """Time one data shape: single fit and a batch of ``BATCH`` fits, JAX vs scikit-learn."""
+    prior = covariance_prior(dc, dw)
+    data = [make_data(n, dc, dw, seed) for seed in range(BATCH)]
+    resps = [kmeans_resp(X, N_COMPONENTS) for X in data]
+    single, batched = jax_fitter(prior, args.iters, dtype)
+    Xs = jnp.asarray(np.stack(data), dtype)
+    Rs = jnp.asarray(np.stack(resps), dtype)
+
+    def jax_single():
+        return jax.block_until_ready(single(Xs[0], Rs[0]))
+
+    def jax_batch():
+        return jax.block_until_ready(batched(Xs, Rs))
+
+    def sk_single():
+        return sklearn_fit(data[0], resps[0], prior, args.iters)
+
+    def sk_batch():
+        return [sklearn_fit(X, r, prior, args.iters) for X, r in zip(data, resps, strict=True)]
+
+    t = time.perf_counter()
+    jax_single()
+    compile_single = time.perf_counter() - t
+    t = time.perf_counter()
+    jax_batch()
+    compile_batch = time.perf_counter() - t
+    t_single, _ = timed(jax_single, args.repeats)
+    t_batch, _ = timed(jax_batch, args.repeats)
+    if args.no_sklearn:  # e.g. on a GPU host: compare with scikit-learn timed elsewhere
+        t_sk_single = t_sk_batch = float("nan")
+    else:
+        t_sk_single, _ = timed(sk_single, args.repeats)
+        t_sk_batch, _ = timed(sk_batch, max(1, args.repeats // 2))
+    return dict(
+        n=n,
+        d=dc + dw,
+        k=N_COMPONENTS,
+        iters=args.iters,
+        jax_single_s=t_single,
+        sklearn_single_s=t_sk_single,
+        ratio_single=t_sk_single / t_single,
+        jax_batch20_s=t_batch,
+        sklearn_batch20_s=t_sk_batch,
+        ratio_batch20=t_sk_batch / t_batch,
+        compile_single_s=compile_single,
+        compile_batch20_s=compile_batch,
+    )
+
+
 def run(args) -> dict:
     dtype = jnp.float32 if args.float32 else jnp.float64
     device = jax.devices()[0]
     rows = []
     for n, dc, dw in CASES:
-        prior = covariance_prior(dc, dw)
-        data = [make_data(n, dc, dw, seed) for seed in range(BATCH)]
-        resps = [kmeans_resp(X, N_COMPONENTS) for X in data]
-        single, batched = jax_fitter(prior, args.iters, dtype)
-        Xs = jnp.asarray(np.stack(data), dtype)
-        Rs = jnp.asarray(np.stack(resps), dtype)
-
-        t = time.perf_counter()
-        jax.block_until_ready(single(Xs[0], Rs[0]))
-        compile_single = time.perf_counter() - t
-        t_single, _ = timed(lambda: jax.block_until_ready(single(Xs[0], Rs[0])), args.repeats)
-        t = time.perf_counter()
-        jax.block_until_ready(batched(Xs, Rs))
-        compile_batch = time.perf_counter() - t
-        t_batch, _ = timed(lambda: jax.block_until_ready(batched(Xs, Rs)), args.repeats)
-
-        t_sk_single, _ = timed(
-            lambda: sklearn_fit(data[0], resps[0], prior, args.iters), args.repeats
-        )
-        reps = max(1, args.repeats // 2)
-        t_sk_batch, _ = timed(
-            lambda: [sklearn_fit(X, r, prior, args.iters) for X, r in zip(data, resps)], reps
-        )
-        row = dict(
-            n=n,
-            d=dc + dw,
-            k=N_COMPONENTS,
-            iters=args.iters,
-            jax_single_s=t_single,
-            sklearn_single_s=t_sk_single,
-            ratio_single=t_sk_single / t_single,
-            jax_batch20_s=t_batch,
-            sklearn_batch20_s=t_sk_batch,
-            ratio_batch20=t_sk_batch / t_batch,
-            compile_single_s=compile_single,
-            compile_batch20_s=compile_batch,
-        )
+        row = bench_case(n, dc, dw, args, dtype)
         rows.append(row)
         print(
-            f"N={n:4d} d={dc + dw:4d}  single: jax {t_single * 1e3:8.2f} ms  sklearn "
-            f"{t_sk_single * 1e3:8.2f} ms  x{row['ratio_single']:6.1f} | batch of {BATCH}: jax "
-            f"{t_batch * 1e3:8.2f} ms  sklearn {t_sk_batch * 1e3:9.2f} ms  "
-            f"x{row['ratio_batch20']:6.1f} | compile {compile_single:.1f} s / {compile_batch:.1f} s",
+            f"N={n:4d} d={row['d']:4d}  single: jax {row['jax_single_s'] * 1e3:8.2f} ms  sklearn "
+            f"{row['sklearn_single_s'] * 1e3:8.2f} ms  x{row['ratio_single']:6.1f} | batch of "
+            f"{BATCH}: jax {row['jax_batch20_s'] * 1e3:8.2f} ms  sklearn "
+            f"{row['sklearn_batch20_s'] * 1e3:9.2f} ms  x{row['ratio_batch20']:6.1f} | compile "
+            f"{row['compile_single_s']:.1f} s / {row['compile_batch20_s']:.1f} s",
             flush=True,
         )
     return dict(
         device=str(device.device_kind),
         platform=device.platform,
         cpu=platform.processor() or platform.machine(),
+        cpu_count=os.cpu_count(),
         dtype=str(jnp.dtype(dtype)),
         jax=jax.__version__,
         rows=rows,
@@ -155,10 +172,10 @@ def main(argv=None) -> None:
     parser.add_argument("--iters", type=int, default=100, help="VB iterations per fit")
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions (median)")
     parser.add_argument("--json", help="write the results to this JSON file")
+    parser.add_argument("--no-sklearn", action="store_true", help="time only the JAX side")
     args = parser.parse_args(argv)
-    if not args.float32:
-        jax.config.update("jax_enable_x64", True)
-    result = run(args)
+    with jax.enable_x64(not args.float32):
+        result = run(args)
     print(f"device: {result['device']} ({result['platform']}), dtype {result['dtype']}")
     if args.json:
         with open(args.json, "w") as f:
