@@ -158,24 +158,25 @@ def plot(model, X: np.ndarray, path: Path) -> None:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Ellipse
 
+    j = 1 + int(np.argmax(np.var(X[:, 1:], axis=0)))  # the most variable ProMP weight
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     ax = axes[0]
-    ax.scatter(X[:, 0], X[:, 1], s=12, c="0.3", label="demonstrations")
+    ax.scatter(X[:, 0], X[:, j], s=12, c="0.3", label="demonstrations")
     for k in np.flatnonzero(model.weights_ > 0.01):
-        cov = model.covariances_[k][np.ix_([0, 1], [0, 1])]
+        cov = model.covariances_[k][np.ix_([0, j], [0, j])]
         vals, vecs = np.linalg.eigh(cov)
         angle = np.degrees(np.arctan2(vecs[1, 1], vecs[0, 1]))
         ell = Ellipse(
-            model.means_[k, :2],
+            model.means_[k, [0, j]],
             *(2 * 2 * np.sqrt(vals[::-1])),
             angle=angle,
             alpha=0.25 + 0.5 * model.weights_[k],
             color=f"C{k}",
         )
         ax.add_patch(ell)
-        ax.plot(*model.means_[k, :2], "x", color=f"C{k}")
+        ax.plot(*model.means_[k, [0, j]], "x", color=f"C{k}")
     ax.set_xlabel("context c (pitcher fill)")
-    ax.set_ylabel("first ProMP weight")
+    ax.set_ylabel(f"ProMP weight {j - 1} (the most variable)")
     ax.set_title("BGMM over [c, w]: components (2 sd)")
     axes[1].plot(np.arange(1, len(model.lower_bounds_) + 1), model.lower_bounds_, "o-")
     axes[1].set_xlabel("VB iteration")
