@@ -1,0 +1,225 @@
+"""Choosing the next demonstration's context (paper Algorithm 1), jitted and vmappable.
+
+* :func:`grid_entropy` / :func:`select_from_grid` -- H_lower(c) over a whole grid of contexts in
+  one vmapped call and its argmax, optionally excluding contexts already demonstrated (a
+  database holds one demonstration per context).
+* :func:`continuous_search` -- for higher-dimensional contexts, where the paper used a
+  tree-structured Parzen estimator: multi-start projected gradient ascent on H_lower inside
+  the context box with optax (Adam), vmapped over starts.
+* :func:`acquisition_step` -- the whole step: fit the BGMM on the current demonstrations
+  (padded rows, K = min(max_components, N - 1) by masks), build p(w | c), evaluate the grid and
+  pick the next context. One compiled function serves every N of a run and vmaps over
+  independent repetitions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from bpromp_jax import bgmm, entropy, predictive
+from bpromp_jax.predictive import DOF_MARGIN, ConditionalModel
+
+Array = jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class AcquisitionConfig:
+    """Static settings of :func:`acquisition_step` (hashable).
+
+    Attributes:
+        n_context: D_c, the number of leading context dimensions of the joint vectors.
+        max_components: K_max; K = min(K_max, N - 1) (paper-notes item 6).
+        bgmm: the BGMM's static settings (full covariances are required for conditioning).
+        alpha, bound, dof_margin: of the entropy (see :mod:`bpromp_jax.entropy`).
+    """
+
+    n_context: int
+    max_components: int = 5
+    bgmm: bgmm.BGMMConfig = dataclasses.field(default_factory=bgmm.BGMMConfig)
+    alpha: float = 0.5
+    bound: str = "lower"
+    dof_margin: float = DOF_MARGIN
+
+    def __post_init__(self):
+        if self.bgmm.covariance_type != "full":
+            raise ValueError("conditioning on contexts needs covariance_type='full'")
+        if self.n_context < 1 or self.max_components < 1:
+            raise ValueError("n_context and max_components must be >= 1")
+
+
+class AcquisitionResult(NamedTuple):
+    """Outcome of :func:`acquisition_step` (leading axes when vmapped).
+
+    Attributes:
+        index: () int, the chosen grid index.
+        context: (D_c,) the chosen context.
+        entropies: (G,) H over the grid (raw values: the exclusion is not applied).
+        mean_entropy: () mean of H over the grid (the paper's Fig. 4a/5a/6a curve).
+        lower_bound: () the BGMM fit's evidence lower bound.
+        n_iter: () its VB iterations.
+    """
+
+    index: Array
+    context: Array
+    entropies: Array
+    mean_entropy: Array
+    lower_bound: Array
+    n_iter: Array
+
+
+@functools.partial(jax.jit, static_argnames=("alpha", "bound", "dof_margin"))
+def grid_entropy(
+    model: ConditionalModel,
+    grid: Array,
+    alpha: float = 0.5,
+    bound: str = "lower",
+    dof_margin: float = DOF_MARGIN,
+) -> Array:
+    """H over a grid of contexts (G, D_c); (G,)."""
+    return entropy.epistemic_entropy(model, grid, alpha, bound, dof_margin)
+
+
+def argmax_grid(values: Array, exclude: Array | None = None) -> Array:
+    """Index of the largest value (G,), skipping ``exclude`` (G,) bool; first on ties."""
+    if exclude is not None:
+        values = jnp.where(exclude, -jnp.inf, values)
+    return jnp.argmax(values)
+
+
+@functools.partial(jax.jit, static_argnames=("alpha", "bound", "dof_margin"))
+def select_from_grid(
+    model: ConditionalModel,
+    grid: Array,
+    exclude: Array | None = None,
+    alpha: float = 0.5,
+    bound: str = "lower",
+    dof_margin: float = DOF_MARGIN,
+) -> tuple[Array, Array, Array]:
+    """Argmax of H over a grid: (index, context (D_c,), values (G,))."""
+    values = entropy.epistemic_entropy(model, grid, alpha, bound, dof_margin)
+    index = argmax_grid(values, exclude)
+    return index, grid[index], values
+
+
+@functools.partial(
+    jax.jit,
+    static_argnames=("n_starts", "n_steps", "learning_rate", "alpha", "bound", "dof_margin"),
+)
+def continuous_search(
+    key: Array,
+    model: ConditionalModel,
+    bounds: Array,
+    n_starts: int = 32,
+    n_steps: int = 100,
+    learning_rate: float = 0.02,
+    alpha: float = 0.5,
+    bound: str = "lower",
+    dof_margin: float = DOF_MARGIN,
+    initial: Array | None = None,
+) -> tuple[Array, Array]:
+    """Maximise H(c) in the box ``bounds`` (D_c, 2) by projected gradient ascent.
+
+    ``n_starts`` uniform random starts (plus optional ``initial`` (S, D_c) starts, e.g. the best
+    grid point) run Adam on -H in a box-normalised coordinate, each step followed by a
+    projection (clip) onto the box; the best point over starts and steps is returned.
+
+    Returns:
+        context (D_c,) and its value H ().
+    """
+    geom = entropy.pair_geometry(model)
+    lo, hi = bounds[:, 0], bounds[:, 1]
+    width = hi - lo
+
+    def value(u):  # u in [0, 1]^D_c
+        return entropy.entropy_at(model, geom, lo + u * width, alpha, bound, dof_margin)
+
+    starts = jax.random.uniform(key, (n_starts, bounds.shape[0]), dtype=bounds.dtype)
+    if initial is not None:
+        starts = jnp.concatenate([starts, (initial - lo) / width], axis=0)
+    opt = optax.adam(learning_rate)
+    grad = jax.grad(lambda u: -value(u))
+
+    def run(u0):
+        def step(carry, _):
+            u, state, best_u, best_v = carry
+            g = grad(u)
+            g = jnp.where(jnp.isfinite(g), g, 0.0)
+            updates, state = opt.update(g, state, u)
+            u = jnp.clip(optax.apply_updates(u, updates), 0.0, 1.0)  # projection onto the box
+            v = value(u)
+            better = v > best_v
+            return (u, state, jnp.where(better, u, best_u), jnp.where(better, v, best_v)), None
+
+        v0 = value(u0)
+        (_, _, best_u, best_v), _ = jax.lax.scan(
+            step, (u0, opt.init(u0), u0, v0), None, length=n_steps
+        )
+        return best_u, best_v
+
+    us, vs = jax.vmap(run)(starts)
+    vs = jnp.where(jnp.isnan(vs), -jnp.inf, vs)
+    best = jnp.argmax(vs)
+    return lo + us[best] * width, vs[best]
+
+
+def fit_model(
+    key: Array,
+    X: Array,
+    n_demos: Array,
+    covariance_prior: Array,
+    config: AcquisitionConfig,
+) -> tuple[ConditionalModel, bgmm.FitResult]:
+    """BGMM on the first ``n_demos`` rows of ``X`` (N_max, d) and its conditional p(w | c).
+
+    K = min(max_components, n_demos - 1) through the component mask; rows past ``n_demos`` are
+    padding (may hold anything).
+    """
+    n_max = X.shape[0]
+    sample_mask = jnp.arange(n_max) < n_demos
+    n_comp = jnp.clip(n_demos - 1, 1, config.max_components)
+    component_mask = jnp.arange(config.max_components) < n_comp
+    priors = bgmm.default_priors(
+        X, sample_mask, component_mask, "full", covariance_prior=covariance_prior
+    )
+    result = bgmm.fit(key, X, priors, sample_mask, component_mask, config.bgmm)
+    model = predictive.conditional_model(result.state, config.bgmm, config.n_context)
+    return model, result
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def acquisition_step(
+    key: Array,
+    X: Array,
+    n_demos: Array,
+    grid: Array,
+    exclude: Array,
+    covariance_prior: Array,
+    config: AcquisitionConfig,
+) -> AcquisitionResult:
+    """Algorithm 1 in one compiled call: fit, condition, evaluate the grid, pick.
+
+    Args:
+        key: PRNG key for the BGMM initialisation.
+        X: (N_max, D_c + D_w) joint vectors [c, w]; the first ``n_demos`` rows are used.
+        n_demos: () int, the number of demonstrations so far (>= 2).
+        grid: (G, D_c) candidate contexts. exclude: (G,) bool, candidates not to pick.
+        covariance_prior: (d, d) the BGMM's covariance prior.
+    vmap over (key, X, n_demos, exclude) to run independent repetitions at once.
+    """
+    model, result = fit_model(key, X, n_demos, covariance_prior, config)
+    values = entropy.epistemic_entropy(model, grid, config.alpha, config.bound, config.dof_margin)
+    index = argmax_grid(values, exclude)
+    return AcquisitionResult(
+        index=index,
+        context=grid[index],
+        entropies=values,
+        mean_entropy=jnp.mean(values),
+        lower_bound=result.lower_bound,
+        n_iter=result.n_iter,
+    )

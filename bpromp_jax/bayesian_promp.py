@@ -1,0 +1,373 @@
+"""``BayesianProMP``: the estimator users import (scikit-learn conventions, numpy out).
+
+It wraps the functional core: :mod:`bpromp_jax.promp` (basis and weights),
+:class:`bpromp_jax.BayesianGaussianMixture` (the joint model over ``[c, w]``),
+:mod:`bpromp_jax.predictive` (p(w | c)), :mod:`bpromp_jax.entropy` and
+:mod:`bpromp_jax.acquisition`. Defaults are the paper's: 20 RBFs, K = min(5, N - 1), covariance
+prior standard deviations 0.1 on contexts and 1 on weights, scikit-learn's other defaults.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from sklearn.base import BaseEstimator
+from sklearn.utils import check_random_state
+from sklearn.utils.validation import check_is_fitted
+
+from bpromp_jax import acquisition, entropy, predictive, promp
+from bpromp_jax.mixture import BayesianGaussianMixture
+
+
+class TrajectoryDistribution(NamedTuple):
+    """p(tau | c) summarised for a batch of B contexts (numpy arrays).
+
+    Attributes:
+        mean: (B, T, D) E[tau | c].
+        total_std, aleatoric_std, epistemic_std: (B, T, D) per-step standard deviations
+            (``total^2 = aleatoric^2 + epistemic^2``).
+        total_cov, aleatoric_cov, epistemic_cov: (B, T*D, T*D) time-major covariances, or None
+            unless ``full_covariance=True``.
+    """
+
+    mean: np.ndarray
+    total_std: np.ndarray
+    aleatoric_std: np.ndarray
+    epistemic_std: np.ndarray
+    total_cov: np.ndarray | None = None
+    aleatoric_cov: np.ndarray | None = None
+    epistemic_cov: np.ndarray | None = None
+
+
+class ConditionedProMP(NamedTuple):
+    """A ProMP conditioned on a context and on via-points (numpy arrays).
+
+    Attributes:
+        weights: (K,) component weights after the via-points.
+        means: (K, M*D) and covs: (K, M*D, M*D) of the per-component Gaussians over w.
+        mean_trajectory: (T, D).
+    """
+
+    weights: np.ndarray
+    means: np.ndarray
+    covs: np.ndarray
+    mean_trajectory: np.ndarray
+
+
+@jax.jit
+def _moments(model, contexts):
+    cond = predictive.conditional(model, contexts)
+    return jax.vmap(lambda c: predictive.weight_moments(model, c))(cond)
+
+
+def _check_finite(name: str, a: np.ndarray) -> None:
+    if not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise ValueError(
+            f"{name} contains NaN or inf (first at index {tuple(int(i) for i in bad)})"
+        )
+
+
+class BayesianProMP(BaseEstimator):
+    """Contextual ProMP learned with a variational Bayesian GMM over ``[c, w]``.
+
+    Parameters:
+        n_basis: RBFs per dimension (paper: 20).
+        n_components: K; None for the paper's rule K = min(5, N - 1).
+        n_steps: T to align list inputs to (None: the longest demonstration).
+        normalize_basis: normalise the RBF features (the paper does not say; default False).
+        ridge: ridge term of the weight least squares (Eq. 2).
+        context_std, weight_std: standard deviations of the diagonal covariance prior
+            (paper-notes item 7).
+        context_bounds: (D_c, 2) box of valid contexts, or None (no check; required by
+            ``next_context`` unless ``bounds`` is passed there).
+        alpha: Chernoff alpha of the entropy bound (Eq. 16).
+        random_state: seeds the BGMM initialisation and sampling.
+        **BGMM settings** ``weight_concentration_prior_type``, ``max_iter``, ``tol``, ``n_init``,
+        ``init_params`` are passed to :class:`bpromp_jax.BayesianGaussianMixture`.
+
+    Fitted attributes: ``basis_`` (:class:`bpromp_jax.promp.RBFBasis`), ``mixture_`` (the
+    fitted :class:`bpromp_jax.BayesianGaussianMixture` over ``[c, w]``, contexts first),
+    ``model_`` (:class:`bpromp_jax.predictive.ConditionalModel`), ``weights_`` (N, M*D),
+    ``contexts_`` (N, D_c), ``n_context_``, ``n_steps_``, ``n_dims_``.
+    """
+
+    def __init__(
+        self,
+        *,
+        n_basis: int = 20,
+        n_components: int | None = None,
+        n_steps: int | None = None,
+        normalize_basis: bool = False,
+        ridge: float = 0.0,
+        context_std: float = 0.1,
+        weight_std: float = 1.0,
+        context_bounds=None,
+        alpha: float = 0.5,
+        weight_concentration_prior_type: str = "dirichlet_process",
+        max_iter: int = 100,
+        tol: float = 1e-3,
+        n_init: int = 1,
+        init_params: str = "kmeans",
+        random_state=None,
+    ):
+        self.n_basis = n_basis
+        self.n_components = n_components
+        self.n_steps = n_steps
+        self.normalize_basis = normalize_basis
+        self.ridge = ridge
+        self.context_std = context_std
+        self.weight_std = weight_std
+        self.context_bounds = context_bounds
+        self.alpha = alpha
+        self.weight_concentration_prior_type = weight_concentration_prior_type
+        self.max_iter = max_iter
+        self.tol = tol
+        self.n_init = n_init
+        self.init_params = init_params
+        self.random_state = random_state
+
+    # -- input handling --------------------------------------------------------------------
+
+    def _bounds(self, n_context: int) -> np.ndarray | None:
+        if self.context_bounds is None:
+            return None
+        b = np.asarray(self.context_bounds, dtype=float)
+        if b.ndim == 1 and n_context == 1:
+            b = b[None, :]
+        if b.shape != (n_context, 2) or not np.all(b[:, 0] < b[:, 1]):
+            raise ValueError(
+                f"context_bounds must have shape ({n_context}, 2) with low < high, got {b.tolist()}"
+            )
+        return b
+
+    def _check_contexts(self, contexts, n_context: int | None = None) -> np.ndarray:
+        c = np.asarray(contexts, dtype=float)
+        if c.ndim == 1:
+            c = c[:, None] if n_context in (None, 1) else c[None, :]
+        if c.ndim != 2:
+            raise ValueError(f"contexts must be a 2-D array (N, D_c), got shape {c.shape}")
+        if n_context is not None and c.shape[1] != n_context:
+            raise ValueError(
+                f"contexts have {c.shape[1]} dimensions, the model was fitted with {n_context}"
+            )
+        _check_finite("contexts", c)
+        bounds = self._bounds(c.shape[1])
+        if bounds is not None:
+            out = (c < bounds[:, 0]) | (c > bounds[:, 1])
+            if np.any(out):
+                i, j = np.argwhere(out)[0]
+                raise ValueError(
+                    f"context {i} is outside the declared bounds in dimension {j}: "
+                    f"{c[i, j]} not in [{bounds[j, 0]}, {bounds[j, 1]}]"
+                )
+        return c
+
+    def _trajectories(self, trajectories) -> np.ndarray:
+        if isinstance(trajectories, np.ndarray | jax.Array) and np.ndim(trajectories) in (2, 3):
+            tr = np.asarray(trajectories, dtype=float)
+            if tr.ndim == 2:  # (N, T): one dimension
+                tr = tr[:, :, None]
+            if tr.shape[1] < 2:
+                raise ValueError(f"trajectories need at least 2 time steps, got {tr.shape[1]}")
+            _check_finite("trajectories", tr)
+            if self.n_steps is not None and self.n_steps != tr.shape[1]:
+                tr = promp.align_trajectories(list(tr), self.n_steps)
+            return tr
+        if isinstance(trajectories, Sequence):
+            if len(trajectories) == 0:
+                raise ValueError("no trajectories given")
+            lengths = [len(t) for t in trajectories]
+            n_steps = self.n_steps if self.n_steps is not None else max(lengths)
+            return promp.align_trajectories(list(trajectories), n_steps)
+        raise ValueError(
+            "trajectories must be an array (N, T, D) or a list of (T_i, D) arrays, "
+            f"got {type(trajectories).__name__}"
+        )
+
+    # -- fitting ---------------------------------------------------------------------------
+
+    def fit(self, contexts, trajectories):
+        """Fit to contexts (N, D_c) and trajectories (N, T, D) or a list of (T_i, D).
+
+        Returns self.
+        """
+        c = self._check_contexts(contexts)
+        tr = self._trajectories(trajectories)
+        n = c.shape[0]
+        if tr.shape[0] != n:
+            raise ValueError(f"got {n} contexts but {tr.shape[0]} trajectories")
+        if n < 2:
+            raise ValueError(f"a Bayesian ProMP needs at least 2 demonstrations, got {n}")
+        _, n_steps, n_dims = tr.shape
+        basis = promp.rbf_basis(n_steps, self.n_basis, n_dims, normalize=self.normalize_basis)
+        w = np.asarray(promp.fit_weights(basis, jnp.asarray(tr), self.ridge), dtype=float)
+        dc, dw = c.shape[1], w.shape[1]
+        k = self.n_components if self.n_components is not None else min(5, n - 1)
+        if not 1 <= k <= n:
+            raise ValueError(f"n_components must be in [1, N = {n}], got {k}")
+        prior = np.diag([self.context_std**2] * dc + [self.weight_std**2] * dw)
+        self.mixture_ = BayesianGaussianMixture(
+            n_components=k,
+            covariance_type="full",
+            covariance_prior=prior,
+            weight_concentration_prior_type=self.weight_concentration_prior_type,
+            max_iter=self.max_iter,
+            tol=self.tol,
+            n_init=self.n_init,
+            init_params=self.init_params,
+            random_state=self.random_state,
+        ).fit(np.concatenate([c, w], axis=1))
+        self.basis_ = basis
+        self.model_ = predictive.conditional_model(
+            self.mixture_.state_, self.mixture_.config_, n_context=dc
+        )
+        self.geometry_ = entropy.pair_geometry(self.model_)
+        self.contexts_ = c
+        self.weights_ = w
+        self.n_context_, self.n_steps_, self.n_dims_ = dc, n_steps, n_dims
+        return self
+
+    # -- prediction ------------------------------------------------------------------------
+
+    def _dtype(self):
+        return self.model_.schur.dtype
+
+    def _contexts_in(self, contexts) -> jax.Array:
+        check_is_fitted(self)
+        c = self._check_contexts(contexts, self.n_context_)
+        return jnp.asarray(c, self._dtype())
+
+    def predict(self, contexts) -> np.ndarray:
+        """Mean trajectories E[tau | c] for contexts (B, D_c); (B, T, D)."""
+        return self.predict_distribution(contexts).mean
+
+    def predict_distribution(
+        self, contexts, full_covariance: bool = False
+    ) -> TrajectoryDistribution:
+        """Mean and total / aleatoric / epistemic spread of p(tau | c) (TrajectoryDistribution)."""
+        c = self._contexts_in(contexts)
+        mom = _moments(self.model_, c)
+        phi = promp.block_basis(self.basis_).astype(mom.mean.dtype)  # (T*D, M*D)
+        shape = (c.shape[0], self.n_steps_, self.n_dims_)
+
+        def traj_cov(cov):
+            return jnp.einsum("ta,bac,sc->bts", phi, cov, phi)
+
+        def traj_std(cov):
+            var = jnp.einsum("ta,bac,tc->bt", phi, cov, phi)
+            return np.sqrt(np.maximum(np.asarray(var, dtype=float), 0.0)).reshape(shape)
+
+        mean = np.asarray(jnp.einsum("ta,ba->bt", phi, mom.mean), dtype=float).reshape(shape)
+        out = TrajectoryDistribution(
+            mean=mean,
+            total_std=traj_std(mom.total),
+            aleatoric_std=traj_std(mom.aleatoric),
+            epistemic_std=traj_std(mom.epistemic),
+        )
+        if full_covariance:
+            out = out._replace(
+                total_cov=np.asarray(traj_cov(mom.total), dtype=float),
+                aleatoric_cov=np.asarray(traj_cov(mom.aleatoric), dtype=float),
+                epistemic_cov=np.asarray(traj_cov(mom.epistemic), dtype=float),
+            )
+        return out
+
+    def aleatoric_covariance(self, contexts) -> np.ndarray:
+        """Aleatoric covariance of tau (time-major) for contexts (B, D_c); (B, T*D, T*D)."""
+        return self.predict_distribution(contexts, full_covariance=True).aleatoric_cov
+
+    def sample(self, context, n_samples: int = 1, random_state=None) -> np.ndarray:
+        """Trajectories drawn from p(tau | c) at ONE context (D_c,); (n_samples, T, D)."""
+        c = self._contexts_in(np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1))
+        seed = check_random_state(
+            self.random_state if random_state is None else random_state
+        ).randint(np.iinfo(np.int32).max)
+        cond = predictive.condition(self.model_, c[0])
+        w = predictive.sample_weights(jax.random.key(seed), self.model_, cond, int(n_samples))
+        return np.asarray(promp.reconstruct(self.basis_, w), dtype=float)
+
+    def epistemic_entropy(self, contexts, bound: str = "lower") -> np.ndarray:
+        """H_lower (or the KL upper bound) of the epistemic part at contexts (B, D_c); (B,)."""
+        c = self._contexts_in(contexts)
+        h = entropy.epistemic_entropy(
+            self.model_, c, alpha=float(self.alpha), bound=bound, geometry=self.geometry_
+        )
+        return np.asarray(h, dtype=float)
+
+    def next_context(
+        self,
+        grid=None,
+        bounds=None,
+        exclude=None,
+        n_starts: int = 32,
+        n_steps: int = 100,
+        random_state=None,
+    ) -> np.ndarray:
+        """The context to demonstrate next: argmax of H_lower over ``grid`` (G, D_c), or by
+        continuous search in ``bounds`` (D_c, 2) (default: ``context_bounds``).
+
+        ``exclude`` (G,) bool marks grid points not to propose (e.g. already demonstrated).
+        """
+        check_is_fitted(self)
+        if grid is not None:
+            g = self._contexts_in(grid)
+            ex = None
+            if exclude is not None:
+                ex = np.asarray(exclude, dtype=bool)
+                if ex.shape != (g.shape[0],):
+                    raise ValueError(f"exclude must have shape ({g.shape[0]},), got {ex.shape}")
+                if np.all(ex):
+                    raise ValueError("every grid point is excluded")
+                ex = jnp.asarray(ex)
+            _, context, _ = acquisition.select_from_grid(
+                self.model_, g, ex, alpha=float(self.alpha)
+            )
+            return np.asarray(context, dtype=float)
+        b = self._bounds(self.n_context_) if bounds is None else np.asarray(bounds, dtype=float)
+        if b is None:
+            raise ValueError("next_context needs a grid, bounds, or the context_bounds parameter")
+        b = np.atleast_2d(b)
+        if b.shape != (self.n_context_, 2) or not np.all(b[:, 0] < b[:, 1]):
+            raise ValueError(f"bounds must have shape ({self.n_context_}, 2) with low < high")
+        seed = check_random_state(
+            self.random_state if random_state is None else random_state
+        ).randint(np.iinfo(np.int32).max)
+        context, _ = acquisition.continuous_search(
+            jax.random.key(seed),
+            self.model_,
+            jnp.asarray(b, self._dtype()),
+            n_starts=int(n_starts),
+            n_steps=int(n_steps),
+            alpha=float(self.alpha),
+        )
+        return np.asarray(context, dtype=float)
+
+    def condition_via_points(self, context, times, positions, noise=1e-6) -> ConditionedProMP:
+        """Condition p(w | c) at ONE context on via-points.
+
+        Each component's Student-t is moment-matched to a Gaussian (covariance
+        dof'/(dof' - 2) times its scale; the dof rule of :mod:`bpromp_jax.predictive`) and then
+        conditioned on ``positions`` (V, D) at integer ``times`` (V,) with ``noise`` variance.
+        """
+        c = self._contexts_in(np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1))
+        cond = predictive.condition(self.model_, c[0])
+        log_w = predictive.moment_log_weights(cond)
+        w = jnp.exp(log_w)
+        dof = jnp.where(w > 0, cond.dofs, 3.0)
+        factor = dof / (dof - 2.0) * (cond.aleatoric_factor + cond.epistemic_factor)
+        covs = factor[:, None, None] * self.model_.schur
+        weights, means, covs = promp.condition_mixture(
+            self.basis_, w, cond.means, covs, times, positions, noise
+        )
+        mean_w = jnp.sum(weights[:, None] * means, axis=0)
+        return ConditionedProMP(
+            weights=np.asarray(weights, dtype=float),
+            means=np.asarray(means, dtype=float),
+            covs=np.asarray(covs, dtype=float),
+            mean_trajectory=np.asarray(promp.reconstruct(self.basis_, mean_w), dtype=float),
+        )
