@@ -178,7 +178,7 @@ class BayesianProMP(BaseEstimator):
             if self.n_steps is not None and self.n_steps != tr.shape[1]:
                 tr = promp.align_trajectories(list(tr), self.n_steps)
             return tr
-        if isinstance(trajectories, Sequence):
+        if isinstance(trajectories, Sequence) and not isinstance(trajectories, str | bytes):
             if len(trajectories) == 0:
                 raise ValueError("no trajectories given")
             lengths = [len(t) for t in trajectories]

@@ -1,0 +1,132 @@
+"""BayesianProMP: predictions against independent references, the API, and bad input."""
+
+import jax
+import numpy as np
+import pytest
+from sklearn.linear_model import LinearRegression
+
+from bpromp_jax import BayesianGaussianMixture, BayesianProMP, promp
+
+
+def _linear_demos(n, n_steps=60, seed=0, noise=0.01):
+    """Trajectories whose shape depends linearly on a 1-D context."""
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(0.05, 1.0, size=(n, 1))
+    t = np.linspace(0, 1, n_steps)
+    tr = (1.5 - c) * np.sin(np.pi * t)[None, :] + noise * rng.normal(size=(n, n_steps))
+    return c, tr[:, :, None]
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    with jax.enable_x64(True):
+        c, tr = _linear_demos(40)
+        model = BayesianProMP(n_components=1, context_bounds=[[0.05, 1.0]], random_state=0)
+        return model.fit(c, tr), c, tr
+
+
+def test_fitted_attributes(fitted):
+    model, c, _ = fitted
+    assert isinstance(model.mixture_, BayesianGaussianMixture)
+    assert model.mixture_.means_.shape == (1, 1 + 20)
+    np.testing.assert_allclose(model.mixture_.means_[0, 0], c.mean(), rtol=1e-2)  # contexts first
+    assert model.weights_.shape == (40, 20) and model.basis_.phi_1d.shape == (60, 20)
+    assert (model.n_context_, model.n_steps_, model.n_dims_) == (1, 60, 1)
+
+
+def test_one_gaussian_prediction_is_the_linear_regression_of_weights(x64, fitted):
+    """With K = 1 and many demonstrations, E[w | c] tends to least squares regression of w on c."""
+    model, c, _ = fitted
+    reg = LinearRegression().fit(c, model.weights_)
+    query = np.array([[0.2], [0.5], [0.9]])
+    expected = np.asarray(promp.reconstruct(model.basis_, reg.predict(query)))
+    np.testing.assert_allclose(model.predict(query), expected, atol=0.02)
+
+
+def test_distribution_decomposes_and_sampling_agrees(x64, fitted):
+    model, _, _ = fitted
+    dist = model.predict_distribution([[0.3], [1.0]], full_covariance=True)
+    np.testing.assert_allclose(
+        dist.total_std**2, dist.aleatoric_std**2 + dist.epistemic_std**2, rtol=1e-9
+    )
+    np.testing.assert_allclose(
+        dist.total_cov, dist.aleatoric_cov + dist.epistemic_cov, rtol=1e-9, atol=1e-14
+    )
+    assert dist.aleatoric_cov.shape == (2, 60, 60)
+    samples = model.sample([0.3], n_samples=20_000, random_state=1)
+    assert samples.shape == (20_000, 60, 1)
+    np.testing.assert_allclose(
+        samples.mean(0), dist.mean[0], atol=5 * dist.total_std[0].max() / np.sqrt(20_000) + 1e-6
+    )
+    np.testing.assert_allclose(samples.std(0), dist.total_std[0], rtol=0.05, atol=1e-4)
+
+
+def test_variable_length_demonstrations_are_aligned(x64):
+    c, tr = _linear_demos(6, n_steps=50)
+    lengths = [50, 45, 60, 52, 48, 55]
+    ragged = [
+        np.interp(np.linspace(0, 1, n), np.linspace(0, 1, 50), tr[i, :, 0])[:, None]
+        for i, n in enumerate(lengths)
+    ]
+    model = BayesianProMP(n_steps=50, random_state=0).fit(c, ragged)
+    assert model.n_steps_ == 50 and model.mixture_.n_components == 5
+    assert model.predict([[0.5]]).shape == (1, 50, 1)
+
+
+def test_entropy_and_next_context(x64):
+    c, tr = _linear_demos(5, seed=3)
+    model = BayesianProMP(context_bounds=[[0.05, 1.0]], random_state=0).fit(c, tr)
+    grid = np.linspace(0.05, 1.0, 40)[:, None]
+    h = model.epistemic_entropy(grid)
+    np.testing.assert_allclose(model.next_context(grid=grid), grid[np.argmax(h)])
+    exclude = np.zeros(40, bool)
+    exclude[np.argmax(h)] = True
+    np.testing.assert_allclose(
+        model.next_context(grid=grid, exclude=exclude), grid[np.argsort(h)[-2]]
+    )
+    best = model.next_context(n_starts=8, n_steps=100)
+    assert 0.05 <= best[0] <= 1.0
+    assert model.epistemic_entropy(best[None])[0] >= h.max() - 1e-9
+    assert np.all(model.epistemic_entropy(grid, bound="upper") >= h - 1e-9)
+
+
+def test_condition_via_points_passes_through_them(x64, fitted):
+    model, _, _ = fitted
+    out = model.condition_via_points([0.5], times=[30], positions=[[2.0]], noise=1e-8)
+    assert abs(out.mean_trajectory[30, 0] - 2.0) < 1e-3
+    assert out.weights.shape == (1,) and out.covs.shape == (1, 20, 20)
+
+
+BAD = [
+    (lambda c, t: (c.copy() * np.nan, t), "contexts contains NaN"),
+    (
+        lambda c, t: (c, np.where(np.arange(60) == 3, np.nan, t[..., 0])[..., None]),
+        "trajectories contains NaN",
+    ),
+    (lambda c, t: (c[:3], t), "3 contexts but 5 trajectories"),
+    (lambda c, t: (c, t[:, :1]), "at least 2 time steps"),
+    (lambda c, t: (c + 5.0, t), "outside the declared bounds"),
+    (lambda c, t: (c[:1], t[:1]), "at least 2 demonstrations"),
+]
+
+
+@pytest.mark.parametrize(("mutate", "match"), BAD)
+def test_bad_input_is_rejected(mutate, match):
+    c, tr = _linear_demos(5)
+    c, tr = mutate(c, tr)
+    with pytest.raises(ValueError, match=match):
+        BayesianProMP(context_bounds=[[0.05, 1.0]]).fit(c, tr)
+
+
+def test_bad_query_is_rejected(x64, fitted):
+    model, _, _ = fitted
+    with pytest.raises(ValueError, match="dimensions"):
+        model.predict(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="outside"):
+        model.epistemic_entropy([[1.5]])
+    with pytest.raises(ValueError, match="dimensions"):
+        model.next_context(grid=np.zeros((4, 3)))
+    with pytest.raises(ValueError, match="excluded"):
+        model.next_context(grid=[[0.2], [0.4]], exclude=[True, True])
+    with pytest.raises(ValueError, match="list"):
+        BayesianProMP().fit([[0.1], [0.2]], "not trajectories")
