@@ -121,19 +121,22 @@ def pair_geometry(model: ConditionalModel) -> PairGeometry:
 def _pairwise_scaled(geom: PairGeometry, z: Array, log_s: Array, alpha: float):
     """Chernoff-alpha and KL divergences (K, K) for covariances s_k S_k and projected dmu z."""
     d = geom.eigvals.shape[-1]
-    ls_i, ls_j = log_s[:, None, None], log_s[None, :, None]
-    log_lam = jnp.log(geom.eigvals)
-    # log((1 - a) s_i + a s_j lambda) in log space (s may be tiny near a component's mean).
-    log_mix = jnp.logaddexp(math.log1p(-alpha) + ls_i, math.log(alpha) + ls_j + log_lam)
-    quad = jnp.sum(z**2 * jnp.exp(-log_mix), axis=-1)
-    ld_i, ld_j = geom.logdets[:, None], geom.logdets[None, :]
     li, lj = log_s[:, None], log_s[None, :]
+    # (1 - a) s_i + a s_j lambda = s_i t with t = (1 - a) + a r lambda, r = s_j / s_i: one log
+    # and one division per eigenvalue. |log r| is clipped at 80 (float32 range); such pairs
+    # are e^80 apart and their exp(-divergence) is 0 either way.
+    r = jnp.exp(jnp.clip(lj - li, -80.0, 80.0))
+    t = (1.0 - alpha) + alpha * r[..., None] * geom.eigvals
+    quad = jnp.exp(-li) * jnp.sum(z**2 / t, axis=-1)
+    ld_i, ld_j = geom.logdets[:, None], geom.logdets[None, :]
+    log_mixed = ld_i + d * li + jnp.sum(jnp.log(t), axis=-1)  # log|(1-a) S~_i + a S~_j|
     chernoff = 0.5 * alpha * (1.0 - alpha) * quad + 0.5 * (
-        ld_i + jnp.sum(log_mix, axis=-1) - (1.0 - alpha) * (d * li + ld_i) - alpha * (d * lj + ld_j)
+        log_mixed - (1.0 - alpha) * (d * li + ld_i) - alpha * (d * lj + ld_j)
     )
     # KL(p_i || p_j) = 1/2 [tr(Sj^-1 Si) + dmu^T Sj^-1 dmu - D + log|Sj|/|Si|], Sigma = s S.
-    trace = jnp.exp(li - lj) * jnp.sum(jnp.exp(-log_lam), axis=-1)
-    maha = jnp.exp(-lj) * jnp.sum(z**2 * jnp.exp(-log_lam), axis=-1)
+    inv_lam = 1.0 / geom.eigvals
+    trace = jnp.exp(li - lj) * jnp.sum(inv_lam, axis=-1)
+    maha = jnp.exp(-lj) * jnp.sum(z**2 * inv_lam, axis=-1)
     kl = 0.5 * (trace + maha - d + d * (lj - li) + ld_j - ld_i)
     return chernoff, kl
 
@@ -173,7 +176,7 @@ def entropy_at(
     return mixture_entropy_bound(mix.log_weights, entropies, chernoff if bound == "lower" else kl)
 
 
-@functools.partial(jax.jit, static_argnames=("alpha", "bound", "dof_margin"))
+@functools.partial(jax.jit, static_argnames=("alpha", "bound", "dof_margin", "chunk_size"))
 def epistemic_entropy(
     model: ConditionalModel,
     contexts: Array,
@@ -181,11 +184,15 @@ def epistemic_entropy(
     bound: str = "lower",
     dof_margin: float = DOF_MARGIN,
     geometry: PairGeometry | None = None,
+    chunk_size: int | str | None = "auto",
 ) -> Array:
     """Bound on the entropy of the epistemic GMM for a batch of contexts (B, D_c); (B,).
 
     ``bound="lower"`` is the paper's H_lower (Eq. 15, correct constant); ``"upper"`` the KL
     bound. Pass ``geometry=pair_geometry(model)`` to reuse the per-fit precomputation.
+    Contexts are processed ``chunk_size`` at a time (vmapped within a chunk) so that the
+    (B, K, K, D_w) intermediates stay in cache; None vmaps over the whole batch; ``"auto"``
+    is 64 on a CPU (measured fastest for 8,000 contexts, D_w = 120) and None on accelerators.
     """
     if bound not in BOUNDS:
         raise ValueError(f"bound must be one of {BOUNDS}, got {bound!r}")
@@ -193,7 +200,15 @@ def epistemic_entropy(
         raise ValueError(f"alpha must lie in (0, 1), got {alpha}")
     geom = pair_geometry(model) if geometry is None else geometry
     contexts = jnp.asarray(contexts)
-    return jax.vmap(lambda c: entropy_at(model, geom, c, alpha, bound, dof_margin))(contexts)
+
+    def one(c):
+        return entropy_at(model, geom, c, alpha, bound, dof_margin)
+
+    if chunk_size == "auto":
+        chunk_size = 64 if jax.default_backend() == "cpu" else None
+    if chunk_size is None or contexts.shape[0] <= chunk_size:
+        return jax.vmap(one)(contexts)
+    return jax.lax.map(one, contexts, batch_size=chunk_size)
 
 
 # ----------------------------------------------------------------------------------------------
