@@ -7,6 +7,7 @@ Bayesian ProMPs (3-D contexts, weight dimension 20 or 120, K = 5):
 * ``grid``: H_lower on a 20^3 grid (8,000 contexts) in one vmapped call, argmax;
 * ``gradient``: :func:`bpromp_jax.acquisition.continuous_search`, 32 random starts x 100
   projected Adam steps (vmapped), jitted;
+* ``grid+gradient``: the grid's best point polished by the gradient search (8 more starts);
 * ``tpe``: hyperopt's TPE, 100 evaluations of a jitted H_lower (skipped if hyperopt is
   missing: ``pip install .[tpe]``).
 
@@ -69,6 +70,19 @@ def run_case(dw: int, seed: int, dtype, tpe_evals: int) -> dict:
     t, (_, value) = timed(search)
     row["gradient"] = dict(value=float(value), seconds=t, compile_s=t_c, evaluations=32 * 101)
 
+    # Grid first, then gradient ascent started from the grid's best point.
+    def refine():
+        best, _ = select(model, grid)
+        return acquisition.continuous_search(
+            jax.random.key(seed), model, bounds, 8, 100, initial=best[None]
+        )
+
+    t_c, _ = timed(refine)
+    t, (_, value) = timed(refine)
+    row["grid+gradient"] = dict(
+        value=float(value), seconds=t, compile_s=t_c, evaluations=8000 + 9 * 101
+    )
+
     try:
         import hyperopt
     except ImportError:
@@ -111,7 +125,7 @@ def main(argv=None) -> None:
         ]
     for r in rows:
         parts = [f"D_w={r['weight_dim']:3d} seed={r['seed']}"]
-        for name in ("grid", "gradient", "tpe"):
+        for name in ("grid", "gradient", "grid+gradient", "tpe"):
             if r.get(name):
                 parts.append(
                     f"{name}: H={r[name]['value']:9.3f} in {r[name]['seconds'] * 1e3:8.1f} ms"
