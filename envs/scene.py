@@ -42,7 +42,7 @@ Containers
     hand points down onto it, and ``grasp_height`` moves the grip along the handle.
 Home pose
     ``HOME_QPOS`` holds the pitcher upright with its spout towards -y (towards the mug), the
-    pouring edge 1.2 cm inside the mug's inner rim and 6.1 cm above it, the pitcher's outer
+    pouring edge 1.2 cm inside the mug's inner rim and 5.9 cm above it, the pitcher's outer
     bottom 1.5 cm above the table. Tilting about the pouring edge (a rotation about the world
     x axis through ``POUR_EDGE_HOME``) stays inside the joint limits up to at least 135
     degrees (checked with 7-DoF inverse kinematics in 5 degree steps) and pours into the
@@ -121,6 +121,7 @@ SPOUT_NOTCH_DEPTH = 0.02
 SPOUT_LENGTH = 0.025
 SPOUT_TILT = math.radians(15.0)
 SPOUT_SIDE_HEIGHT = 0.015
+SPOUT_LEDGE = 0.002  # how far the spout plate reaches inside the pitcher's inner wall
 HANDLE_OFFSET = 0.03  # handle bar behind the pitcher's outer wall (on its -x side)
 HANDLE_HALF_THICKNESS = 0.006
 #: pitcher frame -> hand frame (pi about the hand's x axis): pitcher x (spout) = hand x,
@@ -149,8 +150,12 @@ def _spout_half_width() -> float:
 def _spout_geometry() -> dict[str, float]:
     """Spout plate in the pitcher frame (spout along +x): start x, length, lip position."""
     notch_z = PITCHER_HEIGHT - SPOUT_NOTCH_DEPTH
-    seg = 2.0 * math.pi / N_WALL_SEGMENTS
-    x0 = PITCHER_INNER_RADIUS * math.cos(1.5 * seg)  # the plate starts inside the wall
+    # The plate starts SPOUT_LEDGE inside the central notch segment's inner face. A deeper
+    # start (e.g. at the notch corners, 9 mm in) leaves a ledge that traps a ball rolling
+    # along the spout-side wall once tilted past ~90 deg (a ledge h holds a ball of radius r
+    # at 135 deg when h > 0.29 r); the 2 mm ledge does not, and the gaps it leaves at the
+    # notch's corner segments (< 9 mm) are far narrower than a ball.
+    x0 = PITCHER_INNER_RADIUS - SPOUT_LEDGE
     length = (PITCHER_INNER_RADIUS + WALL_THICKNESS - x0) + SPOUT_LENGTH
     c, s = math.cos(SPOUT_TILT), math.sin(SPOUT_TILT)
     return {
@@ -178,7 +183,7 @@ PITCHER_HOME_MAT = np.array(
 ).round(15)
 #: where the pouring edge is at HOME: 1.2 cm inside the mug's inner rim (on the pitcher's
 #: side), at the height that leaves 1.5 cm between the upright pitcher's outer bottom and
-#: the table (the edge is then 6.1 cm above the mug's rim).
+#: the table (the edge is then 5.9 cm above the mug's rim).
 PITCHER_HOME_CLEARANCE = 0.015
 POUR_EDGE_INSET = 0.012
 _spout_world = PITCHER_HOME_MAT[:, 0]
@@ -194,13 +199,13 @@ PITCHER_HOME_POS = tuple(
 #: grasp_height 0.5 (``home_qpos(0.5)``; other grasp heights: ``home_qpos(h)``).
 HOME_QPOS = np.array(
     [
-        0.23134553734207325,
-        0.4526317758961352,
+        0.23177216573860518,
+        0.4527499640738879,
         0.0,
-        -2.161176514210141,
+        -2.160963479851702,
         0.0,
-        2.613808290106276,
-        2.58753999261459,
+        2.6137134439255902,
+        2.5879666210111227,
     ]
 )
 

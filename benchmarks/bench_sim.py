@@ -1,0 +1,212 @@
+"""Simulation throughput of the pouring scene: MJX batches vs MuJoCo C, one JSON report.
+
+Measures environment steps per second (physics steps of 2 ms, summed over the batch) and
+complete pours per second (a pour = ``envs.pouring.DURATION`` s = 3000 physics steps) for
+
+* MuJoCo C, one thread (``mj_step`` loop);
+* ``mujoco.rollout`` with all threads (a batch of ``--cpu-batch`` environments);
+* MJX, ``jax.jit(jax.vmap(episode))`` at each ``--batch-sizes`` (compile time reported
+  apart, timing over ``--repeats`` runs after a warm-up run).
+
+Every environment pours the same scripted tilt (0 -> ``--tilt`` deg over the episode)
+from a pitcher with ``--fill`` of ``--n-particles``. Runs offline (nothing downloaded).
+
+Examples::
+
+    python benchmarks/bench_sim.py --batch-sizes 1,32,256,1024,4096 --out results/sim.json
+    python benchmarks/bench_sim.py --impl warp --solver CG   # mujoco-mjx[warp], GPU
+    python benchmarks/bench_sim.py --tiny                    # CPU smoke test
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def _args(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch-sizes", default=None, help="default 1,32,256,1024,4096")
+    ap.add_argument("--duration", type=float, default=1.0, help="simulated s per episode")
+    ap.add_argument("--n-particles", type=int, default=100)
+    ap.add_argument("--fill", type=float, default=1.0)
+    ap.add_argument("--tilt", type=float, default=100.0, help="final tilt (deg)")
+    ap.add_argument("--impl", default=None, help="mjx.put_model impl: jax | warp")
+    ap.add_argument("--solver", default="Newton")
+    ap.add_argument("--iterations", type=int, default=20)
+    ap.add_argument("--ls-iterations", type=int, default=10)
+    ap.add_argument("--max-contact-points", type=int, default=None)
+    ap.add_argument("--max-geom-pairs", type=int, default=None)
+    ap.add_argument("--cpu-steps", type=int, default=1000, help="steps of the C baselines")
+    ap.add_argument("--cpu-batch", type=int, default=None, help="default: 4 x threads")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--skip-mjx", action="store_true")
+    ap.add_argument("--tiny", action="store_true", help="small CPU smoke configuration")
+    ap.add_argument("--out", default=None, help="JSON file (default: stdout only)")
+    a = ap.parse_args(argv)
+    if a.tiny:
+        a.batch_sizes = a.batch_sizes or "1,2"
+        a.duration, a.n_particles, a.cpu_steps, a.repeats = 0.04, 6, 100, 1
+    a.batch_sizes = a.batch_sizes or "1,32,256,1024,4096"
+    return a
+
+
+def _env(a, backend):
+    from envs.pouring import PouringEnv
+
+    kw = dict(solver=a.solver, iterations=a.iterations, ls_iterations=a.ls_iterations)
+    if a.max_contact_points is not None:
+        kw["max_contact_points"] = a.max_contact_points
+    if a.max_geom_pairs is not None:
+        kw["max_geom_pairs"] = a.max_geom_pairs
+    return PouringEnv(
+        "1d", backend, n_particles=a.n_particles, duration=a.duration, impl=a.impl, **kw
+    )
+
+
+def _inputs(env, a, batch):
+    t = (np.arange(env.n_steps) + 1) / env.n_steps
+    th = np.deg2rad(a.tilt) * t
+    c = np.full((batch, 1), a.fill)
+    x = np.tile(th[None, :, None], (batch, 1, 1))
+    return env.prepare(c, x)  # contexts, n_active, h, q_init, targets, qpos0
+
+
+def bench_cpu(a) -> dict:
+    import mujoco
+    from mujoco import rollout
+
+    env = _env(a, "cpu")
+    nthread = os.cpu_count() or 1
+    _, _, h, q_init, targets, qpos0 = _inputs(env, a, 1)
+    # controls for cpu_steps physics steps (the episode's schedule, repeated if shorter)
+    per = [
+        env.ctrl_schedule(targets[:, t - 1] if t else q_init, targets[:, t])[0]
+        for t in range(env.n_steps)
+    ]
+    ctrl = np.concatenate(per)
+    ctrl = np.resize(ctrl, (a.cpu_steps, ctrl.shape[1]))
+    m = env.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos0[0]
+    d.ctrl[:] = q_init[0]
+    mujoco.mj_forward(m, d)
+    t0 = time.perf_counter()
+    for i in range(a.cpu_steps):
+        d.ctrl[:] = ctrl[i]
+        mujoco.mj_step(m, d)
+    single = a.cpu_steps / (time.perf_counter() - t0)
+
+    batch = a.cpu_batch or 4 * nthread
+    state = env.initial_state(qpos0, q_init, h)
+    state = np.repeat(state, batch, axis=0)
+    datas = [mujoco.MjData(m) for _ in range(nthread)]
+    with rollout.Rollout(nthread=nthread) as r:
+        r.rollout(m, datas, state, ctrl[None, :10], nstep=10)  # warm-up (threads)
+        t0 = time.perf_counter()
+        r.rollout(m, datas, state, ctrl[None], nstep=a.cpu_steps)
+        dt = time.perf_counter() - t0
+    threaded = batch * a.cpu_steps / dt
+    return {
+        "mujoco_c_single_thread": {"steps_per_s": single},
+        "mujoco_rollout_threads": {
+            "threads": nthread,
+            "batch": batch,
+            "steps_per_s": threaded,
+        },
+    }
+
+
+def bench_mjx(a) -> list[dict]:
+    import jax
+
+    env = _env(a, "mjx")
+    fn = env.mjx_episode_fn(record=False)
+    steps = env.n_steps * env.n_substeps
+    out = []
+    for batch in [int(b) for b in a.batch_sizes.split(",") if b]:
+        _, n_active, h, q_init, targets, qpos0 = _inputs(env, a, batch)
+        args = env.mjx_inputs(n_active, h, q_init, targets, qpos0)
+        t0 = time.perf_counter()
+        compiled = fn.lower(*args).compile()
+        t_compile = time.perf_counter() - t0
+        jax.block_until_ready(compiled(*args))  # warm-up
+        times = []
+        for _ in range(a.repeats):
+            t0 = time.perf_counter()
+            counts, _ = compiled(*args)
+            jax.block_until_ready(counts)
+            times.append(time.perf_counter() - t0)
+        best = min(times)
+        out.append(
+            {
+                "batch": batch,
+                "compile_s": t_compile,
+                "run_s": best,
+                "steps_per_s": batch * steps / best,
+                "counts_env0": [int(v) for v in np.asarray(counts)[0]],
+            }
+        )
+        print(f"mjx batch {batch}: {batch * steps / best:.3g} steps/s", file=sys.stderr)
+    return out
+
+
+def main(argv=None) -> dict:
+    a = _args(argv)
+    import jax
+    import mujoco
+
+    from envs.pouring import DURATION
+
+    env = _env(a, "cpu")
+    pour_steps = round(DURATION / float(env.model.opt.timestep))
+    report = {
+        "settings": {k: v for k, v in vars(a).items() if k != "out"},
+        "physics": {
+            "timestep": float(env.model.opt.timestep),
+            "substeps_per_control": env.n_substeps,
+            "episode_physics_steps": env.n_steps * env.n_substeps,
+            "pour_physics_steps": pour_steps,
+            "n_active": int(env.n_active(np.array([[a.fill]]))[0]),
+            "nq": env.nq,
+        },
+        "versions": {
+            "mujoco": mujoco.__version__,
+            "jax": jax.__version__,
+            "python": platform.python_version(),
+        },
+        "device": {
+            "jax_devices": [str(d) for d in jax.devices()],
+            "device_kind": jax.devices()[0].device_kind,
+            "cpu": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(),
+        },
+    }
+    report.update(bench_cpu(a))
+    if not a.skip_mjx:
+        report["mjx"] = bench_mjx(a)
+    entries = [report["mujoco_c_single_thread"], report["mujoco_rollout_threads"]]
+    for entry in [*entries, *report.get("mjx", [])]:
+        entry["pours_per_s"] = entry["steps_per_s"] / pour_steps
+    base = report["mujoco_c_single_thread"]["steps_per_s"]
+    for entry in report.get("mjx", []):
+        entry["speedup_vs_c_single"] = entry["steps_per_s"] / base
+    text = json.dumps(report, indent=2)
+    print(text)
+    if a.out:
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.out).write_text(text + "\n")
+    return report
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,229 @@
+"""Scripted closed-loop demonstrator for the pouring task (paper Sec. V-A2), MuJoCo C.
+
+It plays the human teacher: for each context it tilts the pitcher, watches the particles
+and decides online when to stop, and records the commanded tilt trajectory (T,) (1-D /
+2-D tasks; the 3-D task gets the equivalent 6-D TCP poses for its grasp height).
+
+Policy (per environment, every control step of ``CONTROL_DT``)
+    1. wait ``delay`` s upright;
+    2. approach: tilt at ``v_fast`` until the first particle leaves the pitcher;
+    3. pour: tilt on at ``v_pour`` while the outflow (particles that left the pitcher in the
+       last 0.2 s, per s) is below ``rate`` (at most the number still wanted, per s), hold
+       while it is up to twice that, tilt back at v_pour / 2 above; never beyond
+       ``theta_max``;
+    4. stop when in_mug + particles in flight towards the mug (drag-aware ballistic guess of
+       where they cross the rim height) + particles at the spout + outflow * ``lead``
+       reaches the desired count:
+       tilt back to upright at ``v_back`` and stay there;
+    5. if the pitcher is empty first, hold the angle (the paper does not bring the pitcher
+       back once it is empty); if it holds too little, the mug stays short, as in the paper.
+
+Variability (seeded): v_fast, v_pour, v_back, rate, lead, delay and theta_max are drawn
+per demonstration from the ranges in ``DemoParams.sample``, so two demonstrations of one
+context differ in speed and timing.
+
+The demonstrator steps the same ``CpuStepper`` and the same IK as
+``PouringEnv.rollout``; replaying a recorded trajectory reproduces the demonstration up to
+float32 round-off in the IK (a chaotic pour may then differ by a particle).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs import kinematics as K
+from envs import scene as S
+from envs.pouring import PouringEnv
+
+FLOW_WINDOW = 0.2  # s over which the outflow rate is measured
+NOTCH_Z = S.PITCHER_HEIGHT - S.SPOUT_NOTCH_DEPTH
+
+
+@dataclass
+class DemoParams:
+    """Per-demonstration parameters (arrays (B,)); angles in rad, times in s."""
+
+    v_fast: np.ndarray
+    v_pour: np.ndarray
+    v_back: np.ndarray
+    rate: np.ndarray
+    lead: np.ndarray
+    delay: np.ndarray
+    theta_max: np.ndarray
+
+    @staticmethod
+    def sample(rng: np.random.Generator, n: int) -> DemoParams:
+        """Draw ``n`` parameter sets (the human-like variability)."""
+        d = np.deg2rad
+        return DemoParams(
+            v_fast=d(rng.uniform(30.0, 45.0, n)),
+            v_pour=d(rng.uniform(20.0, 30.0, n)),
+            v_back=d(rng.uniform(150.0, 250.0, n)),
+            rate=rng.uniform(25.0, 35.0, n),
+            lead=rng.uniform(0.08, 0.15, n),
+            delay=rng.uniform(0.0, 0.3, n),
+            theta_max=d(rng.uniform(125.0, 135.0, n)),
+        )
+
+
+@dataclass
+class DemoResult:
+    """Demonstrations: trajectories (B, T, D), tilt (B, T), final counts (B,) each."""
+
+    trajectories: np.ndarray
+    tilt: np.ndarray
+    in_mug: np.ndarray
+    in_pitcher: np.ndarray
+    spilled: np.ndarray
+    desired: np.ndarray
+    params: DemoParams
+    #: (B, T) per control step: phase (0 wait, 1 approach, 2 pour, 3 back, 4 hold),
+    #: predicted final count and particles in the mug, as the demonstrator saw them.
+    phase: np.ndarray | None = None
+    predicted: np.ndarray | None = None
+    mug_count: np.ndarray | None = None
+
+
+_WAIT, _APPROACH, _POUR, _BACK, _HOLD = range(5)
+
+
+def _heading_to_mug(pos, vel, tau):
+    """(B, n) True for particles above the rim whose drag-limited flight lands in the mug."""
+    g = 9.81
+    dz = pos[..., 2] - S.MUG_RIM_Z
+    vz = vel[..., 2]
+    # fall time to the rim height, ignoring drag on the vertical motion (an underestimate)
+    t_f = (vz + np.sqrt(np.maximum(vz * vz + 2 * g * np.maximum(dz, 0.0), 0.0))) / g
+    reach = tau * (1.0 - np.exp(-t_f / tau))
+    x = pos[..., 0] + vel[..., 0] * reach - S.MUG_POS[0]
+    y = pos[..., 1] + vel[..., 1] * reach - S.MUG_POS[1]
+    inside = x * x + y * y < (S.MUG_INNER_RADIUS - 0.5 * S.PARTICLE_RADIUS) ** 2
+    return (dz > 0.0) & inside
+
+
+def demonstrate(
+    env: PouringEnv, contexts, seed: int = 0, params: DemoParams | None = None
+) -> DemoResult:
+    """Run B closed-loop demonstrations in MuJoCo C (threads over the batch).
+
+    Args:
+      env: the task's environment (its backend is irrelevant: demos run in MuJoCo C).
+      contexts: (B, D_c) inside ``env.context_bounds``.
+      seed: seeds the per-demonstration variability (ignored if ``params`` is given).
+
+    Returns:
+      DemoResult with trajectories (B, T, env.control_dim).
+    """
+    c = env.check_contexts(contexts)
+    b = len(c)
+    p = params if params is not None else DemoParams.sample(np.random.default_rng(seed), b)
+    n_active = env.n_active(c)
+    desired = env.desired(c)
+    h = env.grasp_heights(c)
+    q_init = env.home_arm_qpos(h)
+    qpos0 = env.initial_qpos(n_active, q_init)
+    state = env.initial_state(qpos0, q_init, h)
+    stepper = env.cpu_stepper(h)
+    n = env.n_particles
+    active = np.arange(n)[None] < n_active[:, None]
+    tau = (4.0 / 3.0 * np.pi * S.PARTICLE_RADIUS**3 * S.PARTICLE_DENSITY) / max(
+        env.particle_damping, 1e-9
+    )
+    dt = env.control_dt
+    window = max(1, round(FLOW_WINDOW / dt))
+
+    ik = _ik_step_fn(env.ik_iterations)
+    phase = np.full(b, _WAIT)
+    theta = np.zeros(b)
+    q_prev = q_init
+    left_hist = [np.zeros(b)]
+    tilt = np.zeros((b, env.n_steps))
+    trace = {k: np.zeros((b, env.n_steps)) for k in ("phase", "predicted", "mug_count")}
+    try:
+        for t in range(env.n_steps):
+            # --- observe (pitcher pose from the command: the servos track within mm)
+            qpos = stepper.qpos(state)
+            qvel = stepper.qvel(state)
+            pos = qpos[:, S.N_ARM :].reshape(b, n, 3)
+            vel = qvel[:, S.N_ARM :].reshape(b, n, 3)
+            ppos, pmat = (np.asarray(a, float) for a in K.pitcher_pose_from_tilt(theta))
+            in_p = (
+                np.stack([S.in_pitcher_frame(pos[i], ppos[i], pmat[i]) for i in range(b)]) & active
+            )
+            mug = S.in_mug(pos) & active
+            left = active.sum(1) - in_p.sum(1)  # left the pitcher (mug, flight, spilled)
+            left_hist.append(left.astype(float))
+            rate = (left_hist[-1] - left_hist[max(0, len(left_hist) - 1 - window)]) / (window * dt)
+            flying = _heading_to_mug(pos, vel, tau) & active & ~in_p & ~mug
+            # particles at the spout (above the notch's floor, spout side) are on their way
+            local = np.einsum("bnj,bjk->bnk", pos - ppos[:, None], pmat)
+            at_spout = in_p & (local[..., 0] > 0.0) & (local[..., 2] > NOTCH_Z + 0.002)
+            predicted = mug.sum(1) + flying.sum(1) + at_spout.sum(1) + rate * p.lead
+            remaining = desired - mug.sum(1) - flying.sum(1)
+            time = t * dt
+            # --- decide
+            for i in range(b):
+                ph = phase[i]
+                if ph == _WAIT and time >= p.delay[i]:
+                    ph = _APPROACH
+                if ph in (_APPROACH, _POUR) and predicted[i] >= desired[i]:
+                    ph = _BACK
+                elif ph in (_APPROACH, _POUR) and in_p[i].sum() == 0:
+                    ph = _HOLD
+                if ph == _APPROACH:
+                    if left[i] > 0:
+                        ph = _POUR
+                    else:
+                        theta[i] = min(theta[i] + p.v_fast[i] * dt, p.theta_max[i])
+                if ph == _POUR:
+                    want = min(p.rate[i], max(3.0, 1.0 * remaining[i]))
+                    if rate[i] < want:
+                        theta[i] = min(theta[i] + p.v_pour[i] * dt, p.theta_max[i])
+                    elif rate[i] > 2.0 * want:  # ease off a gush
+                        theta[i] = max(theta[i] - 0.5 * p.v_pour[i] * dt, 0.0)
+                elif ph == _BACK:
+                    theta[i] = max(theta[i] - p.v_back[i] * dt, 0.0)
+                phase[i] = ph
+            tilt[:, t] = theta
+            trace["phase"][:, t] = phase
+            trace["predicted"][:, t] = predicted
+            trace["mug_count"][:, t] = mug.sum(1)
+            # --- act: IK for this step's command (warm start: previous targets)
+            cmd = env.tilt_to_command(theta[:, None], h)[:, 0]
+            tpos, tmat = env.target_poses(cmd[:, None], h)
+            q_next = np.asarray(ik(tpos[:, 0], tmat[:, 0], jnp.asarray(q_prev, jnp.float32)))
+            q_next = q_next.astype(float)
+            state = stepper.step(state, env.ctrl_schedule(q_prev, q_next))
+            q_prev = q_next
+    finally:
+        stepper.close()
+    counts = env.counts_cpu(stepper.qpos(state), h, n_active)
+    traj = env.tilt_to_command(tilt, h)
+    return DemoResult(
+        trajectories=traj,
+        tilt=tilt,
+        in_mug=counts[:, 0],
+        in_pitcher=counts[:, 1],
+        spilled=counts[:, 2],
+        desired=desired,
+        params=p,
+        **trace,
+    )
+
+
+_IK_STEP: dict[int, object] = {}
+
+
+def _ik_step_fn(n_iter: int):
+    if n_iter not in _IK_STEP:
+
+        @jax.jit
+        def fn(tp, tm, q0):
+            return jax.vmap(lambda a, b_, c: K.ik_solve(a, b_, c, n_iter=n_iter))(tp, tm, q0)
+
+        _IK_STEP[n_iter] = fn
+    return _IK_STEP[n_iter]

@@ -1,0 +1,551 @@
+"""The pouring task: contexts, control, rollouts and the task cost (MuJoCo C or MJX).
+
+``PouringEnv(task, backend)`` runs batches of pours of the scene in ``envs/scene.py``.
+
+Contexts (rows of ``contexts``, shape (B, D_c), inside ``env.context_bounds``)
+    * ``"1d"``: [pitcher_fill] in [0.05, 1]; the mug should end up full (50 particles).
+    * ``"2d"``: [pitcher_fill, mug_fill] in [0.05, 1]^2; desired count round(mug_fill * 50).
+    * ``"3d"``: [pitcher_fill, mug_fill, grasp_height] in [0.05, 1]^2 x [0, 1].
+    ``pitcher_fill`` puts max(1, round(pitcher_fill * n_particles)) particles into the pitcher
+    (n_particles = 100 by default, so 5..100); the others stay parked, identically in every
+    environment.
+
+Control (``trajectories``, shape (B, T, D), T = ``env.n_steps``, one row per control step)
+    * 1-D / 2-D tasks, D = 1: the tilt angle theta (rad) of the pitcher about its pouring edge
+      (world x axis through ``scene.POUR_EDGE_HOME``; 0 = upright, > 0 pours towards the mug).
+    * 3-D task, D = 6: the TCP pose [x, y, z, a, b, c]: world position (m) and Euler angles
+      (rad) of the TCP rotation relative to its home orientation (``envs.kinematics``).
+    The commanded pose of step t is converted to joint targets by JAX inverse kinematics
+    (damped least squares, warm-started along the trajectory, vmapped over the batch); the
+    position servos follow targets interpolated linearly over the control period.
+
+Timing
+    Physics step 2 ms, control period ``CONTROL_DT`` = 20 ms (``N_SUBSTEPS`` = 10 physics
+    steps), duration ``DURATION`` = 6 s, so T = 300 control steps (3000 physics steps). The
+    pour and the settling of the last particles fit into 6 s for the scripted demonstrator.
+    Step t's target is reached at time (t + 1) * CONTROL_DT; the arm starts at rest at the
+    home pose (t = -1) with the particles in a lattice in the upright pitcher.
+
+Cost
+    ``task_cost`` = |final in_mug - desired| (the paper's l2 error on the particle count of a
+    single pour). Counts at the end (``scene.count_particles`` rules): in the mug takes
+    precedence, then in the pitcher, everything else (including particles still in flight)
+    is spilled, so in_mug + in_pitcher + spilled = particles poured into the pitcher.
+
+Backends
+    ``"cpu"``: MuJoCo C through ``mujoco.rollout`` (threads over the batch), one call per
+    control step, the solver warm start reset to zero at each call (deterministic).
+    ``"mjx"``: ``jax.jit(jax.vmap(episode))`` with ``lax.scan`` over control steps and
+    substeps (state in, state out); ``impl`` is passed to ``mjx.put_model`` (``"jax"``,
+    ``"warp"``). The grasp height (3-D task) changes only ``model.body_pos`` of the pitcher,
+    so the MJX model is vmapped over that one field and MuJoCo C gets a model per height.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from envs import kinematics as K
+from envs import scene as S
+
+TASKS = ("1d", "2d", "3d")
+BACKENDS = ("cpu", "mjx")
+CONTROL_DT = 0.02
+DURATION = 6.0
+PITCHER_CAPACITY = 100
+MUG_CAPACITY = 50
+DEFAULT_GRASP_HEIGHT = 0.5
+#: viscous drag (N s/m) on the particles' slide joints: time constant m / c = 84 ms,
+#: terminal speed 0.82 m/s. Without it the frictionless balls slide down the tilted
+#: pitcher wall, leave the edge at ~1 m/s and overshoot the mug (8.4 cm across, 5.9 cm
+#: below the edge); with it they drop into the mug like a viscous liquid.
+PARTICLE_DAMPING = 0.05
+FILL_BOUNDS = (0.05, 1.0)
+GRASP_BOUNDS = (0.0, 1.0)
+CONTEXT_NAMES = {
+    "1d": ("pitcher_fill",),
+    "2d": ("pitcher_fill", "mug_fill"),
+    "3d": ("pitcher_fill", "mug_fill", "grasp_height"),
+}
+
+
+@dataclass
+class RolloutResult:
+    """Outcome of a batch of pours (all arrays have the batch size B first).
+
+    Attributes:
+      in_mug, in_pitcher, spilled: (B,) int final particle counts (sum = ``n_poured``).
+      n_poured: (B,) int particles put into the pitcher.
+      desired: (B,) int desired number in the mug.
+      qpos: (B, R, nq) recorded ``qpos`` (arm joints then particle positions) at
+        ``record_times`` or None.
+      record_times: (R,) seconds of the recorded states, or None.
+      grasp_height: (B,) grasp heights used.
+      joint_targets: (B, T, 7) servo targets from IK.
+    """
+
+    in_mug: np.ndarray
+    in_pitcher: np.ndarray
+    spilled: np.ndarray
+    n_poured: np.ndarray
+    desired: np.ndarray
+    grasp_height: np.ndarray
+    joint_targets: np.ndarray
+    qpos: np.ndarray | None = None
+    record_times: np.ndarray | None = None
+
+    @property
+    def cost(self) -> np.ndarray:
+        """(B,) |in_mug - desired|."""
+        return np.abs(self.in_mug - self.desired).astype(float)
+
+
+def count_masked(positions, pitcher_pos, pitcher_mat, n_active):
+    """(n_mug, n_pitcher, n_spilled) of the first ``n_active`` particles (traceable in JAX).
+
+    positions (n, 3); pitcher pose (3,), (3, 3). Same rules as ``scene.count_particles``.
+    """
+    xp = jnp if isinstance(positions, jax.Array) else np
+    active = xp.arange(positions.shape[0]) < n_active
+    mug = S.in_mug(positions) & active
+    pit = S.in_pitcher_frame(positions, pitcher_pos, pitcher_mat) & active & ~mug
+    n_mug = mug.sum()
+    n_pit = pit.sum()
+    return n_mug, n_pit, n_active - n_mug - n_pit
+
+
+class PouringEnv:
+    """Batched pouring environment (see the module docstring for contexts, control, cost).
+
+    Args:
+      task: ``"1d"``, ``"2d"`` or ``"3d"``.
+      backend: ``"cpu"`` (MuJoCo C, ``mujoco.rollout`` threads) or ``"mjx"``.
+      n_particles: particle bodies in the scene (capacity of a full pitcher).
+      mug_capacity: desired count of a full mug (1-D task; 2-D/3-D scale it by mug_fill).
+      duration, control_dt: episode length and control period (s); T = duration / control_dt.
+      nthread: MuJoCo C threads (default: all cores).
+      impl: MJX implementation for ``mjx.put_model`` (None: default, "jax", "warp").
+      ik_iterations: damped-least-squares iterations per control step.
+      **scene_kwargs: passed to ``scene.build_scene_xml`` (solver, iterations,
+        max_contact_points, max_geom_pairs, particle_damping, ...).
+    """
+
+    def __init__(
+        self,
+        task: str = "1d",
+        backend: str = "cpu",
+        *,
+        n_particles: int = PITCHER_CAPACITY,
+        mug_capacity: int = MUG_CAPACITY,
+        duration: float = DURATION,
+        control_dt: float = CONTROL_DT,
+        nthread: int | None = None,
+        impl: str | None = None,
+        ik_iterations: int = 8,
+        particle_damping: float = PARTICLE_DAMPING,
+        **scene_kwargs,
+    ) -> None:
+        if task not in TASKS:
+            raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if not 1 <= n_particles <= len(S.pitcher_lattice()):
+            raise ValueError(f"n_particles must lie in [1, {len(S.pitcher_lattice())}]")
+        self.task = task
+        self.backend = backend
+        self.n_particles = int(n_particles)
+        self.mug_capacity = int(mug_capacity)
+        self.scene_kwargs = dict(scene_kwargs, particle_damping=particle_damping)
+        self.particle_damping = float(particle_damping)
+        self.xml = S.build_scene_xml(
+            n_particles=self.n_particles, grasp_height=DEFAULT_GRASP_HEIGHT, **self.scene_kwargs
+        )
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        ts = float(self.model.opt.timestep)
+        self.n_substeps = round(control_dt / ts)
+        if self.n_substeps < 1 or abs(self.n_substeps * ts - control_dt) > 1e-9:
+            raise ValueError(f"control_dt must be a multiple of the time step {ts}")
+        self.control_dt = float(control_dt)
+        self.n_steps = round(duration / control_dt)
+        if self.n_steps < 1:
+            raise ValueError("duration must be at least one control period")
+        self.duration = self.n_steps * self.control_dt
+        self.control_dim = 6 if task == "3d" else 1
+        bounds = [FILL_BOUNDS] + ([FILL_BOUNDS] if task != "1d" else [])
+        bounds += [GRASP_BOUNDS] if task == "3d" else []
+        self.context_bounds = np.array(bounds, dtype=float)
+        self.context_names = CONTEXT_NAMES[task]
+        self.nthread = nthread or os.cpu_count() or 1
+        self.impl = impl
+        self.ik_iterations = int(ik_iterations)
+        self._models: dict[float, mujoco.MjModel] = {DEFAULT_GRASP_HEIGHT: self.model}
+        self._mjx_fns: dict[bool, object] = {}
+        self._mjx_model = None
+
+    # ---------------------------------------------------------------- contexts / inputs
+    @property
+    def context_dim(self) -> int:
+        """D_c."""
+        return len(self.context_bounds)
+
+    @property
+    def nq(self) -> int:
+        return int(self.model.nq)
+
+    def check_contexts(self, contexts) -> np.ndarray:
+        """Validated (B, D_c) float64 copy of ``contexts``; ValueError if malformed."""
+        c = np.asarray(contexts, dtype=float)
+        if c.ndim != 2 or c.shape[1] != self.context_dim or c.shape[0] < 1:
+            raise ValueError(
+                f"contexts must have shape (B, {self.context_dim}) for task {self.task!r}, "
+                f"got {c.shape}"
+            )
+        if not np.isfinite(c).all():
+            raise ValueError("contexts contain NaN or inf")
+        lo, hi = self.context_bounds[:, 0], self.context_bounds[:, 1]
+        bad = (c < lo - 1e-9) | (c > hi + 1e-9)
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            raise ValueError(
+                f"context {i}, {self.context_names[j]} = {c[i, j]} is outside [{lo[j]}, {hi[j]}]"
+            )
+        return np.clip(c, lo, hi)
+
+    def check_trajectories(self, trajectories, batch: int) -> np.ndarray:
+        """Validated (B, T, D) float64 copy; ValueError on a wrong shape or NaN/inf."""
+        x = np.asarray(trajectories, dtype=float)
+        want = (batch, self.n_steps, self.control_dim)
+        if x.shape != want:
+            raise ValueError(f"trajectories must have shape {want}, got {x.shape}")
+        if not np.isfinite(x).all():
+            raise ValueError("trajectories contain NaN or inf")
+        return x
+
+    def n_active(self, contexts) -> np.ndarray:
+        """(B,) particles in the pitcher: max(1, round(pitcher_fill * n_particles))."""
+        c = np.asarray(contexts, dtype=float)
+        return np.clip(np.rint(c[:, 0] * self.n_particles), 1, self.n_particles).astype(int)
+
+    def desired(self, contexts) -> np.ndarray:
+        """(B,) desired particle count in the mug."""
+        c = np.asarray(contexts, dtype=float)
+        if self.task == "1d":
+            return np.full(len(c), self.mug_capacity, dtype=int)
+        return np.rint(c[:, 1] * self.mug_capacity).astype(int)
+
+    def grasp_heights(self, contexts) -> np.ndarray:
+        """(B,) grasp heights (0.5 for the 1-D / 2-D tasks)."""
+        c = np.asarray(contexts, dtype=float)
+        if self.task == "3d":
+            return c[:, 2].copy()
+        return np.full(len(c), DEFAULT_GRASP_HEIGHT)
+
+    # ---------------------------------------------------------------- kinematics
+    def home_arm_qpos(self, grasp_height) -> np.ndarray:
+        """(B, 7) arm configurations holding the pitcher upright at home."""
+        h = np.asarray(grasp_height, dtype=float).reshape(-1)
+        out = np.tile(S.HOME_QPOS, (len(h), 1))
+        other = np.abs(h - DEFAULT_GRASP_HEIGHT) > 1e-12
+        if other.any():
+            out[other] = np.asarray(K.ik_home_batch(jnp.asarray(h[other], jnp.float32)))
+        return out
+
+    def home_command(self, grasp_height: float = DEFAULT_GRASP_HEIGHT) -> np.ndarray:
+        """(D,) command of the upright home pose (tilt 0, or the home TCP pose)."""
+        if self.task != "3d":
+            return np.zeros(1)
+        return np.asarray(K.tilt_to_pose6(jnp.zeros(()), grasp_height), dtype=float)
+
+    def tilt_to_command(self, theta, grasp_height) -> np.ndarray:
+        """Tilt angles (B, T) -> trajectories (B, T, D) of this task (3-D: TCP poses)."""
+        th = np.asarray(theta, dtype=float)
+        if self.task != "3d":
+            return th[..., None]
+        h = np.asarray(grasp_height, dtype=float).reshape(-1)
+        out = jax.vmap(K.tilt_to_pose6)(jnp.asarray(th, jnp.float32), jnp.asarray(h))
+        return np.asarray(out, dtype=float)
+
+    def target_poses(self, trajectories, grasp_height) -> tuple[np.ndarray, np.ndarray]:
+        """TCP targets (B, T, 3), (B, T, 3, 3) of validated trajectories (B, T, D)."""
+        x = jnp.asarray(trajectories, jnp.float32)
+        h = jnp.asarray(grasp_height, jnp.float32)
+        if self.task == "3d":
+            return K.tcp_from_pose6(x)
+        pos, mat = K.pitcher_pose_from_tilt(x[..., 0])
+        return jax.vmap(K.tcp_from_pitcher)(pos, mat, h)
+
+    def joint_targets(self, trajectories, grasp_height, q_init) -> np.ndarray:
+        """IK joint targets (B, T, 7) of validated trajectories (B, T, D)."""
+        tp, tm = self.target_poses(trajectories, grasp_height)
+        fn = _ik_fn(self.ik_iterations)
+        q = fn(tp, tm, jnp.asarray(q_init, jnp.float32))
+        return np.asarray(q, dtype=float)
+
+    # ---------------------------------------------------------------- initial state
+    def initial_qpos(self, n_active, q_init) -> np.ndarray:
+        """(B, nq): arm at ``q_init`` (B, 7), particles in the upright pitcher's lattice
+        (first n_active) or parked (the same places in every environment)."""
+        n_active = np.asarray(n_active).reshape(-1)
+        lattice = S.pitcher_lattice()[: self.n_particles]
+        inside = lattice @ S.PITCHER_HOME_MAT.T + np.asarray(S.PITCHER_HOME_POS)
+        park = S.park_positions(self.n_particles)
+        out = np.empty((len(n_active), self.nq))
+        out[:, : S.N_ARM] = q_init
+        for b, n in enumerate(n_active):
+            p = park.copy()
+            p[:n] = inside[:n]
+            out[b, S.N_ARM :] = p.ravel()
+        return out
+
+    def model_for(self, grasp_height: float) -> mujoco.MjModel:
+        """MuJoCo C model with the pitcher held at ``grasp_height`` (cached)."""
+        key = float(grasp_height)
+        if key not in self._models:
+            m = copy.deepcopy(self.model)
+            m.body_pos[S.PITCHER_BODY_ID] = K.pitcher_body_pos(key)
+            self._models[key] = m
+        return self._models[key]
+
+    def prepare(self, contexts, trajectories):
+        """Validate and derive everything a rollout needs.
+
+        Returns (contexts (B, D_c), n_active (B,), grasp_height (B,), q_init (B, 7),
+        joint targets (B, T, 7), qpos0 (B, nq)).
+        """
+        c = self.check_contexts(contexts)
+        x = self.check_trajectories(trajectories, len(c))
+        n_active = self.n_active(c)
+        h = self.grasp_heights(c)
+        q_init = self.home_arm_qpos(h)
+        targets = self.joint_targets(x, h, q_init)
+        return c, n_active, h, q_init, targets, self.initial_qpos(n_active, q_init)
+
+    # ---------------------------------------------------------------- rollouts
+    def rollout(self, contexts, trajectories, *, record_every: int | None = None) -> RolloutResult:
+        """Run B pours.
+
+        Args:
+          contexts: (B, D_c) inside ``context_bounds``.
+          trajectories: (B, T, D) commands (see the module docstring).
+          record_every: record ``qpos`` every this many control steps (and at t = 0).
+
+        Returns:
+          RolloutResult with final counts (B,) and optionally recorded states.
+        """
+        if record_every is not None and int(record_every) < 1:
+            raise ValueError("record_every must be >= 1")
+        c, n_active, h, q_init, targets, qpos0 = self.prepare(contexts, trajectories)
+        if self.backend == "cpu":
+            counts, rec = self._rollout_cpu(n_active, h, q_init, targets, qpos0, record_every)
+        else:
+            counts, rec = self._rollout_mjx(n_active, h, q_init, targets, qpos0, record_every)
+        times = None
+        if rec is not None:
+            times = np.arange(rec.shape[1]) * record_every * self.control_dt
+        return RolloutResult(
+            in_mug=counts[:, 0],
+            in_pitcher=counts[:, 1],
+            spilled=counts[:, 2],
+            n_poured=n_active,
+            desired=self.desired(c),
+            grasp_height=h,
+            joint_targets=targets,
+            qpos=rec,
+            record_times=times,
+        )
+
+    def task_cost(self, contexts, trajectories) -> np.ndarray:
+        """(B,) |final particles in the mug - desired| of rolling out ``trajectories``."""
+        return self.rollout(contexts, trajectories).cost
+
+    def counts_cpu(self, qpos, grasp_height, n_active) -> np.ndarray:
+        """(B, 3) [in_mug, in_pitcher, spilled] of states qpos (B, nq) (MuJoCo C FK)."""
+        out = np.empty((len(qpos), 3), dtype=int)
+        # one MjData (each has a 32 MB arena); models of all grasp heights share its sizes
+        d = mujoco.MjData(self.model)
+        for b in range(len(qpos)):
+            m = self.model_for(grasp_height[b])
+            d.qpos[:] = qpos[b]
+            mujoco.mj_kinematics(m, d)
+            pos, mat = S.pitcher_pose(d)
+            out[b] = count_masked(S.particle_positions(qpos[b]), pos, mat, n_active[b])
+        return out
+
+    def ctrl_schedule(self, q_prev, q_next) -> np.ndarray:
+        """(B, n_sub, 7) servo targets over one control period, linear from q_prev to q_next."""
+        w = (np.arange(1, self.n_substeps + 1) / self.n_substeps)[None, :, None]
+        return q_prev[:, None] + w * (q_next - q_prev)[:, None]
+
+    def initial_state(self, qpos0, q_init, grasp_height) -> np.ndarray:
+        """(B, nstate) MuJoCo full-physics states at rest."""
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        n = mujoco.mj_stateSize(self.model, spec)
+        out = np.empty((len(qpos0), n))
+        d = mujoco.MjData(self.model)
+        for b in range(len(qpos0)):
+            m = self.model_for(grasp_height[b])
+            mujoco.mj_resetData(m, d)
+            d.qpos[:] = qpos0[b]
+            d.ctrl[:] = q_init[b]
+            mujoco.mj_getState(m, d, out[b], spec)
+        return out
+
+    def cpu_stepper(self, grasp_height):
+        """A ``CpuStepper`` that advances B MuJoCo C states one control period at a time."""
+        return CpuStepper(self, grasp_height)
+
+    def _rollout_cpu(self, n_active, h, q_init, targets, qpos0, record_every):
+        stepper = self.cpu_stepper(h)
+        state = self.initial_state(qpos0, q_init, h)
+        rec = [qpos0.copy()] if record_every else None
+        q_prev = q_init
+        try:
+            for t in range(self.n_steps):
+                state = stepper.step(state, self.ctrl_schedule(q_prev, targets[:, t]))
+                q_prev = targets[:, t]
+                if record_every and (t + 1) % record_every == 0:
+                    rec.append(stepper.qpos(state))
+        finally:
+            stepper.close()
+        counts = self.counts_cpu(stepper.qpos(state), h, n_active)
+        return counts, (np.stack(rec, axis=1) if rec is not None else None)
+
+    # ---------------------------------------------------------------- MJX
+    def mjx_model(self):
+        """The ``mjx.Model`` of the scene (built once)."""
+        if self._mjx_model is None:
+            from mujoco import mjx
+
+            kw = {} if self.impl is None else {"impl": self.impl}
+            self._mjx_model = mjx.put_model(self.model, **kw)
+        return self._mjx_model
+
+    def mjx_episode_fn(self, record: bool):
+        """jit(vmap(episode)): (body_pos (B, 3), qpos0 (B, nq), q_init (B, 7),
+        targets (B, T, 7), n_active (B,)) -> (counts (B, 3), qpos (B, T, nq) or None)."""
+        if record in self._mjx_fns:
+            return self._mjx_fns[record]
+        from mujoco import mjx
+
+        mx = self.mjx_model()
+        kw = {} if self.impl is None else {"impl": self.impl}
+        d_template = mjx.make_data(mx, **kw)
+        n_sub = self.n_substeps
+        pid = S.PITCHER_BODY_ID
+
+        def episode(body_pos, qpos0, q_init, targets, n_active):
+            m = mx.replace(body_pos=mx.body_pos.at[pid].set(body_pos))
+            d = d_template.replace(qpos=qpos0, ctrl=q_init)
+
+            def control_step(carry, q_next):
+                d, q_prev = carry
+
+                def substep(d, k):
+                    w = (k + 1).astype(q_prev.dtype) / n_sub
+                    d = d.replace(ctrl=q_prev + w * (q_next - q_prev))
+                    return mjx.step(m, d), None
+
+                d, _ = jax.lax.scan(substep, d, jnp.arange(n_sub))
+                return (d, q_next), (d.qpos if record else None)
+
+            (d, _), rec = jax.lax.scan(control_step, (d, q_init), targets)
+            d = mjx.kinematics(m, d)
+            pos, mat = S.pitcher_pose(d, pid)
+            counts = count_masked(S.particle_positions(d.qpos), pos, mat, n_active)
+            return jnp.stack(counts), rec
+
+        fn = jax.jit(jax.vmap(episode))
+        self._mjx_fns[record] = fn
+        return fn
+
+    def mjx_inputs(self, n_active, h, q_init, targets, qpos0):
+        """Device arrays for ``mjx_episode_fn`` (float32 unless x64 is on)."""
+        f = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+        bp = np.stack([K.pitcher_body_pos(x) for x in h])
+        return (
+            jnp.asarray(bp, f),
+            jnp.asarray(qpos0, f),
+            jnp.asarray(q_init, f),
+            jnp.asarray(targets, f),
+            jnp.asarray(n_active, jnp.int32),
+        )
+
+    def _rollout_mjx(self, n_active, h, q_init, targets, qpos0, record_every):
+        fn = self.mjx_episode_fn(bool(record_every))
+        counts, rec = fn(*self.mjx_inputs(n_active, h, q_init, targets, qpos0))
+        counts = np.asarray(counts, dtype=int)
+        if record_every:
+            rec = np.asarray(rec, dtype=float)[:, record_every - 1 :: record_every]
+            rec = np.concatenate([qpos0[:, None], rec], axis=1)
+        return counts, rec
+
+
+class CpuStepper:
+    """Advances B MuJoCo C full-physics states by one control period with ``mujoco.rollout``
+    (threads over the batch). Shared by ``PouringEnv`` and the demonstrator, so that a
+    recorded demonstration replays exactly."""
+
+    def __init__(self, env: PouringEnv, grasp_height) -> None:
+        from mujoco import rollout
+
+        self.env = env
+        self.models = [env.model_for(x) for x in np.asarray(grasp_height).reshape(-1)]
+        n = len(self.models)
+        self.nthread = max(1, min(env.nthread, n))
+        self.datas = [mujoco.MjData(self.models[0]) for _ in range(self.nthread)]
+        self._roll = rollout.Rollout(nthread=self.nthread) if self.nthread > 1 else None
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.nstate = mujoco.mj_stateSize(env.model, spec)
+        self._buf = np.empty((n, env.n_substeps, self.nstate))
+        self._warm = np.zeros((n, env.model.nv))
+
+    def step(self, state: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
+        """state (B, nstate), ctrl (B, n_sub, 7) -> state after n_sub physics steps."""
+        from mujoco import rollout
+
+        kw = dict(
+            nstep=self.env.n_substeps,
+            state=self._buf,
+            initial_warmstart=self._warm,
+            skip_checks=False,
+        )
+        if self._roll is not None:
+            out, _ = self._roll.rollout(self.models, self.datas, state, ctrl, **kw)
+        else:
+            out, _ = rollout.rollout(self.models, self.datas, state, ctrl, **kw)
+        return out[:, -1].copy()
+
+    def qpos(self, state: np.ndarray) -> np.ndarray:
+        """(B, nq) from full-physics states (time, qpos, qvel, ...)."""
+        return state[:, 1 : 1 + self.env.nq].copy()
+
+    def qvel(self, state: np.ndarray) -> np.ndarray:
+        """(B, nv)."""
+        nq, nv = self.env.nq, self.env.model.nv
+        return state[:, 1 + nq : 1 + nq + nv].copy()
+
+    def close(self) -> None:
+        if self._roll is not None:
+            self._roll.close()
+            self._roll = None
+
+
+_IK_CACHE: dict[int, object] = {}
+
+
+def _ik_fn(n_iter: int):
+    if n_iter not in _IK_CACHE:
+
+        @jax.jit
+        def fn(tp, tm, q0):
+            return jax.vmap(lambda a, b, c: K.ik_trajectory(a, b, c, n_iter=n_iter))(tp, tm, q0)
+
+        _IK_CACHE[n_iter] = fn
+    return _IK_CACHE[n_iter]

@@ -1,0 +1,57 @@
+"""Tests of the shipped demonstration databases (envs/datasets.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envs import datasets as D
+from envs.pouring import PouringEnv
+
+
+@pytest.mark.parametrize("task, n", [("1d", 100), ("2d", 400)])
+def test_load_shapes_and_contexts(task, n):
+    contexts, traj = D.load(task)
+    env = PouringEnv(task)
+    assert contexts.shape == (n, env.context_dim)
+    assert traj.shape == (n, env.n_steps, env.control_dim)
+    np.testing.assert_allclose(contexts, D.database_contexts(task))
+    assert np.isfinite(traj).all()
+    env.check_contexts(contexts)  # inside the box
+    data = D.load_file(D.path_for(task))
+    np.testing.assert_array_equal(
+        data["in_mug"] + data["in_pitcher"] + data["spilled"], env.n_active(contexts)
+    )
+
+
+def test_database_contexts():
+    c1 = D.database_contexts("1d")
+    assert c1[0, 0] == pytest.approx(0.05) and c1[-1, 0] == pytest.approx(1.0)
+    c2 = D.database_contexts("2d")
+    assert len(np.unique(c2[:, 0])) == 20 and len(np.unique(c2[:, 1])) == 20
+    with pytest.raises(ValueError):
+        D.database_contexts("3d")
+
+
+def test_regenerating_entries_reproduces_shipped_file():
+    shipped = D.load_file(D.path_for("1d"))
+    meta = D.metadata("1d", shipped["metadata"]["seed"])
+    assert meta == shipped["metadata"]  # same scene hash, settings, seed, format
+    idx = [1, 2]  # one batch of D.BATCH demonstrations is simulated
+    regen = D.generate("1d", shipped["metadata"]["seed"], indices=idx, progress=False)
+    np.testing.assert_array_equal(regen["trajectories"], shipped["trajectories"][idx])
+    np.testing.assert_array_equal(regen["in_mug"], shipped["in_mug"][idx])
+
+
+def test_save_is_atomic_and_round_trips(tmp_path):
+    data = {
+        "contexts": np.zeros((2, 1)),
+        "trajectories": np.ones((2, 3, 1)),
+        "metadata": {"format_version": D.FORMAT_VERSION, "task": "1d"},
+    }
+    path = tmp_path / "x.npz"
+    D.save(data, path)
+    back = D.load_file(path)
+    np.testing.assert_array_equal(back["trajectories"], data["trajectories"])
+    assert back["metadata"] == data["metadata"]
+    assert [p.name for p in tmp_path.iterdir()] == ["x.npz"]  # no temporary left

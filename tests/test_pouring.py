@@ -1,0 +1,204 @@
+"""Tests of envs/pouring.py and envs/kinematics.py (CPU, few particles, short pours)."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from envs import kinematics as K
+from envs import scene as S
+from envs.pouring import PouringEnv, count_masked
+
+
+def _ramp(env: PouringEnv, deg: float, ramp_s: float) -> np.ndarray:
+    """(T,) tilt rising linearly to ``deg`` degrees in ``ramp_s`` seconds, then held."""
+    t = (np.arange(env.n_steps) + 1) * env.control_dt
+    return np.deg2rad(deg) * np.clip(t / ramp_s, 0.0, 1.0)
+
+
+@pytest.fixture(scope="module")
+def env20():
+    return PouringEnv("1d", "cpu", n_particles=20, duration=3.0)
+
+
+def test_interface():
+    for task, dc, d in (("1d", 1, 1), ("2d", 2, 1), ("3d", 3, 6)):
+        env = PouringEnv(task, "cpu", n_particles=4, duration=0.1)
+        assert env.context_bounds.shape == (dc, 2)
+        assert env.control_dim == d
+        assert env.n_steps == 5
+    env = PouringEnv("2d")
+    assert env.n_steps == 300 and env.n_substeps == 10 and env.control_dt == 0.02
+    np.testing.assert_allclose(env.context_bounds, [[0.05, 1.0], [0.05, 1.0]])
+    c = np.array([[0.05, 0.05], [1.0, 1.0], [0.333, 0.5]])
+    np.testing.assert_array_equal(env.n_active(c), [5, 100, 33])
+    np.testing.assert_array_equal(env.desired(c), [2, 50, 25])
+    np.testing.assert_array_equal(PouringEnv("1d").desired(c[:, :1]), [50, 50, 50])
+
+
+def test_no_tilt_pours_nothing(env20):
+    c = np.array([[1.0], [0.3]])
+    res = env20.rollout(c, np.zeros((2, env20.n_steps, 1)))
+    np.testing.assert_array_equal(res.in_pitcher, [20, 6])
+    np.testing.assert_array_equal(res.in_mug, [0, 0])
+    np.testing.assert_array_equal(res.spilled, [0, 0])
+
+
+def test_full_tilt_empties_pitcher_and_counts_are_conserved(env20):
+    # 135 deg (the pitcher's axis 45 deg below horizontal): the frictionless balls roll
+    # out; no residue is allowed. The 90 deg pour leaves some (7 of 20) in the pitcher.
+    c = np.array([[1.0], [0.5], [1.0]])
+    x = np.stack([_ramp(env20, 135, 1.5), _ramp(env20, 135, 1.5), _ramp(env20, 90, 1.0)])
+    res = env20.rollout(c, x[..., None], record_every=50)
+    total = res.in_mug + res.in_pitcher + res.spilled
+    np.testing.assert_array_equal(total, res.n_poured)
+    np.testing.assert_array_equal(res.n_poured, [20, 10, 20])
+    np.testing.assert_array_equal(res.in_pitcher[:2], [0, 0])
+    assert 0 < res.in_pitcher[2] < 20
+    assert res.qpos.shape == (3, 1 + env20.n_steps // 50, env20.nq)
+    # every recorded state conserves particles; parked ones stay parked
+    park = S.park_positions(20)
+    for b in (1,):  # the half-full pitcher: particles 10..19 are parked
+        n = res.n_poured[b]
+        for q in res.qpos[b]:
+            pos = S.particle_positions(q)
+            assert np.abs(pos[n:] - park[n:]).max() < 2e-3
+
+
+def test_count_masked_rules():
+    pos = S.park_positions(5)
+    pos[0] = [S.MUG_POS[0], S.MUG_POS[1], S.MUG_FLOOR_Z + 0.02]  # in the mug
+    pos[1] = np.asarray(S.PITCHER_HOME_POS) + np.array([0.0, 0.0, 0.02])  # in the pitcher
+    pos[2] = [0.3, 0.3, 0.5]  # in flight
+    c = count_masked(pos, np.asarray(S.PITCHER_HOME_POS), S.PITCHER_HOME_MAT, 3)
+    assert tuple(int(v) for v in c) == (1, 1, 1)
+    c = count_masked(jnp.asarray(pos), jnp.asarray(S.PITCHER_HOME_POS), S.PITCHER_HOME_MAT, 2)
+    assert tuple(int(v) for v in c) == (1, 1, 0)
+
+
+def _pose_errors(model, q, pos, mat, body=S.PITCHER_BODY_ID):
+    """Position (mm) and angle (deg) errors of ``body`` vs. (pos, mat), MuJoCo C FK."""
+    d = mujoco.MjData(model)
+    d.qpos[: S.N_ARM] = q
+    mujoco.mj_kinematics(model, d)
+    dp = 1e3 * np.linalg.norm(d.xpos[body] - pos)
+    r = d.xmat[body].reshape(3, 3).T @ np.asarray(mat, dtype=float)
+    # angle from the skew part (accurate for small angles, unlike arccos of the trace)
+    w = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    return dp, np.degrees(np.arcsin(min(1.0, np.linalg.norm(w))))
+
+
+@pytest.mark.parametrize("grasp_height", [0.0, 0.5, 1.0])
+def test_ik_tracks_tilt_within_tolerance(grasp_height):
+    """IK of the tilt path 0..140 deg: pitcher pose within 0.5 mm and 0.05 deg."""
+    env = PouringEnv("3d", "cpu", n_particles=1, duration=2.0)
+    model = env.model_for(grasp_height)
+    th = np.linspace(0.0, np.deg2rad(140.0), env.n_steps)
+    q0 = env.home_arm_qpos([grasp_height])
+    pos, mat = K.pitcher_pose_from_tilt(jnp.asarray(th, jnp.float32))
+    tp, tm = K.tcp_from_pitcher(pos, mat, grasp_height)
+    q = env.joint_targets(env.tilt_to_command(th[None], [grasp_height]), [grasp_height], q0)[0]
+    # ... the same as IK of the TCP poses directly, and the home pose is exact
+    assert (
+        np.abs(q - np.asarray(K.ik_trajectory(tp, tm, jnp.asarray(q0[0], jnp.float32)))).max()
+        < 1e-3
+    )
+    assert max(_pose_errors(model, q0[0], S.PITCHER_HOME_POS, S.PITCHER_HOME_MAT)) < 0.05
+    errs = np.array([_pose_errors(model, q[t], pos[t], mat[t]) for t in range(0, env.n_steps, 5)])
+    assert errs[:, 0].max() < 0.5 and errs[:, 1].max() < 0.05, errs.max(axis=0)
+    assert np.all(q >= K.JOINT_LOWER) and np.all(q <= K.JOINT_UPPER)
+    assert np.abs(np.diff(q, axis=0)).max() < 0.05  # smooth: no branch switches
+
+
+def test_fk_matches_mujoco():
+    model = S.load_model(n_particles=0)
+    d = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q = rng.uniform(K.JOINT_LOWER, K.JOINT_UPPER)
+        d.qpos[:7] = q
+        mujoco.mj_kinematics(model, d)
+        p, r = K.fk_tcp(jnp.asarray(q, jnp.float32))
+        assert np.abs(np.asarray(p) - d.site("tcp").xpos).max() < 1e-5
+        assert np.abs(np.asarray(r) - d.site("tcp").xmat.reshape(3, 3)).max() < 1e-5
+    e = np.array([0.3, -0.2, 1.1])
+    np.testing.assert_allclose(K.mat_to_euler(K.euler_to_mat(jnp.asarray(e))), e, atol=1e-5)
+
+
+def test_3d_arm_follows_commanded_pose():
+    """The servos track a 6-D command: after a 40 deg tilt and a 3 cm lift (1 s, then 0.5 s
+    hold) the simulated pitcher is within 3 mm / 1 deg of the commanded pose."""
+    env = PouringEnv("3d", "cpu", n_particles=4, duration=1.5)
+    c = np.array([[0.05, 0.5, 0.0], [0.05, 0.5, 1.0]])
+    th = _ramp(env, 40, 1.0)
+    x = env.tilt_to_command(np.stack([th, th]), c[:, 2])
+    lift = np.clip((np.arange(env.n_steps) + 1) * env.control_dt, 0, 1.0) * 0.03
+    x[:, :, 2] += lift
+    res = env.rollout(c, x, record_every=env.n_steps)
+    for b in range(2):
+        m = env.model_for(c[b, 2])
+        pos, mat = K.pitcher_pose_from_tilt(jnp.asarray(th[-1]))
+        pos = np.asarray(pos) + np.array([0.0, 0.0, 0.03])
+        dp, da = _pose_errors(m, res.qpos[b, -1, :7], pos, mat)
+        assert dp < 3.0 and da < 1.0, (dp, da)
+    np.testing.assert_array_equal(res.in_mug + res.in_pitcher + res.spilled, res.n_poured)
+
+
+@pytest.mark.parametrize(
+    "contexts, match",
+    [
+        (np.array([[0.01]]), "outside"),
+        (np.array([[1.2]]), "outside"),
+        (np.array([[np.nan]]), "NaN"),
+        (np.array([0.5]), "shape"),
+        (np.array([[0.5, 0.5]]), "shape"),
+    ],
+)
+def test_bad_contexts_raise(env20, contexts, match):
+    with pytest.raises(ValueError, match=match):
+        env20.rollout(contexts, np.zeros((len(contexts), env20.n_steps, 1)))
+
+
+def test_bad_trajectories_raise(env20):
+    c = np.array([[0.5]])
+    t = env20.n_steps
+    for x, match in (
+        (np.zeros((1, t - 1, 1)), "shape"),
+        (np.zeros((2, t, 1)), "shape"),
+        (np.zeros((1, t)), "shape"),
+        (np.full((1, t, 1), np.nan), "NaN"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            env20.rollout(c, x)
+    env3 = PouringEnv("3d", n_particles=2, duration=0.1)
+    with pytest.raises(ValueError, match="grasp_height"):
+        env3.rollout(np.array([[0.5, 0.5, 1.5]]), np.zeros((1, env3.n_steps, 6)))
+    with pytest.raises(ValueError, match="shape"):
+        env3.rollout(np.array([[0.5, 0.5, 0.5]]), np.zeros((1, env3.n_steps, 1)))
+    with pytest.raises(ValueError, match="task"):
+        PouringEnv("4d")
+    with pytest.raises(ValueError, match="backend"):
+        PouringEnv("1d", backend="gpu")
+
+
+@pytest.mark.slow
+def test_mjx_matches_mujoco_c_on_short_pour():
+    """6 particles, 1.2 s: tilt to 100 deg in 0.4 s, on to 130 deg by 0.8 s, hold. MJX
+    (float32, default MJX numerics) and MuJoCo C must agree on every count within 1."""
+    pytest.importorskip("mujoco.mjx")
+    kw = dict(n_particles=6, duration=1.2)
+    cpu = PouringEnv("1d", "cpu", **kw)
+    mjx_env = PouringEnv("1d", "mjx", **kw)
+    c = np.array([[1.0], [0.5]])
+    t = (np.arange(cpu.n_steps) + 1) * cpu.control_dt
+    th = np.deg2rad(np.interp(t, [0.0, 0.4, 0.8], [0.0, 100.0, 130.0]))
+    x = np.stack([th, th])[..., None]
+    a = cpu.rollout(c, x)
+    b = mjx_env.rollout(c, x)
+    assert a.in_pitcher.max() < 6  # something was poured
+    assert a.in_mug.sum() > 0
+    for name in ("in_mug", "in_pitcher", "spilled"):
+        assert np.abs(getattr(a, name) - getattr(b, name)).max() <= 1, (name, a, b)
+    np.testing.assert_array_equal(b.in_mug + b.in_pitcher + b.spilled, b.n_poured)
