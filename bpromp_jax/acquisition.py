@@ -73,16 +73,8 @@ class AcquisitionResult(NamedTuple):
     n_iter: Array
 
 
-@functools.partial(jax.jit, static_argnames=("alpha", "bound", "dof_margin"))
-def grid_entropy(
-    model: ConditionalModel,
-    grid: Array,
-    alpha: float = 0.5,
-    bound: str = "lower",
-    dof_margin: float = DOF_MARGIN,
-) -> Array:
-    """H over a grid of contexts (G, D_c); (G,)."""
-    return entropy.epistemic_entropy(model, grid, alpha, bound, dof_margin)
+#: H over a grid of contexts (G, D_c) -> (G,) in one jitted, vmapped call.
+grid_entropy = entropy.epistemic_entropy
 
 
 def argmax_grid(values: Array, exclude: Array | None = None) -> Array:
