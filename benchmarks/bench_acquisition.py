@@ -29,13 +29,14 @@ import numpy as np
 
 def fitted_model(n: int, dw: int, seed: int):
     from bpromp_jax import BayesianGaussianMixture, predictive
+    from bpromp_jax.bayesian_promp import paper_covariance_prior
 
     rng = np.random.default_rng(seed)
     c = rng.uniform(0.0, 1.0, size=(n, 3))
     a = rng.normal(size=(3, dw))
     w = np.sin(3.0 * c @ a) + 0.05 * rng.normal(size=(n, dw))
     X = np.concatenate([c, w], axis=1)
-    prior = np.diag([0.1**2] * 3 + [1.0] * dw)
+    prior = paper_covariance_prior(3, dw)
     est = BayesianGaussianMixture(n_components=5, covariance_prior=prior, random_state=seed).fit(X)
     return predictive.conditional_model(est.state_, est.config_, n_context=3)
 

@@ -78,7 +78,9 @@ def make_data(n: int, dc: int, dw: int, seed: int) -> np.ndarray:
 
 
 def covariance_prior(dc: int, dw: int) -> np.ndarray:
-    return np.diag([0.1**2] * dc + [1.0**2] * dw)  # paper-notes item 7
+    from bpromp_jax.bayesian_promp import paper_covariance_prior
+
+    return paper_covariance_prior(dc, dw)  # paper-notes item 7
 
 
 def context_grid(dc: int) -> np.ndarray:

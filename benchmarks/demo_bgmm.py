@@ -59,7 +59,9 @@ def joint_vectors(contexts: np.ndarray, trajectories: np.ndarray) -> np.ndarray:
 
 
 def covariance_prior(dc: int, dw: int) -> np.ndarray:
-    return np.diag([0.1**2] * dc + [1.0**2] * dw)  # paper-notes item 7
+    from bpromp_jax.bayesian_promp import paper_covariance_prior
+
+    return paper_covariance_prior(dc, dw)  # paper-notes item 7
 
 
 def parity_with_sklearn(X: np.ndarray, k: int) -> dict:

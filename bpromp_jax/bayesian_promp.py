@@ -58,6 +58,18 @@ class ConditionedProMP(NamedTuple):
     mean_trajectory: np.ndarray
 
 
+def paper_covariance_prior(
+    n_context: int, n_weights: int, context_std: float = 0.1, weight_std: float = 1.0
+) -> np.ndarray:
+    """The paper's diagonal covariance prior over ``[c, w]`` (paper-notes item 7); (d, d)."""
+    return np.diag([context_std**2] * n_context + [weight_std**2] * n_weights)
+
+
+def _seed(random_state) -> int:
+    """An int32 seed for a JAX key from a scikit-learn ``random_state``."""
+    return int(check_random_state(random_state).randint(np.iinfo(np.int32).max))
+
+
 @jax.jit
 def _moments(model, contexts):
     cond = predictive.conditional(model, contexts)
@@ -210,7 +222,7 @@ class BayesianProMP(BaseEstimator):
         k = self.n_components if self.n_components is not None else min(5, n - 1)
         if not 1 <= k <= n:
             raise ValueError(f"n_components must be in [1, N = {n}], got {k}")
-        prior = np.diag([self.context_std**2] * dc + [self.weight_std**2] * dw)
+        prior = paper_covariance_prior(dc, dw, self.context_std, self.weight_std)
         self.mixture_ = BayesianGaussianMixture(
             n_components=k,
             covariance_type="full",
@@ -284,9 +296,7 @@ class BayesianProMP(BaseEstimator):
     def sample(self, context, n_samples: int = 1, random_state=None) -> np.ndarray:
         """Trajectories drawn from p(tau | c) at ONE context (D_c,); (n_samples, T, D)."""
         c = self._contexts_in(np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1))
-        seed = check_random_state(
-            self.random_state if random_state is None else random_state
-        ).randint(np.iinfo(np.int32).max)
+        seed = _seed(self.random_state if random_state is None else random_state)
         cond = predictive.condition(self.model_, c[0])
         w = predictive.sample_weights(jax.random.key(seed), self.model_, cond, int(n_samples))
         return np.asarray(promp.reconstruct(self.basis_, w), dtype=float)
@@ -334,9 +344,7 @@ class BayesianProMP(BaseEstimator):
         b = np.atleast_2d(b)
         if b.shape != (self.n_context_, 2) or not np.all(b[:, 0] < b[:, 1]):
             raise ValueError(f"bounds must have shape ({self.n_context_}, 2) with low < high")
-        seed = check_random_state(
-            self.random_state if random_state is None else random_state
-        ).randint(np.iinfo(np.int32).max)
+        seed = _seed(self.random_state if random_state is None else random_state)
         context, _ = acquisition.continuous_search(
             jax.random.key(seed),
             self.model_,

@@ -40,6 +40,8 @@ from jax import lax
 from jax.scipy.linalg import solve_triangular
 from jax.scipy.special import betaln, digamma, gammaln, logsumexp
 
+from bpromp_jax.kmeans import initial_responsibilities
+
 Array = jax.Array
 
 COVARIANCE_TYPES = ("full", "tied", "diag", "spherical")
@@ -597,8 +599,6 @@ def fit(
         init_resp: optional (N, K) initial responsibilities used instead of
             ``config.init_params`` (then a single initialisation runs).
     """
-    from bpromp_jax.kmeans import initial_responsibilities
-
     X = _clean(X, sample_mask)
     if init_resp is not None:
         return fit_from_responsibilities(X, init_resp, priors, sample_mask, component_mask, config)

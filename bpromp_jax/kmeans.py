@@ -141,8 +141,8 @@ def lloyd(
         return new_c, new_labels, it + 1, same | (shift <= tol_abs)
 
     labels0 = assign(centres)
+    # Every sweep ends with an assignment to its new centres, so labels match c on exit.
     c, labels, _, _ = lax.while_loop(cond, body, (centres, labels0, 0, jnp.asarray(False)))
-    labels = assign(c)
     return c, jnp.where(sample_mask, labels, 0)
 
 

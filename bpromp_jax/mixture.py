@@ -25,6 +25,7 @@ from typing import Any, ClassVar
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.special import logsumexp, softmax
 from sklearn.base import BaseEstimator, DensityMixin
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.mixture import BayesianGaussianMixture as _SklearnBGMM
@@ -335,9 +336,7 @@ class BayesianGaussianMixture(DensityMixin, BaseEstimator):
 
     def score_samples(self, X):
         """Log-likelihood of each sample; (n_samples,)."""
-        w = self._weighted_log_prob(X)
-        m = np.max(w, axis=1, keepdims=True)
-        return (m + np.log(np.sum(np.exp(w - m), axis=1, keepdims=True)))[:, 0]
+        return logsumexp(self._weighted_log_prob(X), axis=1)
 
     def score(self, X, y=None):
         """Mean log-likelihood of ``X``."""
@@ -349,10 +348,7 @@ class BayesianGaussianMixture(DensityMixin, BaseEstimator):
 
     def predict_proba(self, X):
         """Responsibilities of each component for each sample; (n_samples, n_components)."""
-        w = self._weighted_log_prob(X)
-        w = w - np.max(w, axis=1, keepdims=True)
-        p = np.exp(w)
-        return p / np.sum(p, axis=1, keepdims=True)
+        return softmax(self._weighted_log_prob(X), axis=1)
 
     def sample(self, n_samples=1):
         """Draw ``n_samples`` samples; returns X (n_samples, n_features) and labels."""

@@ -8,10 +8,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sklearn.cluster import KMeans
 from sklearn.metrics import adjusted_rand_score
-from sklearn.mixture import BayesianGaussianMixture as SklearnBGMM
 
 from bpromp_jax import bgmm, kmeans
-from tests.helpers import blobs, paper_covariance_prior, paper_like_data
+from tests.helpers import blobs, paper_covariance_prior, paper_like_data, sklearn_from_resp
 
 fit_jit = jax.jit(bgmm.fit, static_argnames="config")
 fit_resp_jit = jax.jit(bgmm.fit_from_responsibilities, static_argnames="config")
@@ -76,14 +75,6 @@ def test_masked_fit_equals_unpadded_fit(x64, init_params, covariance_type):
         np.testing.assert_allclose(padded[name], plain[name], rtol=1e-10, atol=1e-12, err_msg=name)
 
 
-def _sklearn_from_resp(X, resp, **kw):
-    class FromResp(SklearnBGMM):
-        def _initialize_parameters(self, X, random_state, xp=None):
-            self._initialize(X, resp.copy())
-
-    return FromResp(n_components=resp.shape[1], **kw).fit(X)
-
-
 @settings(
     max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
@@ -96,7 +87,7 @@ def test_one_compiled_function_serves_every_size(x64, n, k, seed):
     rng = np.random.default_rng(seed)
     resp = rng.dirichlet(np.ones(k), size=n)
     prior = paper_covariance_prior(dc, dw)
-    sk = _sklearn_from_resp(X, resp, covariance_prior=prior)
+    sk = sklearn_from_resp(X, resp, covariance_prior=prior)
     Xp = np.full((n_max, dc + dw), np.nan)
     Xp[:n] = X
     resp_p = np.zeros((n_max, k_max))
@@ -155,10 +146,9 @@ def test_float32_fit_is_finite_and_close_to_float64(shape):
 
     r32 = run(jnp.float32)
     assert r32.state.means.dtype == jnp.float32
-    for leaf in jax.tree_util.tree_leaves(r32):
-        assert np.all(
-            np.isfinite(np.asarray(leaf, dtype=float)[~np.isnan(np.asarray(leaf, float))])
-        )
+    for leaf in jax.tree_util.tree_leaves(r32.state):
+        assert np.all(np.isfinite(np.asarray(leaf, dtype=float)))
+    assert np.all(np.isfinite(np.asarray(r32.lower_bounds)[: int(r32.n_iter)]))
     assert np.isfinite(float(r32.lower_bound))
     with jax.enable_x64(True):
         r64 = run(jnp.float64)

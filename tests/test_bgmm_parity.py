@@ -8,21 +8,19 @@ Tolerance: RTOL = 1e-8, measured as max|ours - sklearn| / max|sklearn| per attri
 import numpy as np
 import pytest
 from sklearn.cluster import KMeans
-from sklearn.mixture import BayesianGaussianMixture as SklearnBGMM
 
 from bpromp_jax import BayesianGaussianMixture
-from tests.helpers import blobs, paper_covariance_prior, paper_like_data
+from tests.helpers import (
+    FITTED_ARRAYS,
+    SklearnFromResp,
+    blobs,
+    paper_covariance_prior,
+    paper_like_data,
+)
 
 RTOL = 1e-8
 COVARIANCE_TYPES = ["full", "tied", "diag", "spherical"]
 WEIGHT_TYPES = ["dirichlet_process", "dirichlet_distribution"]
-
-
-class SklearnFromResp(SklearnBGMM):
-    """scikit-learn's estimator started from given responsibilities."""
-
-    def _initialize_parameters(self, X, random_state, xp=None):
-        self._initialize(X, self.resp0_.copy())
 
 
 class OursFromResp(BayesianGaussianMixture):
@@ -57,15 +55,7 @@ def assert_same_fit(ours, sk, X_new):
     _close(ours.lower_bound_, np.ravel(sk.lower_bound_)[0], "lower_bound_")
     _close(ours.lower_bounds_, np.ravel(sk.lower_bounds_), "lower_bounds_")
     for name in [
-        "weights_",
-        "means_",
-        "covariances_",
-        "precisions_",
-        "precisions_cholesky_",
-        "mean_precision_",
-        "degrees_of_freedom_",
-        "mean_prior_",
-        "covariance_prior_",
+        *FITTED_ARRAYS,
         "degrees_of_freedom_prior_",
         "weight_concentration_prior_",
         "mean_precision_prior_",

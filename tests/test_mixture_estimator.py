@@ -9,7 +9,7 @@ from sklearn.utils._param_validation import InvalidParameterError
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from bpromp_jax import BayesianGaussianMixture
-from tests.helpers import blobs
+from tests.helpers import FITTED_ARRAYS, blobs
 
 
 def _checks_in_float64(check):
@@ -40,17 +40,7 @@ def test_fitted_attributes_have_sklearn_names_and_shapes(x64, covariance_type):
     )
     ours = BayesianGaussianMixture(**kw).fit(X)
     ref = SklearnBGMM(**kw).fit(X)
-    for name in [
-        "weights_",
-        "means_",
-        "covariances_",
-        "precisions_",
-        "precisions_cholesky_",
-        "mean_precision_",
-        "degrees_of_freedom_",
-        "mean_prior_",
-        "covariance_prior_",
-    ]:
+    for name in FITTED_ARRAYS:
         a, b = getattr(ours, name), getattr(ref, name)
         assert isinstance(a, np.ndarray) == isinstance(b, np.ndarray), name
         assert np.shape(a) == np.shape(b), name

@@ -197,8 +197,10 @@ def test_float32_conditional_is_finite_at_weight_dimension_120():
         model, jnp.asarray(np.random.default_rng(0).uniform(size=(50, 3)))
     )
     mom = jax.vmap(lambda c: predictive.weight_moments(model, c))(cond)
-    for leaf in [*jax.tree_util.tree_leaves(cond), *jax.tree_util.tree_leaves(mom)]:
-        assert np.all(np.isfinite(np.asarray(leaf)[np.isfinite(np.asarray(leaf)) | True]))
+    for leaf in [*jax.tree_util.tree_leaves(cond._replace(log_weights=0.0)), *mom]:
+        assert np.all(np.isfinite(np.asarray(leaf)))
+    log_w = np.asarray(cond.log_weights)  # -inf is allowed there, NaN is not
+    assert not np.any(np.isnan(log_w)) and np.allclose(np.exp(log_w).sum(-1), 1.0, rtol=1e-5)
     assert np.all(np.isfinite(np.asarray(mom.total)))
 
 
