@@ -1,0 +1,144 @@
+"""Figures of the paper: learning curves (Figs. 4-6) and the context-space map (Fig. 7).
+
+Matplotlib only (Agg-safe: no window is opened); every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import io as _io
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from bpromp_jax import io
+
+#: display names and colours of the strategies
+LABELS = {"ours": "Ours", "random": "Random", "gp": "GP", "conkey19": "Conkey19"}
+COLORS = {"ours": "C3", "random": "C0", "gp": "C2", "conkey19": "C1"}
+
+
+def save_figure(fig, stem: str | Path, formats: Sequence[str] = ("png", "pdf")) -> list[Path]:
+    """Write ``fig`` as ``stem.png`` and ``stem.pdf`` (atomically); returns the paths."""
+    paths = []
+    for fmt in formats:
+        buffer = _io.BytesIO()
+        fig.savefig(buffer, format=fmt, dpi=150, bbox_inches="tight")
+        path = Path(f"{stem}.{fmt}")
+        with io.atomic_write(path) as f:
+            f.write(buffer.getvalue())
+        paths.append(path)
+    return paths
+
+
+def _band(ax, x, values, name, label=None):
+    """Mean over axis 0 with a +- one standard deviation band."""
+    mean = np.nanmean(values, axis=0)
+    std = np.nanstd(values, axis=0)
+    color = COLORS.get(name)
+    ax.plot(x, mean, color=color, label=label or LABELS.get(name, name), lw=1.8)
+    ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+
+
+def plot_learning_curves(
+    n_demos: np.ndarray,
+    mean_entropy: np.ndarray,
+    cost: np.ndarray,
+    strategies: Sequence[str],
+    title: str = "",
+):
+    """Figs. 4-6: (a) mean epistemic entropy and (b) task cost against the demonstrations.
+
+    Args:
+        n_demos: (I,) number of demonstrations at each evaluation.
+        mean_entropy: (S, R, I) mean H_lower over the context space.
+        cost: (S, R, I, M) task cost at each test context (averaged over M per repetition).
+        strategies: S names.
+    Returns:
+        the matplotlib figure (bands: +- one standard deviation over repetitions).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for s, name in enumerate(strategies):
+        _band(axes[0], n_demos, mean_entropy[s], name)
+        _band(axes[1], n_demos, np.nanmean(cost[s], axis=-1), name)
+    axes[0].set_ylabel("mean epistemic entropy (H_lower)")
+    axes[1].set_ylabel("task cost |in mug - desired| (balls)")
+    for ax, tag in zip(axes, "ab", strict=True):
+        ax.set_xlabel("number of demonstrations")
+        ax.set_title(f"({tag}) {title}".strip())
+        ax.grid(alpha=0.3)
+    axes[1].legend(frameon=False)
+    fig.tight_layout()
+    return fig
+
+
+def draw_entropy_map(
+    ax,
+    grid: np.ndarray,
+    values: np.ndarray,
+    demos: np.ndarray,
+    query: np.ndarray | None = None,
+    marginal_weights: np.ndarray | None = None,
+    marginal_means: np.ndarray | None = None,
+    marginal_scales: np.ndarray | None = None,
+    labels: Sequence[str] = ("c1", "c2"),
+    min_weight: float = 1e-3,
+):
+    """Fig. 7 on ``ax``: H_lower over a 2-D context grid, demonstrations (grey stars), the
+    next query (red star) and the context marginals (2-sigma ellipses of each Student-t
+    component's scale matrix, alpha by weight; components below ``min_weight`` are skipped).
+
+    Args:
+        grid: (E, 2) a full tensor grid (any order). values: (E,). demos: (n, 2).
+        query: (2,). marginal_*: (K,), (K, 2), (K, 2, 2).
+    Returns:
+        the image (for a colorbar).
+    """
+    from matplotlib.patches import Ellipse
+
+    xs, ys = np.unique(grid[:, 0]), np.unique(grid[:, 1])
+    image = np.full((len(ys), len(xs)), np.nan)
+    image[np.searchsorted(ys, grid[:, 1]), np.searchsorted(xs, grid[:, 0])] = values
+    im = ax.imshow(
+        image,
+        origin="lower",
+        extent=(xs[0], xs[-1], ys[0], ys[-1]),
+        aspect="auto",
+        cmap="viridis",
+        interpolation="bilinear",
+    )
+    if marginal_weights is not None:
+        for w, mu, scale in zip(marginal_weights, marginal_means, marginal_scales, strict=True):
+            if not np.isfinite(w) or w < min_weight:
+                continue
+            vals, vecs = np.linalg.eigh(scale)
+            angle = np.degrees(np.arctan2(vecs[1, -1], vecs[0, -1]))
+            width, height = 4.0 * np.sqrt(np.maximum(vals[::-1], 0.0))
+            ax.add_patch(
+                Ellipse(mu, width, height, angle=angle, color="white", alpha=0.15 + 0.5 * w)
+            )
+    ax.plot(demos[:, 0], demos[:, 1], "*", color="0.6", mec="k", mew=0.5, ms=11)
+    if query is not None:
+        ax.plot(query[0], query[1], "*", color="red", mec="k", mew=0.5, ms=14)
+    ax.set_xlim(xs[0], xs[-1])
+    ax.set_ylim(ys[0], ys[-1])
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
+    return im
+
+
+def draw_entropy_curve(ax, grid, values, demos, query=None, label="c"):
+    """The 1-D analogue of Fig. 7: H_lower over the context line, demos and the query."""
+    order = np.argsort(grid[:, 0])
+    ax.plot(grid[order, 0], values[order], color="C4")
+    y0 = np.nanmin(values)
+    ax.plot(demos[:, 0], np.full(len(demos), y0), "*", color="0.6", mec="k", mew=0.5, ms=11)
+    if query is not None:
+        ax.plot([query[0]], [y0], "*", color="red", mec="k", mew=0.5, ms=14)
+    ax.set_xlabel(label)
+    ax.set_ylabel("H_lower")
