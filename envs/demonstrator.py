@@ -23,8 +23,9 @@ per demonstration from the ranges in ``DemoParams.sample``, so two demonstration
 context differ in speed and timing.
 
 The demonstrator steps the same ``CpuStepper`` and the same IK as
-``PouringEnv.rollout``; replaying a recorded trajectory reproduces the demonstration up to
-float32 round-off in the IK (a chaotic pour may then differ by a particle).
+``PouringEnv.rollout`` and records each command as sent (for the 3-D task the 6-D TCP pose
+of ``env.tilt_to_command``); replaying a recorded trajectory reproduces the demonstration
+up to float32 round-off in the IK (a chaotic pour may then differ by a particle).
 """
 
 from __future__ import annotations
@@ -142,6 +143,8 @@ def demonstrate(
     q_prev = q_init
     left_hist = [np.zeros(b)]
     tilt = np.zeros((b, env.n_steps))
+    # the commands as sent (replayed as recorded: the 3-D poses are not recomputed later)
+    traj = np.zeros((b, env.n_steps, env.control_dim))
     trace = {k: np.zeros((b, env.n_steps)) for k in ("phase", "predicted", "mug_count")}
     try:
         for t in range(env.n_steps):
@@ -194,6 +197,7 @@ def demonstrate(
             trace["mug_count"][:, t] = mug.sum(1)
             # --- act: IK for this step's command (warm start: previous targets)
             cmd = env.tilt_to_command(theta[:, None], h)[:, 0]
+            traj[:, t] = cmd
             tpos, tmat = env.target_poses(cmd[:, None], h)
             q_next = np.asarray(ik(tpos[:, 0], tmat[:, 0], jnp.asarray(q_prev, jnp.float32)))
             q_next = q_next.astype(float)
@@ -202,7 +206,6 @@ def demonstrate(
     finally:
         stepper.close()
     counts = env.counts_cpu(stepper.qpos(state), h, n_active)
-    traj = env.tilt_to_command(tilt, h)
     return DemoResult(
         trajectories=traj,
         tilt=tilt,

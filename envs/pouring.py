@@ -39,6 +39,11 @@ Backends
     substeps (state in, state out); ``impl`` is passed to ``mjx.put_model`` (``"jax"``,
     ``"warp"``). The grasp height (3-D task) changes only ``model.body_pos`` of the pitcher,
     so the MJX model is vmapped over that one field and MuJoCo C gets a model per height.
+    The MJX backend caps the collision work by default (``scene.mjx_numerics``:
+    ``max_geom_pairs`` 1000, ``max_contact_points`` 500 for 100 particles, chosen from the
+    contacts MuJoCo C sees in full pours; pass either as a keyword to override, None to
+    drop the cap). ``impl="warp"`` needs warp-lang (``mujoco-mjx[warp]``) and a CUDA GPU
+    visible to JAX; the constructor says which is missing.
 """
 
 from __future__ import annotations
@@ -57,6 +62,7 @@ from envs import scene as S
 
 TASKS = ("1d", "2d", "3d")
 BACKENDS = ("cpu", "mjx")
+MJX_IMPLS = (None, "jax", "warp")
 CONTROL_DT = 0.02
 DURATION = 6.0
 PITCHER_CAPACITY = 100
@@ -131,10 +137,13 @@ class PouringEnv:
       mug_capacity: desired count of a full mug (1-D task; 2-D/3-D scale it by mug_fill).
       duration, control_dt: episode length and control period (s); T = duration / control_dt.
       nthread: MuJoCo C threads (default: all cores).
-      impl: MJX implementation for ``mjx.put_model`` (None: default, "jax", "warp").
+      impl: MJX implementation for ``mjx.put_model`` (None: default, "jax", "warp"); only
+        the ``"mjx"`` backend uses it. "warp" raises RuntimeError here if warp-lang or a
+        CUDA GPU is missing.
       ik_iterations: damped-least-squares iterations per control step.
       **scene_kwargs: passed to ``scene.build_scene_xml`` (solver, iterations,
-        max_contact_points, max_geom_pairs, particle_damping, ...).
+        max_contact_points, max_geom_pairs, ...). The ``"mjx"`` backend defaults the two
+        MJX caps to ``scene.mjx_numerics(n_particles)``; None drops a cap.
     """
 
     def __init__(
@@ -158,10 +167,16 @@ class PouringEnv:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if not 1 <= n_particles <= len(S.pitcher_lattice()):
             raise ValueError(f"n_particles must lie in [1, {len(S.pitcher_lattice())}]")
+        if impl not in MJX_IMPLS:
+            raise ValueError(f"impl must be one of {MJX_IMPLS}, got {impl!r}")
+        if backend == "mjx" and impl == "warp":
+            check_warp_available()  # fail here, not at the first rollout inside jit
         self.task = task
         self.backend = backend
         self.n_particles = int(n_particles)
         self.mug_capacity = int(mug_capacity)
+        if backend == "mjx":  # the caps only matter to MJX; MuJoCo C's MJCF stays unchanged
+            scene_kwargs = {**S.mjx_numerics(self.n_particles), **scene_kwargs}
         self.scene_kwargs = dict(scene_kwargs, particle_damping=particle_damping)
         self.particle_damping = float(particle_damping)
         self.xml = S.build_scene_xml(
@@ -186,7 +201,7 @@ class PouringEnv:
         self.impl = impl
         self.ik_iterations = int(ik_iterations)
         self._models: dict[float, mujoco.MjModel] = {DEFAULT_GRASP_HEIGHT: self.model}
-        self._mjx_fns: dict[bool, object] = {}
+        self._mjx_fns: dict[tuple[bool, int | None], object] = {}
         self._mjx_model = None
 
     # ---------------------------------------------------------------- contexts / inputs
@@ -269,7 +284,7 @@ class PouringEnv:
         if self.task != "3d":
             return th[..., None]
         h = np.asarray(grasp_height, dtype=float).reshape(-1)
-        out = jax.vmap(K.tilt_to_pose6)(jnp.asarray(th, jnp.float32), jnp.asarray(h))
+        out = _tilt_to_pose6_batch(jnp.asarray(th, jnp.float32), jnp.asarray(h, jnp.float32))
         return np.asarray(out, dtype=float)
 
     def target_poses(self, trajectories, grasp_height) -> tuple[np.ndarray, np.ndarray]:
@@ -427,16 +442,41 @@ class PouringEnv:
             self._mjx_model = mjx.put_model(self.model, **kw)
         return self._mjx_model
 
-    def mjx_episode_fn(self, record: bool):
+    def warp_sizes(self, batch: int) -> dict[str, int]:
+        """``mjx.make_data`` sizes for MJX's Warp implementation and a batch of ``batch``.
+
+        MuJoCo Warp ignores the MJX caps and keeps its own contact buffer, shared by all
+        worlds (``naconmax``), and ``njmax`` constraint rows per world; its defaults (~64)
+        are far too small here. Per world: ``max_contact_points`` condim-1 contacts plus
+        one condim-3 contact (table / floor) per particle, 4 rows each (pyramidal cone),
+        plus 2 rows per arm joint for its limits.
+        """
+        caps = S.mjx_numerics(self.n_particles)
+        ncon1 = self.scene_kwargs.get("max_contact_points") or caps["max_contact_points"]
+        ncon = ncon1 + self.n_particles
+        return {"naconmax": batch * ncon, "njmax": ncon1 + 4 * self.n_particles + 2 * S.N_ARM}
+
+    def mjx_episode_fn(self, record: bool, batch: int | None = None):
         """jit(vmap(episode)): (body_pos (B, 3), qpos0 (B, nq), q_init (B, 7),
-        targets (B, T, 7), n_active (B,)) -> (counts (B, 3), qpos (B, T, nq) or None)."""
-        if record in self._mjx_fns:
-            return self._mjx_fns[record]
+        targets (B, T, 7), n_active (B,)) -> (counts (B, 3), qpos (B, T, nq) or None).
+
+        ``batch`` = B is needed for ``impl="warp"`` only (its contact buffer spans the
+        batch); the JAX implementation serves any B.
+        """
+        warp = self.impl == "warp"
+        if warp and batch is None:
+            raise ValueError("impl='warp' needs the batch size")
+        key = (record, batch if warp else None)
+        if key in self._mjx_fns:
+            return self._mjx_fns[key]
         from mujoco import mjx
 
         mx = self.mjx_model()
-        kw = {} if self.impl is None else {"impl": self.impl}
-        d_template = mjx.make_data(mx, **kw)
+        if warp:  # Warp's make_data takes the MjModel and explicit buffer sizes
+            d_template = mjx.make_data(self.model, impl="warp", **self.warp_sizes(batch))
+        else:
+            kw = {} if self.impl is None else {"impl": self.impl}
+            d_template = mjx.make_data(mx, **kw)
         n_sub = self.n_substeps
         pid = S.PITCHER_BODY_ID
 
@@ -462,7 +502,7 @@ class PouringEnv:
             return jnp.stack(counts), rec
 
         fn = jax.jit(jax.vmap(episode))
-        self._mjx_fns[record] = fn
+        self._mjx_fns[key] = fn
         return fn
 
     def mjx_inputs(self, n_active, h, q_init, targets, qpos0):
@@ -478,13 +518,43 @@ class PouringEnv:
         )
 
     def _rollout_mjx(self, n_active, h, q_init, targets, qpos0, record_every):
-        fn = self.mjx_episode_fn(bool(record_every))
+        fn = self.mjx_episode_fn(bool(record_every), len(qpos0))
         counts, rec = fn(*self.mjx_inputs(n_active, h, q_init, targets, qpos0))
         counts = np.asarray(counts, dtype=int)
         if record_every:
             rec = np.asarray(rec, dtype=float)[:, record_every - 1 :: record_every]
             rec = np.concatenate([qpos0[:, None], rec], axis=1)
         return counts, rec
+
+
+def check_warp_available() -> None:
+    """Raise RuntimeError naming what MJX's Warp implementation lacks on this machine:
+    warp-lang (``pip install 'mujoco-mjx[warp]'``), MJX's MuJoCo Warp bindings, or a CUDA
+    GPU visible to JAX (``jax[cuda12]`` and a driver). Returns None when all are there."""
+    missing = []
+    try:
+        from mujoco.mjx import warp as mjxw  # prints "Failed to import warp" if absent
+    except ImportError as e:  # pragma: no cover - mujoco-mjx is a dependency
+        raise RuntimeError(f"impl='warp' needs mujoco-mjx, which does not import: {e}") from e
+    if not mjxw.WARP_INSTALLED:
+        missing.append("warp-lang (pip install 'mujoco-mjx[warp]')")
+    elif mjxw.mujoco_warp is None:
+        missing.append("MJX's MuJoCo Warp bindings (mujoco.mjx.third_party.mujoco_warp)")
+    try:
+        gpus = jax.devices("cuda")
+    except RuntimeError:  # no CUDA backend in this JAX
+        gpus = []
+    if not gpus:
+        missing.append(
+            "a CUDA GPU visible to JAX (jax[cuda12] or jax[cuda13] and an NVIDIA driver; "
+            f"JAX sees {[str(d) for d in jax.devices()]})"
+        )
+    if missing:
+        raise RuntimeError(
+            "PouringEnv(backend='mjx', impl='warp') needs MuJoCo Warp on a CUDA GPU; missing: "
+            + "; ".join(missing)
+            + ". Use impl='jax' (or None) to run MJX's JAX implementation instead."
+        )
 
 
 class CpuStepper:
@@ -536,6 +606,10 @@ class CpuStepper:
             self._roll.close()
             self._roll = None
 
+
+#: (B, T) tilts, (B,) grasp heights -> (B, T, 6) commands; jitted: the demonstrator calls
+#: it every control step, and op-by-op dispatch of the vmapped kinematics cost ~25 ms each.
+_tilt_to_pose6_batch = jax.jit(jax.vmap(K.tilt_to_pose6))
 
 _IK_CACHE: dict[int, object] = {}
 

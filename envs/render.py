@@ -2,9 +2,11 @@
 
 ``plot_states`` draws particle positions in the (y, z) plane (the pour goes towards -y)
 with the mug and the pitcher outlines, one panel per recorded time, and writes a PNG.
-``render_frames`` renders recorded states with MuJoCo's offscreen renderer; it needs an
-OpenGL context (set ``MUJOCO_GL=egl`` or ``osmesa`` on a headless machine) and returns
-None where none can be made.
+``render_frames`` renders recorded states with MuJoCo's offscreen renderer (``mjr_render``
+into the offscreen framebuffer) in an OpenGL context of ``gl_backend()``: ``MUJOCO_GL`` if
+set (``egl``, ``osmesa``, ``glfw``, ...), else EGL on a Linux machine without a display
+(MuJoCo itself would pick GLFW, which fails there and leaves the process unable to try
+EGL), else MuJoCo's default. It returns None where no context can be made.
 
 Recorded states come from ``PouringEnv.rollout(..., record_every=k)``: ``result.qpos``
 (B, R, nq) at ``result.record_times``.
@@ -12,6 +14,8 @@ Recorded states come from ``PouringEnv.rollout(..., record_every=k)``: ``result.
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -108,6 +112,32 @@ def plot_states(
     return fig
 
 
+def gl_backend() -> str:
+    """OpenGL backend ``render_frames`` uses by default: ``MUJOCO_GL`` if set, else "egl"
+    on Linux without a display (``DISPLAY`` / ``WAYLAND_DISPLAY`` unset), else "default"
+    (MuJoCo's own choice: GLFW, or CGL on macOS)."""
+    env = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if env:
+        return env
+    headless = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return "egl" if sys.platform.startswith("linux") and headless else "default"
+
+
+def _gl_context(backend: str, width: int, height: int):
+    """A current OpenGL context of ``backend`` (egl, osmesa, else MuJoCo's default)."""
+    import mujoco
+
+    if backend == "egl":
+        from mujoco.egl import GLContext
+    elif backend == "osmesa":
+        from mujoco.osmesa import GLContext
+    else:
+        GLContext = mujoco.GLContext  # what MuJoCo picked from MUJOCO_GL at import
+    ctx = GLContext(width, height)
+    ctx.make_current()
+    return ctx
+
+
 def render_frames(
     model,
     qpos,
@@ -115,28 +145,59 @@ def render_frames(
     width: int = 640,
     height: int = 480,
     camera: str | int | None = None,
+    backend: str | None = None,
 ) -> np.ndarray | None:
     """(R, height, width, 3) uint8 frames of recorded states (R, nq), or None without GL.
 
-    ``model`` is the environment's ``MjModel`` (``env.model_for(grasp_height)``).
+    Args:
+      model: the environment's ``MjModel`` (``env.model_for(grasp_height)``); its offscreen
+        buffer (1280 x 960 in the scene) bounds width and height.
+      qpos: (R, nq) states.
+      width, height: image size in pixels.
+      camera: a model camera (name or id); None: a free camera looking at the mug from +x.
+      backend: OpenGL backend ("egl", "osmesa", "glfw"); None: ``gl_backend()``.
     """
     import mujoco
 
+    backend = backend or gl_backend()
+    if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
+        raise ValueError(f"{width} x {height} exceeds the model's offscreen buffer")
+    ctx = None
     try:
-        renderer = mujoco.Renderer(model, height=height, width=width)
-    except Exception:  # no OpenGL context on this machine (set MUJOCO_GL=egl / osmesa)
+        ctx = _gl_context(backend, width, height)
+        # GLFW without a display makes a "context" and fails only here (FatalError)
+        con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+    except Exception:  # no OpenGL context of this backend on this machine
+        if ctx is not None:
+            ctx.free()
         return None
-    data = mujoco.MjData(model)
-    cam = mujoco.MjvCamera()
-    cam.lookat[:] = [S.MUG_POS[0], -0.02, 0.1]
-    cam.distance, cam.azimuth, cam.elevation = 0.6, 0.0, -15.0
-    frames = []
     try:
-        for q in np.asarray(qpos):
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
+        scene = mujoco.MjvScene(model, maxgeom=10000)
+        option = mujoco.MjvOption()
+        cam = mujoco.MjvCamera()
+        if camera is None:
+            cam.lookat[:] = [S.MUG_POS[0], -0.02, 0.1]
+            cam.distance, cam.azimuth, cam.elevation = 0.6, 0.0, -15.0
+        else:
+            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            cam.fixedcamid = (
+                camera
+                if isinstance(camera, int)
+                else mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+            )
+        rect = mujoco.MjrRect(0, 0, width, height)
+        data = mujoco.MjData(model)
+        frames = np.empty((len(qpos), height, width, 3), dtype=np.uint8)
+        for i, q in enumerate(np.asarray(qpos)):
             data.qpos[:] = q
             mujoco.mj_forward(model, data)
-            renderer.update_scene(data, camera=cam if camera is None else camera)
-            frames.append(renderer.render().copy())
+            mujoco.mjv_updateScene(
+                model, data, option, None, cam, mujoco.mjtCatBit.mjCAT_ALL, scene
+            )
+            mujoco.mjr_render(rect, scene, con)
+            mujoco.mjr_readPixels(frames[i], None, rect, con)
+        return frames[:, ::-1].copy()  # OpenGL rows run bottom-up
     finally:
-        renderer.close()
-    return np.stack(frames)
+        con.free()
+        ctx.free()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -202,3 +204,143 @@ def test_mjx_matches_mujoco_c_on_short_pour():
     for name in ("in_mug", "in_pitcher", "spilled"):
         assert np.abs(getattr(a, name) - getattr(b, name)).max() <= 1, (name, a, b)
     np.testing.assert_array_equal(b.in_mug + b.in_pitcher + b.spilled, b.n_poured)
+
+
+# --- MJX contact caps vs MuJoCo C ------------------------------------------------------
+#: contacts whose MJX (float32) and MuJoCo C (float64) depths differ by more than this
+#: (m) do not match; observed differences are ~2e-7 m.
+DIST_TOL = 1e-5
+
+
+@pytest.fixture(scope="module")
+def full_pour_states():
+    """(8, nq) MuJoCo C states of two pours (100 particles in the scene): a full pitcher and
+    a 60 % one (40 particles parked on the floor), tilted to 135 deg in 1.5 s and held, at
+    0.4 s (the tilted pile at rest: the most contacts), 1.0 s (stream; the worst-ranked
+    pair of MJX's bounding-sphere pre-selection), 1.6 s and 3.0 s (mug full, spill on the
+    table)."""
+    env = PouringEnv("1d", "cpu", duration=3.0)
+    t = (np.arange(env.n_steps) + 1) * env.control_dt
+    th = np.deg2rad(np.interp(t, [0.0, 1.5, 3.0], [0.0, 135.0, 135.0]))
+    res = env.rollout(np.array([[1.0], [0.6]]), np.stack([th, th])[..., None], record_every=5)
+    idx = [round(s / (5 * env.control_dt)) for s in (0.4, 1.0, 1.6, 3.0)]
+    assert res.spilled[0] > 0 and res.in_mug[0] >= 45  # overflowing mug, table spill
+    return env.model, res.qpos[:, idx].reshape(-1, env.nq)
+
+
+def _mjx_contacts(m: mujoco.MjModel, qpos: np.ndarray):
+    """MJX collision detection only (kinematics + collision, JAX impl, float32) of states
+    (S, nq): contact dist (S, ncon), geom pairs (S, ncon, 2), condim (ncon,)."""
+    import jax
+    from mujoco import mjx
+
+    mx = mjx.put_model(m)
+    d0 = mjx.make_data(mx)
+
+    def one(q):
+        d = mjx.collision(mx, mjx.kinematics(mx, d0.replace(qpos=q)))
+        return d._impl.contact.dist, d._impl.contact.geom
+
+    dist, geom = jax.jit(jax.vmap(one))(jnp.asarray(qpos, jnp.float32))
+    return np.asarray(dist, float), np.asarray(geom), np.asarray(d0._impl.contact.dim)
+
+
+def _compare_contacts(m: mujoco.MjModel, qpos: np.ndarray) -> tuple[list, list, int]:
+    """MuJoCo C's penetrating contacts (dist < 0) of each state vs MJX's with ``m``'s caps.
+
+    Returns (missing: C contacts without an MJX contact of the same geom pair within
+    DIST_TOL, phantom: MJX contacts deeper than DIST_TOL that C lacks, number of C
+    contacts checked).
+    """
+    dist, geom, _ = _mjx_contacts(m, qpos)
+    d = mujoco.MjData(m)
+    missing, phantom, n_checked = [], [], 0
+    for s, q in enumerate(qpos):
+        d.qpos[:] = q
+        mujoco.mj_fwdPosition(m, d)  # MuJoCo C ignores the MJX numerics
+        con = d.contact[: d.ncon]
+        ref = {tuple(sorted(g)): x for g, x in zip(con.geom[:, :2], con.dist, strict=True)}
+        mjx_c = {tuple(sorted(g)): x for g, x in zip(geom[s], dist[s], strict=True)}
+        for pair, x in ref.items():
+            if x < 0.0:
+                n_checked += 1
+                if pair not in mjx_c or abs(mjx_c[pair] - x) > DIST_TOL:
+                    missing.append((s, pair, x))
+        phantom += [(s, p, x) for p, x in mjx_c.items() if x < -DIST_TOL and p not in ref]
+    return missing, phantom, n_checked
+
+
+def _numerics(model: mujoco.MjModel) -> dict[str, float]:
+    """{name: value} of the model's custom numerics."""
+    obj = mujoco.mjtObj.mjOBJ_NUMERIC
+    names = [mujoco.mj_id2name(model, obj, i) for i in range(model.nnumeric)]
+    return dict(zip(names, model.numeric_data, strict=True))
+
+
+def test_mjx_caps_defaults_and_overrides():
+    """MJX backend: caps from ``scene.mjx_numerics`` (scaled above 100 particles), keyword
+    overrides win (None drops a cap); the MuJoCo C backend's scene has none."""
+    assert S.MJX_NUMERICS == {"max_geom_pairs": 1000, "max_contact_points": 500}
+    assert S.mjx_numerics(8) == S.mjx_numerics(100) == S.MJX_NUMERICS
+    assert S.mjx_numerics(111) == {"max_geom_pairs": 1110, "max_contact_points": 555}
+    kw = dict(n_particles=2, duration=0.1)
+    assert _numerics(PouringEnv("1d", "mjx", **kw).model) == S.MJX_NUMERICS
+    env = PouringEnv("1d", "mjx", max_geom_pairs=77, max_contact_points=None, **kw)
+    assert _numerics(env.model) == {"max_geom_pairs": 77}
+    assert PouringEnv("1d", "cpu", **kw).model.nnumeric == 0
+
+
+@pytest.mark.slow
+def test_mjx_contact_caps_drop_no_penetrating_contact(full_pour_states):
+    """The default MJX caps (``scene.MJX_NUMERICS``) of ``PouringEnv(backend="mjx")`` keep
+    every contact MuJoCo C finds on full-pour states (same geom pair, depth within 1e-5 m)
+    and invent none; caps that are too small (300 pairs, 300 contacts) are caught."""
+    pytest.importorskip("mujoco.mjx")
+    model_c, qpos = full_pour_states
+    env = PouringEnv("1d", "mjx")
+    assert _numerics(env.model) == S.MJX_NUMERICS
+    assert model_c.nnumeric == 0  # the MuJoCo C backend's scene is uncapped
+    missing, phantom, n = _compare_contacts(env.model, qpos)
+    assert n > 2000, n  # ~300-390 penetrating contacts per state
+    assert not missing, missing[:5]
+    assert not phantom, phantom[:5]
+    # the same check fails for caps below the observed needs (condim-1 contacts ~390,
+    # pre-selection rank of container pairs up to ~700)
+    small = S.load_model(
+        n_particles=100,
+        particle_damping=env.particle_damping,
+        max_geom_pairs=300,
+        max_contact_points=300,
+    )
+    missing, _, _ = _compare_contacts(small, qpos)
+    assert len(missing) > 50, len(missing)
+
+
+# --- MJX Warp implementation -----------------------------------------------------------
+def _has_cuda_gpu() -> bool:
+    import jax
+
+    try:
+        return len(jax.devices("cuda")) > 0
+    except RuntimeError:  # no CUDA backend in this JAX
+        return False
+
+
+def test_warp_impl_fails_clearly_at_construction():
+    """``impl="warp"`` without warp-lang or a CUDA GPU raises RuntimeError in the
+    constructor, naming exactly what is missing (checked with importlib and
+    ``jax.devices``); skipped where both are present."""
+    no_warp = importlib.util.find_spec("warp") is None
+    no_gpu = not _has_cuda_gpu()
+    if not (no_warp or no_gpu):
+        pytest.skip("warp-lang and a CUDA GPU are present")
+    kw = dict(n_particles=2, duration=0.1)
+    with pytest.raises(RuntimeError, match="impl='warp'") as err:
+        PouringEnv("1d", "mjx", impl="warp", **kw)
+    missing = str(err.value).split("missing:", 1)[1]
+    assert ("warp-lang" in missing) == no_warp, missing
+    assert ("CUDA GPU" in missing) == no_gpu, missing
+    assert "impl='jax'" in str(err.value)  # says what works instead
+    PouringEnv("1d", "cpu", impl="warp", **kw)  # MuJoCo C ignores impl
+    with pytest.raises(ValueError, match="impl must be one of"):
+        PouringEnv("1d", "mjx", impl="cuda", **kw)
