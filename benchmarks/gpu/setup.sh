@@ -7,5 +7,4 @@ if [ ! -d /tmp/site/mujoco ]; then
   python -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
 fi
 export PYTHONPATH=/tmp/site:$PWD${PYTHONPATH:+:$PYTHONPATH}
-export MUJOCO_GL=egl
 set +e

@@ -8,9 +8,9 @@ run() { name=$1; shift; timeout ${TMO:-170} python benchmarks/bench_sim.py --dur
 for cfg in ${CONFIGS:-fast}; do
   case $cfg in
     default) run default ;;
-    fast) run fast --solver CG --iterations 4 --ls-iterations 4 --max-geom-pairs 400 --max-contact-points 400 ;;
-    newton2) run newton2 --solver Newton --iterations 2 --ls-iterations 4 --max-geom-pairs 400 --max-contact-points 400 ;;
-    fast_half) run fast_half --fill 0.5 --solver CG --iterations 4 --ls-iterations 4 --max-geom-pairs 400 --max-contact-points 400 ;;
+    fast) run fast --solver CG --iterations 4 --ls-iterations 4 ;;
+    newton2) run newton2 --solver Newton --iterations 2 --ls-iterations 4 ;;
+    fast_half) run fast_half --fill 0.5 --solver CG --iterations 4 --ls-iterations 4 ;;
     warp) run warp --impl warp --solver CG --iterations 4 --ls-iterations 4 ;;
   esac
 done

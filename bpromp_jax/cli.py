@@ -1,0 +1,242 @@
+"""``bpromp-jax``: the console script of a human-in-the-loop session (:class:`Session`).
+
+    bpromp-jax init SESSION --contexts pitcher mug --bounds 0.1 1 0.1 1 --dims x z angle
+    bpromp-jax add SESSION demo.csv --context 0.3 0.7
+    bpromp-jax next SESSION                  # prints the context to demonstrate next
+    bpromp-jax predict SESSION --context 0.5 0.5
+    bpromp-jax status SESSION
+
+Bad input ends with exit status 1 and one line on stderr (no traceback), and changes nothing
+in the session; a malformed command line ends with status 2, also in one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NoReturn
+
+PROG = "bpromp-jax"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors in one line (a person or a robot program reads it)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {PROG} --help)\n")
+
+
+def _format(values) -> str:
+    """Numbers at full precision (Python's shortest round-trip form), space separated."""
+    return " ".join(repr(float(v)) for v in values)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog=PROG,
+        description="Active learning of Bayesian ProMPs with a human demonstrator "
+        "(Kulak et al., RA-L 2021). A session is a folder; see docs/session.md.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("init", help="create a session folder")
+    p.add_argument("session", type=Path)
+    p.add_argument("--contexts", nargs="+", required=True, metavar="NAME", help="context names")
+    p.add_argument(
+        "--bounds",
+        nargs="+",
+        type=float,
+        required=True,
+        metavar="X",
+        help="the box of valid contexts: low high for each context, in order",
+    )
+    p.add_argument("--dims", nargs="+", required=True, metavar="NAME", help="trajectory columns")
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="T, every demonstration is aligned to T samples (default: the longest one)",
+    )
+    p.add_argument("--basis", type=int, default=20, help="RBFs per dimension (paper: 20)")
+    p.add_argument(
+        "--components", type=int, default=None, help="BGMM components (default min(5, N - 1))"
+    )
+    p.add_argument("--context-std", type=float, default=0.1, help="prior std of contexts")
+    p.add_argument("--weight-std", type=float, default=1.0, help="prior std of ProMP weights")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--grid-size", type=int, default=None, help="entropy grid points per axis")
+    p.add_argument(
+        "--min-samples", type=int, default=2, help="fewest samples a demonstration may have"
+    )
+
+    p = sub.add_parser("add", help="add a demonstration from a CSV or NPY file")
+    p.add_argument("session", type=Path)
+    p.add_argument("file", type=Path, help="CSV (header of dimension names optional) or NPY")
+    p.add_argument("--context", nargs="+", type=float, required=True, metavar="X")
+    p.add_argument(
+        "--allow-duplicate", action="store_true", help="add it even if it is already stored"
+    )
+
+    p = sub.add_parser("next", help="fit and print the context to demonstrate next")
+    p.add_argument("session", type=Path)
+    p.add_argument("--method", choices=("grid", "continuous"), default="grid")
+    p.add_argument("--grid-size", type=int, default=None, help="grid points per axis")
+    p.add_argument("--seed", type=int, default=None, help="default: the session's")
+    p.add_argument("--starts", type=int, default=32, help="random starts (continuous)")
+    p.add_argument("--no-plot", action="store_true", help="do not write figures/next_<N>.png")
+    p.add_argument(
+        "-q", "--quiet", action="store_true", help="print only the context values (for scripts)"
+    )
+
+    p = sub.add_parser("predict", help="write the predicted trajectory at a context (CSV, plot)")
+    p.add_argument("session", type=Path)
+    p.add_argument("--context", nargs="+", type=float, required=True, metavar="X")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="the CSV to write (default SESSION/predictions/predict_<context>.csv)",
+    )
+    p.add_argument("--no-plot", action="store_true", help="do not write the .png beside it")
+
+    p = sub.add_parser("status", help="demonstrations, uncertainty and its history")
+    p.add_argument("session", type=Path)
+    p.add_argument("--json", action="store_true", help="print the status as JSON")
+    p.add_argument("--grid-size", type=int, default=None, help="grid points per axis")
+    return parser
+
+
+def _init(a: argparse.Namespace) -> None:
+    from bpromp_jax.session import Session
+
+    s = Session.create(
+        a.session,
+        a.contexts,
+        a.bounds,
+        a.dims,
+        n_steps=a.steps,
+        n_basis=a.basis,
+        n_components=a.components,
+        context_std=a.context_std,
+        weight_std=a.weight_std,
+        seed=a.seed,
+        grid_size=a.grid_size,
+        min_samples=a.min_samples,
+    )
+    print(f"created session {s.path}: contexts {s.context_names}, dimensions {s.dim_names}")
+
+
+def _add(a: argparse.Namespace) -> None:
+    from bpromp_jax.session import Session, load_trajectory_file
+
+    s = Session.open(a.session)
+    trajectory = load_trajectory_file(a.file, s.dim_names)
+    i = s.add(a.context, trajectory, allow_duplicate=a.allow_duplicate, source=str(a.file))
+    print(f"added demonstration {i} ({len(trajectory)} samples); {len(s)} demonstrations")
+
+
+def _next(a: argparse.Namespace) -> None:
+    from bpromp_jax.session import Session, describe_context
+
+    s = Session.open(a.session)
+    context = s.next(
+        method=a.method, grid_size=a.grid_size, seed=a.seed, n_starts=a.starts, plot=not a.no_plot
+    )
+    if a.quiet:
+        print(_format(context))
+        return
+    h = s.history()[-1]
+    print(f"next context: {describe_context(s.context_names, context)}")
+    print(f"  values: {_format(context)}")
+    print(
+        f"  {h['n_demonstrations']} demonstrations; H_lower there {h['next_entropy']:.4g}, "
+        f"mean over the box {h['mean_entropy']:.4g}"
+    )
+    if "figure" in h:
+        print(f"  picture: {s.path / h['figure']}")
+
+
+def _predict(a: argparse.Namespace) -> None:
+    from bpromp_jax.session import Session
+
+    s = Session.open(a.session)
+    context = s.check_context(a.context)  # before the name below is built from it
+    out = a.out
+    if out is None:
+        tag = "_".join(f"{v:.6g}" for v in context)
+        out = s.path / "predictions" / f"predict_{tag}.csv"
+    pred = s.predict(context, out=out, plot=not a.no_plot)
+    print(f"wrote {out} ({len(pred.mean)} steps)")
+    if not a.no_plot:
+        print(f"wrote {out.with_suffix('.png')}")
+
+
+def _status(a: argparse.Namespace) -> None:
+    from bpromp_jax.session import Session, describe_context
+
+    s = Session.open(a.session)
+    st = s.status(grid_size=a.grid_size)
+    if a.json:
+        print(json.dumps(st, indent=2))
+        return
+    print(f"session {st['path']}: {st['n_demonstrations']} demonstrations, T = {st['n_steps']}")
+    if not st["index_current"]:
+        print("  index.json is behind the demonstration files (rewritten by the next add)")
+    if st["mean_entropy"] is None:
+        print("  the model needs at least 2 demonstrations")
+    else:
+        print(f"  mean epistemic entropy over the box: {st['mean_entropy']:.4g}")
+        print(
+            f"  most uncertain at {describe_context(s.context_names, st['most_uncertain'])} "
+            f"(H_lower {st['max_entropy']:.4g})"
+        )
+    if st["history"]:
+        print("  history (demonstrations: mean H_lower -> next context):")
+        for h in st["history"]:
+            mean = "nan" if h["mean_entropy"] is None else f"{h['mean_entropy']:.4g}"
+            print(f"    {h['n_demonstrations']:4d}: {mean} -> {_format(h['next_context'])}")
+
+
+_COMMANDS = {"init": _init, "add": _add, "next": _next, "predict": _predict, "status": _status}
+
+
+def _use_compilation_cache() -> None:
+    """JAX's persistent compilation cache, so that each call of the console script does not
+    compile the BGMM again (about 2x faster from the second call). ``JAX_COMPILATION_CACHE_DIR``
+    wins if set; otherwise ``$XDG_CACHE_HOME/bpromp-jax/jax`` (default ``~/.cache``)."""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return  # JAX read it at import
+    import jax
+
+    root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    jax.config.update("jax_compilation_cache_dir", str(root / "bpromp-jax" / "jax"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the console script; returns the exit status (0, 1 for bad input, 2 for usage).
+
+    ``argv`` None (a real command line) also turns on JAX's persistent compilation cache;
+    a program or a test passing ``argv`` leaves JAX's settings alone.
+    """
+    try:
+        a = build_parser().parse_args(argv)
+    except SystemExit as exit_:  # usage errors and --help
+        return int(exit_.code or 0)
+    if argv is None:
+        _use_compilation_cache()
+    try:
+        _COMMANDS[a.command](a)
+    except (ValueError, OSError) as err:  # bad input: one line, the session is unchanged
+        message = " ".join(str(err).split())
+        print(f"{PROG} {a.command}: error: {message}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,883 @@
+"""Human-in-the-loop active-learning sessions (paper Sec. V-B, Algorithm 1 with a real teacher).
+
+A :class:`Session` is a folder that holds everything a teaching session needs, so that a robot
+program, the ``bpromp-jax`` console script and a person can take turns on it::
+
+    SESSION/
+      session.json        settings: context names and box, dimension names, T, basis, prior
+      demos/0000.npz      one self-describing file per demonstration (context, raw trajectory)
+      demos/0001.npz
+      index.json          list of the demonstrations (a cache for people and tools)
+      history.json        the model's uncertainty after each ``next`` (mean epistemic entropy)
+      figures/            next_<N>.png (Fig. 7 maps), predictions' plots
+      predictions/        CSV files written by the console script's ``predict``
+
+Crash safety: every file is written by :mod:`bpromp_jax.io` (temporary file, fsync, atomic
+rename), and the demonstration files are the truth. ``add`` writes the demonstration file first
+and the index second; the loader scans ``demos/`` and never reads the index, so a crash between
+the two writes loses nothing (the index is rewritten by the next ``add``). Temporary files of
+an interrupted write start with a dot and are ignored.
+
+Bad input raises :class:`ValueError` before anything is written.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import datetime as _dt
+import hashlib
+import io as _io
+import json
+import math
+import os
+import re
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+from sklearn.utils import check_array
+
+from bpromp_jax import io, plotting, promp
+from bpromp_jax.bayesian_promp import BayesianProMP
+
+try:  # POSIX advisory locks keep a robot program and the console script from racing
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: no lock
+    fcntl = None
+
+FORMAT = "bpromp-jax-session"
+VERSION = 1
+SETTINGS_FILE = "session.json"
+INDEX_FILE = "index.json"
+HISTORY_FILE = "history.json"
+DEMO_DIR = "demos"
+FIGURE_DIR = "figures"
+_DEMO_NAME = re.compile(r"^(\d{4,})\.npz$")
+
+#: BayesianProMP parameters the session sets itself (everything else may be passed to create)
+_MANAGED = {"n_steps", "context_bounds", "random_state", "n_basis", "n_components"}
+_MANAGED |= {"context_std", "weight_std"}
+
+#: tolerance of the duplicate check (relative, absolute), about float32 round-off
+DUPLICATE_RTOL, DUPLICATE_ATOL = 1e-6, 1e-9
+
+
+class Prediction(NamedTuple):
+    """p(tau | c) at one context.
+
+    Attributes:
+        mean: (T, D) E[tau | c].
+        aleatoric_std: (T, D) the demonstrator's variability (Eq. 12).
+        epistemic_std: (T, D) the model's lack of knowledge (Eq. 13).
+    """
+
+    mean: np.ndarray
+    aleatoric_std: np.ndarray
+    epistemic_std: np.ndarray
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+
+def _finite_or_none(x: float) -> float | None:
+    """JSON has no NaN / inf."""
+    return float(x) if math.isfinite(x) else None
+
+
+def _names(kind: str, names: Sequence[str]) -> list[str]:
+    if isinstance(names, str):
+        names = [names]
+    out = [str(n).strip() for n in names]
+    if not out:
+        raise ValueError(f"at least one {kind} name is required")
+    if any(not n or "," in n for n in out):
+        raise ValueError(f"{kind} names must be non-empty and without commas, got {out}")
+    if len(set(out)) != len(out):
+        raise ValueError(f"{kind} names must be unique, got {out}")
+    return out
+
+
+def _check_bounds(bounds: Any, n_context: int) -> np.ndarray:
+    try:
+        b = np.asarray(bounds, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"bounds must be numbers, got {bounds!r}") from err
+    if b.size == 2 * n_context:
+        b = b.reshape(n_context, 2)  # a flat (lo1, hi1, lo2, hi2, ...) list is accepted
+    if b.shape != (n_context, 2):
+        raise ValueError(
+            f"bounds must be {n_context} (low, high) pairs for {n_context} context(s), "
+            f"got {b.size} number(s)"
+        )
+    if not np.all(np.isfinite(b)) or not np.all(b[:, 0] < b[:, 1]):
+        raise ValueError(f"bounds must be finite with low < high, got {b.tolist()}")
+    return b
+
+
+def _positive(name: str, value: float) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    return v
+
+
+def _count(name: str, value: int | None, minimum: int, allow_none: bool = False) -> int | None:
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def default_grid_size(n_context: int) -> int:
+    """Grid points per context axis: the paper's 100 (1-D) and 20 x 20 (2-D); 10 / 5 above."""
+    return {1: 100, 2: 20, 3: 10}.get(n_context, 5)
+
+
+def box_grid(bounds: np.ndarray, grid_size: int) -> np.ndarray:
+    """A tensor grid over the box (D_c, 2) with ``grid_size`` points per axis, corners
+    included; (grid_size ** D_c, D_c), last axis fastest."""
+    axes = [np.linspace(lo, hi, grid_size) for lo, hi in bounds]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes))
+
+
+def load_trajectory_file(path: str | os.PathLike, dim_names: Sequence[str]) -> np.ndarray:
+    """Read one demonstration from a CSV or NPY file; (T_i, D) float64.
+
+    CSV: comma-separated, one row per time step. A first row that is not all numbers is a
+    header and must hold exactly ``dim_names`` (in any order: columns are reordered by name);
+    without a header the columns are taken in the order of ``dim_names``. NPY: a (T_i, D)
+    array, or (T_i,) when D = 1. Shape and value checks are :meth:`Session.add`'s.
+
+    Raises:
+        ValueError: the file cannot be read or parsed, or its header does not name the
+            dimensions.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".csv", ".npy"):
+        raise ValueError(f"{path}: unsupported file type {suffix!r} (use .csv or .npy)")
+    try:
+        if suffix == ".npy":
+            return np.asarray(np.load(path, allow_pickle=False), dtype=float)
+        text = path.read_text()
+    except (OSError, ValueError, TypeError) as err:  # missing, unreadable, not an .npy
+        raise ValueError(f"cannot read {path}: {err}") from err
+    lines = [line for line in text.splitlines() if line.strip()]  # blank lines carry nothing
+    if not lines:
+        raise ValueError(f"{path} is empty")
+    cells = [c.strip() for c in next(csv.reader(lines[:1]))]  # csv: quoted header names
+    header = None
+    try:
+        [float(c) for c in cells]
+    except ValueError:
+        header = cells
+    rows = lines[0 if header is None else 1 :]
+    if not rows:  # a header alone: no samples (rejected by the length check)
+        return np.zeros((0, len(cells)))
+    try:
+        data = np.loadtxt(rows, delimiter=",", ndmin=2)
+    except ValueError as err:
+        raise ValueError(f"cannot parse {path}: {err}") from err
+    if header is None:
+        return data
+    names = list(dim_names)
+    if sorted(header) != sorted(names):
+        raise ValueError(
+            f"{path}: the header {header} must name the dimensions {names} (in any order)"
+        )
+    return data[:, [header.index(n) for n in names]]
+
+
+class Session:
+    """A teaching session stored in a folder (see the module docstring for the layout).
+
+    Make one with :meth:`create`, reopen it with :meth:`open`. A robot program runs::
+
+        session = Session.open("pouring")
+        while len(session) < 22:
+            context = session.next()             # (D_c,) where the model is most uncertain
+            trajectory = record_demonstration(context)   # (T_i, D), any length
+            session.add(context, trajectory)
+
+    Attributes:
+        path: the session folder.
+        settings: the contents of ``session.json`` (do not modify).
+    """
+
+    def __init__(self, path: str | os.PathLike, settings: dict):
+        self.path = Path(path)
+        self.settings = settings
+        self._model_cache: tuple[str, BayesianProMP] | None = None
+
+    # -- creating and opening ----------------------------------------------------------------
+
+    @classmethod
+    def create(
+        cls,
+        path: str | os.PathLike,
+        context_names: Sequence[str],
+        bounds: Any,
+        dim_names: Sequence[str],
+        n_steps: int | None = None,
+        n_basis: int = 20,
+        context_std: float = 0.1,
+        weight_std: float = 1.0,
+        n_components: int | None = None,
+        seed: int = 0,
+        grid_size: int | None = None,
+        min_samples: int = 2,
+        **estimator_params: Any,
+    ) -> Session:
+        """Create a new session folder (it must not exist, or be empty).
+
+        Args:
+            path: the folder.
+            context_names: D_c names of the context variables.
+            bounds: (D_c, 2) the box of valid contexts (or a flat list lo1, hi1, lo2, ...).
+            dim_names: D names of the trajectory dimensions.
+            n_steps: T, the length every demonstration is aligned to by linear interpolation;
+                None: the longest demonstration so far (as :class:`BayesianProMP` does).
+            n_basis, context_std, weight_std, n_components: the ProMP basis and the BGMM prior
+                (paper: 20 RBFs, 0.1, 1, K = min(5, N - 1) for None).
+            seed: seeds the BGMM initialisation and the continuous search.
+            grid_size: points per context axis of the entropy grid (None:
+                :func:`default_grid_size`).
+            min_samples: the fewest samples a demonstration may have (at least 2).
+            **estimator_params: other :class:`BayesianProMP` parameters (e.g. ``max_iter``).
+
+        Raises:
+            ValueError: bad settings or an existing, non-empty folder (nothing is written).
+        """
+        path = Path(path)
+        context_names = _names("context", context_names)
+        dim_names = _names("dimension", dim_names)
+        b = _check_bounds(bounds, len(context_names))
+        allowed = set(BayesianProMP().get_params()) - _MANAGED
+        unknown = sorted(set(estimator_params) - allowed)
+        if unknown:
+            raise ValueError(
+                f"unknown estimator parameter(s) {unknown}; allowed: {sorted(allowed)}"
+            )
+        settings = {
+            "format": FORMAT,
+            "version": VERSION,
+            "created": _now(),
+            "context_names": context_names,
+            "bounds": b.tolist(),
+            "dim_names": dim_names,
+            "n_steps": _count("n_steps", n_steps, 2, allow_none=True),
+            "min_samples": _count("min_samples", min_samples, 2),
+            "n_basis": _count("n_basis", n_basis, 1),
+            "n_components": _count("n_components", n_components, 1, allow_none=True),
+            "context_std": _positive("context_std", context_std),
+            "weight_std": _positive("weight_std", weight_std),
+            "seed": _count("seed", seed, 0),
+            "grid_size": _count("grid_size", grid_size, 2, allow_none=True),
+            "estimator_params": dict(estimator_params),
+        }
+        try:
+            json.dumps(settings)
+        except TypeError as err:
+            raise ValueError(f"estimator parameters must be JSON values: {err}") from err
+        if path.exists() and (not path.is_dir() or any(path.iterdir())):
+            raise ValueError(f"{path} already exists and is not an empty folder")
+        (path / DEMO_DIR).mkdir(parents=True, exist_ok=True)
+        io.save_json(path / INDEX_FILE, {"demonstrations": []})
+        io.save_json(path / HISTORY_FILE, [])
+        # last: a folder with session.json is a complete session
+        io.save_json(path / SETTINGS_FILE, settings)
+        return cls(path, settings)
+
+    @classmethod
+    def open(cls, path: str | os.PathLike) -> Session:
+        """Open an existing session folder (reads only).
+
+        Raises:
+            ValueError: not a session folder, or an unknown format version.
+        """
+        path = Path(path)
+        try:
+            settings = io.load_json(path / SETTINGS_FILE)
+        except FileNotFoundError as err:
+            raise ValueError(f"{path} is not a session folder (no {SETTINGS_FILE})") from err
+        except (OSError, ValueError) as err:
+            raise ValueError(f"cannot read {path / SETTINGS_FILE}: {err}") from err
+        if not isinstance(settings, dict) or settings.get("format") != FORMAT:
+            raise ValueError(f"{path / SETTINGS_FILE} is not a bpromp-jax session file")
+        if settings.get("version") != VERSION:
+            raise ValueError(
+                f"{path} has session format version {settings.get('version')}, "
+                f"this bpromp-jax reads version {VERSION}"
+            )
+        return cls(path, settings)
+
+    # -- settings ------------------------------------------------------------------------------
+
+    @property
+    def context_names(self) -> list[str]:
+        return list(self.settings["context_names"])
+
+    @property
+    def dim_names(self) -> list[str]:
+        return list(self.settings["dim_names"])
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """(D_c, 2) the box of valid contexts."""
+        return np.asarray(self.settings["bounds"], dtype=float)
+
+    @property
+    def n_context(self) -> int:
+        return len(self.settings["context_names"])
+
+    @property
+    def n_dims(self) -> int:
+        return len(self.settings["dim_names"])
+
+    def grid(self, grid_size: int | None = None) -> np.ndarray:
+        """The entropy grid over the box; (G, D_c)."""
+        n = grid_size if grid_size is not None else self.settings["grid_size"]
+        n = default_grid_size(self.n_context) if n is None else _count("grid_size", n, 2)
+        return box_grid(self.bounds, n)
+
+    def estimator(self, seed: int | None = None, n_steps: int | None = None) -> BayesianProMP:
+        """An unfitted :class:`BayesianProMP` with the session's settings (``n_steps`` None:
+        :meth:`n_steps`)."""
+        s = self.settings
+        return BayesianProMP(
+            n_basis=s["n_basis"],
+            n_components=s["n_components"],
+            n_steps=self.n_steps() if n_steps is None else n_steps,
+            context_std=s["context_std"],
+            weight_std=s["weight_std"],
+            context_bounds=self.bounds,
+            random_state=s["seed"] if seed is None else _count("seed", seed, 0),
+            **s["estimator_params"],
+        )
+
+    # -- demonstrations ------------------------------------------------------------------------
+
+    def _demo_files(self) -> list[tuple[int, Path]]:
+        """(id, path) of every complete demonstration file, by id."""
+        folder = self.path / DEMO_DIR
+        if not folder.is_dir():
+            return []
+        found = []
+        for p in folder.iterdir():
+            m = _DEMO_NAME.match(p.name)  # interrupted writes (".0003.npz.*.tmp") never match
+            if m and p.is_file():
+                found.append((int(m.group(1)), p))
+        return sorted(found)
+
+    def _load(self) -> list[dict]:
+        """Every demonstration: dicts with id, context (D_c,), trajectory (T_i, D), added."""
+        demos = []
+        for i, p in self._demo_files():
+            try:
+                arrays = io.load_npz(p)
+                c = np.asarray(arrays["context"], dtype=float)
+                tr = np.asarray(arrays["trajectory"], dtype=float)
+            except (OSError, ValueError, KeyError) as err:  # not written by us: say which
+                raise ValueError(
+                    f"demonstration file {p} is unreadable ({err}); move it away"
+                ) from err
+            if c.shape != (self.n_context,) or tr.ndim != 2 or tr.shape[1] != self.n_dims:
+                raise ValueError(
+                    f"demonstration file {p} does not fit the session: context {c.shape}, "
+                    f"trajectory {tr.shape}"
+                )
+            demos.append(
+                {
+                    "id": i,
+                    "context": c,
+                    "trajectory": tr,
+                    "added": str(arrays.get("added", "")),
+                    "source": str(arrays.get("source", "")),
+                }
+            )
+        return demos
+
+    def __len__(self) -> int:
+        """The number of demonstrations."""
+        return len(self._demo_files())
+
+    def n_steps(self, demos: list[dict] | None = None) -> int | None:
+        """T: the setting, or the longest demonstration (None while there is none)."""
+        if self.settings["n_steps"] is not None:
+            return int(self.settings["n_steps"])
+        demos = self._load() if demos is None else demos
+        return max((len(d["trajectory"]) for d in demos), default=None)
+
+    def demonstration_ids(self) -> list[int]:
+        """Ids of the demonstrations (their file numbers), in order."""
+        return [i for i, _ in self._demo_files()]
+
+    def demonstrations(self, raw: bool = False):
+        """The demonstrations, in the order they were added.
+
+        Returns:
+            contexts (N, D_c) and trajectories (N, T, D) aligned to :meth:`n_steps` by linear
+            interpolation; with ``raw=True`` the trajectories as recorded, a list of (T_i, D).
+        """
+        demos = self._load()
+        contexts = np.array([d["context"] for d in demos]).reshape(len(demos), self.n_context)
+        raw_tr = [d["trajectory"] for d in demos]
+        if raw:
+            return contexts, raw_tr
+        if not demos:
+            return contexts, np.zeros((0, self.n_steps(demos) or 0, self.n_dims))
+        return contexts, promp.align_trajectories(raw_tr, self.n_steps(demos))
+
+    def check_context(self, context: Any) -> np.ndarray:
+        """A valid context (D_c,) float64 from ``context``.
+
+        Raises:
+            ValueError: not D_c finite numbers, or outside the box.
+        """
+        try:
+            c = np.asarray(context, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"the context must be numbers, got {context!r}") from err
+        c = c.reshape(1) if c.ndim == 0 else c
+        if c.shape != (self.n_context,):
+            raise ValueError(
+                f"the context must have {self.n_context} value(s) "
+                f"({', '.join(self.context_names)}), got shape {c.shape}"
+            )
+        if not np.all(np.isfinite(c)):
+            raise ValueError(f"the context contains NaN or inf: {c.tolist()}")
+        b = self.bounds
+        for j, name in enumerate(self.context_names):
+            if not b[j, 0] <= c[j] <= b[j, 1]:
+                raise ValueError(
+                    f"context {name} = {c[j]:g} is outside the box [{b[j, 0]:g}, {b[j, 1]:g}]"
+                )
+        return c
+
+    def check_trajectory(self, trajectory: Any) -> np.ndarray:
+        """A valid trajectory (T_i, D) float64 from ``trajectory`` ((T_i,) when D = 1).
+
+        Raises:
+            ValueError: not numbers, the wrong number of columns, fewer than ``min_samples``
+                samples, or a NaN / inf.
+        """
+        try:
+            tr = np.asarray(trajectory, dtype=float)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"the trajectory must be a numeric array: {err}") from err
+        if tr.ndim == 1 and self.n_dims == 1:
+            tr = tr[:, None]
+        if tr.ndim != 2 or tr.shape[1] != self.n_dims:
+            raise ValueError(
+                f"the trajectory must have {self.n_dims} column(s) "
+                f"({', '.join(self.dim_names)}), one row per sample; got shape {tr.shape}"
+            )
+        # scikit-learn's checks and messages for NaN / inf and the minimum length
+        return check_array(
+            tr,
+            dtype=np.float64,
+            ensure_all_finite=True,
+            ensure_min_samples=self.settings["min_samples"],
+            input_name="trajectory",
+        )
+
+    @contextlib.contextmanager
+    def _locked(self) -> Iterator[None]:
+        """An exclusive lock (POSIX ``flock``) on session.json, which is never rewritten."""
+        if fcntl is None:  # pragma: no cover
+            yield
+            return
+        with open(self.path / SETTINGS_FILE, "rb") as f:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+    def _write_index(self, demos: list[dict]) -> None:
+        entries = [
+            {
+                "id": d["id"],
+                "file": f"{DEMO_DIR}/{d['id']:04d}.npz",
+                "context": d["context"].tolist(),
+                "n_samples": len(d["trajectory"]),
+                "added": d["added"],
+                "source": d["source"],
+            }
+            for d in demos
+        ]
+        io.save_json(self.path / INDEX_FILE, {"demonstrations": entries})
+
+    def find_duplicate(self, context: Any, trajectory: Any) -> int | None:
+        """The id of a stored demonstration with the same context and the same trajectory
+        (same length, values within ``DUPLICATE_RTOL`` / ``DUPLICATE_ATOL``), or None."""
+        c, tr = self.check_context(context), self.check_trajectory(trajectory)
+        for d in self._load():
+            if (
+                d["trajectory"].shape == tr.shape
+                and np.allclose(d["context"], c, rtol=DUPLICATE_RTOL, atol=DUPLICATE_ATOL)
+                and np.allclose(d["trajectory"], tr, rtol=DUPLICATE_RTOL, atol=DUPLICATE_ATOL)
+            ):
+                return d["id"]
+        return None
+
+    def add(
+        self,
+        context: Any,
+        trajectory: Any,
+        allow_duplicate: bool = False,
+        source: str = "",
+    ) -> int:
+        """Store one demonstration; returns its id (0, 1, ...: its row in
+        :meth:`demonstrations`).
+
+        Args:
+            context: (D_c,) inside the box.
+            trajectory: (T_i, D) the recorded trajectory, any length >= ``min_samples``; it is
+                stored as given and aligned to T when the model is fitted.
+            allow_duplicate: store it even if the same demonstration is already there.
+            source: free text kept with it (e.g. the file it came from).
+
+        Raises:
+            ValueError: bad context or trajectory, or a duplicate; nothing is written.
+        """
+        c, tr = self.check_context(context), self.check_trajectory(trajectory)
+        with self._locked():
+            if not allow_duplicate:
+                dup = self.find_duplicate(c, tr)
+                if dup is not None:
+                    raise ValueError(
+                        f"the same demonstration is already stored as {dup} "
+                        "(allow_duplicate=True, or --allow-duplicate, adds it again)"
+                    )
+            ids = self.demonstration_ids()
+            new_id = ids[-1] + 1 if ids else 0
+            added = _now()
+            # 1. the self-describing demonstration file (atomic): from here on it is stored
+            io.save_npz(
+                self.path / DEMO_DIR / f"{new_id:04d}.npz",
+                {"context": c, "trajectory": tr, "added": added, "source": str(source)},
+            )
+            # 2. the index, rebuilt from the files (so it also repairs an earlier crash)
+            self._write_index(self._load())
+        return new_id
+
+    def index_is_current(self) -> bool:
+        """Whether index.json lists exactly the demonstration files (False after a crash
+        between the two writes of :meth:`add`; the next ``add`` repairs it)."""
+        try:
+            index = io.load_json(self.path / INDEX_FILE)
+            listed = [int(e["id"]) for e in index["demonstrations"]]
+        except (OSError, ValueError, KeyError, TypeError):
+            return False
+        return listed == self.demonstration_ids()
+
+    # -- the model -----------------------------------------------------------------------------
+
+    def _fingerprint(self, demos: list[dict], seed: int) -> str:
+        """A hash of the settings, the seed and the data: equal hashes, equal models."""
+        h = hashlib.sha256(json.dumps(self.settings, sort_keys=True).encode())
+        h.update(str(seed).encode())
+        for d in demos:
+            h.update(str(d["id"]).encode())
+            h.update(d["context"].tobytes())
+            h.update(str(d["trajectory"].shape).encode())
+            h.update(d["trajectory"].tobytes())
+        return h.hexdigest()
+
+    def _seed(self, seed: int | None) -> int:
+        return self.settings["seed"] if seed is None else _count("seed", seed, 0)
+
+    def fit(self, seed: int | None = None) -> BayesianProMP:
+        """The :class:`BayesianProMP` fitted to all demonstrations (cached while the data do not
+        change; writes nothing).
+
+        Raises:
+            ValueError: fewer than 2 demonstrations.
+        """
+        return self._fit(self._load(), self._seed(seed))
+
+    def _fit(self, demos: list[dict], seed: int) -> BayesianProMP:
+        if len(demos) < 2:
+            raise ValueError(
+                f"the model needs at least 2 demonstrations, the session has {len(demos)}"
+            )
+        key = self._fingerprint(demos, seed)
+        if self._model_cache is not None and self._model_cache[0] == key:
+            return self._model_cache[1]
+        contexts = np.array([d["context"] for d in demos])
+        n_steps = self.n_steps(demos)
+        trajectories = promp.align_trajectories([d["trajectory"] for d in demos], n_steps)
+        model = self.estimator(seed, n_steps).fit(contexts, trajectories)
+        self._model_cache = (key, model)
+        return model
+
+    def _metrics(self, model: BayesianProMP, grid: np.ndarray) -> tuple[np.ndarray, dict]:
+        """H_lower on the grid (G,) and its summary (mean, max, where)."""
+        values = model.epistemic_entropy(grid)
+        i = int(np.nanargmax(values)) if np.any(np.isfinite(values)) else 0
+        return values, {
+            "mean_entropy": _finite_or_none(float(np.nanmean(values))),
+            "max_entropy": _finite_or_none(float(values[i])),
+            "most_uncertain": grid[i].tolist(),
+        }
+
+    def next(
+        self,
+        method: str = "grid",
+        grid_size: int | None = None,
+        seed: int | None = None,
+        n_starts: int = 32,
+        plot: bool = True,
+    ) -> np.ndarray:
+        """Fit and choose the context to demonstrate next (Algorithm 1): the argmax of the
+        epistemic entropy H_lower over the grid, or by continuous search in the box.
+
+        Also records the uncertainty metrics in history.json (one entry per data state and
+        seed: a second ``next`` on the same demonstrations replaces it) and, with ``plot``, writes
+        ``figures/next_<N>.png`` (N demonstrations): the entropy map of Fig. 7 (1-D: a curve;
+        more: 1-D slices through the query).
+
+        Args:
+            method: "grid" (a grid point) or "continuous" (projected gradient ascent from
+                ``n_starts`` random starts, :func:`bpromp_jax.acquisition.continuous_search`).
+            grid_size: points per axis of the grid (None: the session's).
+            seed: None for the session's.
+
+        Returns:
+            the context (D_c,), inside the box.
+
+        Raises:
+            ValueError: fewer than 2 demonstrations or a bad argument; nothing is written.
+        """
+        if method not in ("grid", "continuous"):
+            raise ValueError(f"method must be 'grid' or 'continuous', got {method!r}")
+        seed = self._seed(seed)
+        grid = self.grid(grid_size)
+        demos = self._load()
+        model = self._fit(demos, seed)
+        values, metrics = self._metrics(model, grid)
+        if method == "grid":
+            found = model.next_context(grid=grid)
+            # the grid point itself in float64 (the model computes in float32, whose rounding
+            # could step outside the box)
+            context = grid[int(np.argmin(np.sum((grid - found) ** 2, axis=1)))]
+        else:
+            found = model.next_context(bounds=self.bounds, n_starts=n_starts, random_state=seed)
+            context = np.clip(found, self.bounds[:, 0], self.bounds[:, 1])
+        n = len(model.contexts_)
+        entry = {
+            "n_demonstrations": n,
+            "time": _now(),
+            "method": method,
+            "seed": seed,
+            "grid_points": len(grid),
+            "next_context": context.tolist(),
+            "next_entropy": _finite_or_none(float(model.epistemic_entropy(context[None])[0])),
+            **metrics,
+            "fingerprint": self._fingerprint(demos, seed),
+        }
+        if plot:
+            figure = self.path / FIGURE_DIR / f"next_{n:04d}"
+            _save_png(self._next_figure(model, grid, values, context), figure)
+            entry["figure"] = f"{FIGURE_DIR}/next_{n:04d}.png"
+        with self._locked():
+            history = [h for h in self.history() if h.get("fingerprint") != entry["fingerprint"]]
+            io.save_json(self.path / HISTORY_FILE, [*history, entry])
+        return context
+
+    def _next_figure(self, model: BayesianProMP, grid, values, query):
+        """Fig. 7 for this session: H_lower over the box, demonstrations, the next query."""
+        from matplotlib.figure import Figure
+
+        from bpromp_jax.predictive import context_marginal
+
+        demos, names, dc = model.contexts_, self.context_names, self.n_context
+        fig = Figure(figsize=(5.2, 4.2) if dc <= 2 else (4.0 * dc, 3.4), layout="constrained")
+        if dc == 1:
+            ax = fig.subplots()
+            plotting.draw_entropy_curve(ax, grid, values, demos, query, names[0])
+        elif dc == 2:
+            ax = fig.subplots()
+            marginal = context_marginal(model.model_)
+            im = plotting.draw_entropy_map(
+                ax,
+                grid,
+                values,
+                demos,
+                query,
+                np.exp(np.asarray(marginal.log_weights, dtype=float)),
+                np.asarray(marginal.locations, dtype=float),
+                np.asarray(marginal.scales, dtype=float),
+                labels=names,
+            )
+            fig.colorbar(im, ax=ax, label="H_lower")
+        else:  # no map for D_c > 2: H_lower along each axis through the query
+            axes = fig.subplots(1, dc)
+            n = round(len(grid) ** (1 / dc))
+            for j, ax in enumerate(axes):
+                line = np.repeat(query[None], n, axis=0)
+                line[:, j] = np.linspace(*self.bounds[j], n)
+                plotting.draw_entropy_curve(  # x: axis j of the slice; H: the full context
+                    ax,
+                    line[:, [j]],
+                    model.epistemic_entropy(line),
+                    demos[:, [j]],
+                    query[[j]],
+                    names[j],
+                )
+        fig.suptitle(f"{len(demos)} demonstrations; next: " + describe_context(names, query))
+        return fig
+
+    def predict(
+        self,
+        context: Any,
+        out: str | os.PathLike | None = None,
+        plot: bool = True,
+        seed: int | None = None,
+    ) -> Prediction:
+        """The predicted trajectory distribution at ``context`` (D_c,).
+
+        With ``out`` (a ``.csv`` path) it writes the CSV (columns ``step``, then for each
+        dimension ``<name>``, ``<name>_aleatoric_std``, ``<name>_epistemic_std``) and, with
+        ``plot``, the same name with ``.png``: the mean with +-2 std bands and the
+        demonstrations.
+
+        Returns:
+            :class:`Prediction` (mean, aleatoric_std, epistemic_std), each (T, D).
+
+        Raises:
+            ValueError: a bad context or fewer than 2 demonstrations; nothing is written.
+        """
+        c = self.check_context(context)
+        model = self.fit(seed)
+        dist = model.predict_distribution(c[None])
+        pred = Prediction(dist.mean[0], dist.aleatoric_std[0], dist.epistemic_std[0])
+        if out is not None:
+            out = Path(out)
+            write_prediction_csv(out, pred, self.dim_names)
+            if plot:
+                _save_png(self._predict_figure(model, c, pred), out.with_suffix(""))
+        return pred
+
+    def _predict_figure(self, model: BayesianProMP, context: np.ndarray, pred: Prediction):
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(5.0, 2.6 * self.n_dims))
+        axes = np.atleast_1d(fig.subplots(self.n_dims, 1, sharex=True, squeeze=False)[:, 0])
+        t = np.arange(len(pred.mean))
+        total = np.hypot(pred.aleatoric_std, pred.epistemic_std)
+        _, demos = self.demonstrations()
+        for j, ax in enumerate(axes):
+            ax.plot(t, demos[:, :, j].T, color="0.75", lw=0.8)
+            ax.fill_between(
+                t,
+                *(pred.mean[:, j] + s * 2 * total[:, j] for s in (-1, 1)),
+                color="C0",
+                alpha=0.15,
+                lw=0,
+                label="+-2 std total",
+            )
+            ax.fill_between(
+                t,
+                *(pred.mean[:, j] + s * 2 * pred.aleatoric_std[:, j] for s in (-1, 1)),
+                color="C0",
+                alpha=0.3,
+                lw=0,
+                label="+-2 std aleatoric",
+            )
+            ax.plot(t, pred.mean[:, j], color="C0", lw=1.8, label="mean")
+            ax.set_ylabel(self.dim_names[j])
+        axes[0].legend(frameon=False, fontsize=8)
+        axes[-1].set_xlabel("time step")
+        fig.suptitle(describe_context(self.context_names, context))
+        return fig
+
+    # -- status --------------------------------------------------------------------------------
+
+    def history(self) -> list[dict]:
+        """The recorded uncertainty metrics, one entry per ``next`` and data state."""
+        try:
+            history = io.load_json(self.path / HISTORY_FILE)
+        except FileNotFoundError:
+            return []
+        except (OSError, ValueError) as err:
+            raise ValueError(f"cannot read {self.path / HISTORY_FILE}: {err}") from err
+        return history if isinstance(history, list) else []
+
+    def status(self, grid_size: int | None = None) -> dict:
+        """Where the session stands (JSON-ready; writes nothing).
+
+        Returns a dict with ``n_demonstrations``, ``contexts`` (N lists), ``n_steps``,
+        ``mean_entropy`` (H_lower averaged over the grid of the box), ``max_entropy`` and
+        ``most_uncertain`` (its argmax; None for these three below 2 demonstrations),
+        ``history`` (metrics after each ``next``), ``index_current``. The metrics of the
+        last ``next`` are reused when the data have not changed since.
+        """
+        demos = self._load()
+        seed = self.settings["seed"]
+        grid = self.grid(grid_size)
+        out: dict[str, Any] = {
+            "path": str(self.path),
+            "n_demonstrations": len(demos),
+            "context_names": self.context_names,
+            "bounds": self.settings["bounds"],
+            "dim_names": self.dim_names,
+            "n_steps": self.n_steps(demos),
+            "contexts": [d["context"].tolist() for d in demos],
+            "mean_entropy": None,
+            "max_entropy": None,
+            "most_uncertain": None,
+            "history": self.history(),
+            "index_current": self.index_is_current(),
+        }
+        if len(demos) >= 2:
+            key = self._fingerprint(demos, seed)
+            cached = [
+                h
+                for h in out["history"]
+                if h.get("fingerprint") == key and h.get("grid_points") == len(grid)
+            ]
+            if cached:
+                metrics = {
+                    k: cached[-1][k] for k in ("mean_entropy", "max_entropy", "most_uncertain")
+                }
+            else:
+                metrics = self._metrics(self._fit(demos, seed), grid)[1]
+            out.update(metrics)
+        return out
+
+
+def describe_context(names: Sequence[str], context: Sequence[float]) -> str:
+    """``"name = value, ..."`` for messages and titles."""
+    return ", ".join(f"{n} = {v:.4g}" for n, v in zip(names, context, strict=True))
+
+
+def _save_png(fig, stem: Path) -> None:
+    plotting.save_figure(fig, stem, formats=("png",))
+
+
+def write_prediction_csv(path: str | os.PathLike, pred: Prediction, dim_names: Sequence[str]):
+    """A prediction as CSV (atomic): ``step`` and per dimension mean, aleatoric and epistemic
+    standard deviations, at full float64 precision."""
+    columns = [np.arange(len(pred.mean))]
+    header = ["step"]
+    for j, name in enumerate(dim_names):
+        columns += [pred.mean[:, j], pred.aleatoric_std[:, j], pred.epistemic_std[:, j]]
+        header += [name, f"{name}_aleatoric_std", f"{name}_epistemic_std"]
+    buffer = _io.StringIO()
+    fmt = ["%d"] + ["%.17g"] * (len(header) - 1)
+    np.savetxt(
+        buffer,
+        np.column_stack(columns),
+        fmt=fmt,
+        delimiter=",",
+        header=",".join(header),
+        comments="",
+    )
+    with io.atomic_write(path, "w") as f:
+        f.write(buffer.getvalue())

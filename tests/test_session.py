@@ -1,0 +1,384 @@
+"""Human-in-the-loop sessions: the folder, the console script, crash safety and bad input.
+
+Every fitted session here has the same shapes (2 contexts, 2 dimensions, T = 30, 5 RBFs,
+K = 2, an 8 x 8 grid) so that the BGMM compiles once for the whole module.
+"""
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from bpromp_jax import BayesianProMP, Session, cli, io, promp
+from bpromp_jax import session as session_module
+
+BOUNDS = [[0.1, 1.0], [0.1, 1.0]]
+SETTINGS = dict(n_steps=30, n_basis=5, n_components=2, grid_size=8, seed=3)
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def oracle(context, n_samples: int, seed: int = 0) -> np.ndarray:
+    """A demonstration (n_samples, 2): a smooth function of the context plus noise."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 1.0, n_samples)[:, None]
+    c1, c2 = context
+    tr = np.concatenate([(1.5 - c1 + c2) * np.sin(np.pi * t) ** 2, 0.3 * c2 * t], axis=1)
+    return tr + 0.01 * rng.normal(size=tr.shape)
+
+
+def folder_digest(path: Path) -> dict[str, str]:
+    """Every file (hidden ones included) and folder under ``path`` with a hash of its bytes."""
+    out = {}
+    for root, dirs, files in os.walk(path):
+        for d in dirs:
+            out[os.path.relpath(os.path.join(root, d), path) + "/"] = "dir"
+        for f in files:
+            p = os.path.join(root, f)
+            out[os.path.relpath(p, path)] = hashlib.sha256(Path(p).read_bytes()).hexdigest()
+    return out
+
+
+def make_session(path: Path, n_demos: int, **kw) -> Session:
+    s = Session.create(path, ["pitcher", "mug"], BOUNDS, ["angle", "height"], **{**SETTINGS, **kw})
+    rng = np.random.default_rng(1)
+    for i, c in enumerate(rng.uniform(0.1, 1.0, size=(n_demos, 2))):
+        s.add(c, oracle(c, 20 + 7 * i, seed=i))
+    return s
+
+
+def reference_model(path: Path) -> tuple[BayesianProMP, np.ndarray, np.ndarray]:
+    """BayesianProMP fitted to the demonstration files, read without the Session class."""
+    files = sorted((path / "demos").glob("[0-9]*.npz"))
+    data = [io.load_npz(f) for f in files]
+    contexts = np.array([d["context"] for d in data])
+    trajectories = promp.align_trajectories([d["trajectory"] for d in data], 30)
+    model = BayesianProMP(
+        n_basis=5, n_components=2, n_steps=30, context_bounds=BOUNDS, random_state=3
+    ).fit(contexts, trajectories)
+    return model, contexts, trajectories
+
+
+def run_cli(capsys, *args) -> tuple[int, str, str]:
+    rc = cli.main([str(a) for a in args])
+    captured = capsys.readouterr()
+    return rc, captured.out, captured.err
+
+
+def run_process(env: dict, *args) -> subprocess.CompletedProcess:
+    """The console script in a process of its own (``python -m bpromp_jax.cli``)."""
+    command = [sys.executable, "-m", "bpromp_jax.cli", *map(str, args)]
+    return subprocess.run(command, capture_output=True, text=True, env=env, timeout=120)
+
+
+def write_csv(path: Path, tr: np.ndarray, header: str | None = "angle,height") -> Path:
+    np.savetxt(path, tr, delimiter=",", header=header or "", comments="")
+    return path
+
+
+def assert_png(path: Path) -> None:
+    data = path.read_bytes()
+    assert data[:8] == PNG and len(data) > 5000, path
+
+
+def test_scripted_session_through_the_console_script(tmp_path, capsys):
+    s = tmp_path / "pouring"
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax-cache")}
+    # a real process for init: the module entry point, exit status and output
+    init = ["init", s, "--contexts", "pitcher", "mug", "--bounds", "0.1", "1", "0.1", "1"]
+    init += ["--dims", "angle", "height", "--steps", "30", "--basis", "5", "--components", "2"]
+    proc = run_process(env, *init, "--grid-size", 8, "--seed", 3)
+    assert proc.returncode == 0, proc.stderr
+    assert "created session" in proc.stdout
+    assert Session.open(s).settings["n_steps"] == 30
+
+    # two demonstrations of different lengths: CSV with a header (columns swapped), NPY
+    demo0 = oracle([0.3, 0.7], 41, seed=0)
+    write_csv(tmp_path / "d0.csv", demo0[:, ::-1], header="height,angle")
+    np.save(tmp_path / "d1.npy", oracle([0.9, 0.2], 25, seed=1))
+    assert run_cli(capsys, "add", s, tmp_path / "d0.csv", "--context", 0.3, 0.7)[0] == 0
+    assert run_cli(capsys, "add", s, tmp_path / "d1.npy", "--context", 0.9, 0.2)[0] == 0
+    np.testing.assert_array_equal(Session.open(s).demonstrations(raw=True)[1][0], demo0)
+
+    rc, out, _ = run_cli(capsys, "next", s, "-q")
+    assert rc == 0
+    first = np.array(out.split(), dtype=float)
+    assert first.shape == (2,) and np.all((first >= 0.1) & (first <= 1.0))
+    model, _, _ = reference_model(s)
+    grid = session_module.box_grid(np.array(BOUNDS), 8)
+    np.testing.assert_allclose(first, model.next_context(grid=grid), atol=1e-6)
+    assert_png(s / "figures" / "next_0002.png")
+
+    # the demonstrator answers at the printed context (plain CSV columns)
+    write_csv(tmp_path / "d2.csv", oracle(first, 33, seed=2), header=None)
+    args = ["add", s, tmp_path / "d2.csv", "--context", *out.split()]
+    assert run_cli(capsys, *args)[0] == 0
+    rc, out, _ = run_cli(capsys, "next", s)
+    assert rc == 0 and "next context: pitcher = " in out
+    assert_png(s / "figures" / "next_0003.png")
+
+    rc, out, _ = run_cli(capsys, "predict", s, "--context", 0.5, 0.5, "--out", tmp_path / "p.csv")
+    assert rc == 0
+    table = np.loadtxt(tmp_path / "p.csv", delimiter=",", skiprows=1)
+    assert table.shape == (30, 7)
+    assert_png(tmp_path / "p.png")
+
+    # a bad demonstration in a real process: status 1, one line, no traceback, no change
+    write_csv(tmp_path / "bad.csv", np.full((10, 2), np.nan))
+    before = folder_digest(s)
+    proc = run_process(env, "add", s, tmp_path / "bad.csv", "--context", 0.5, 0.5)
+    assert proc.returncode == 1 and proc.stdout == ""
+    assert len(proc.stderr.splitlines()) == 1 and "NaN" in proc.stderr, proc.stderr
+    assert folder_digest(s) == before
+
+    rc, out, _ = run_cli(capsys, "status", s, "--json")
+    assert rc == 0
+    status = json.loads(out)
+    assert status["n_demonstrations"] == 3 and status["index_current"]
+    assert [h["n_demonstrations"] for h in status["history"]] == [2, 3]
+    assert status["history"][0]["next_context"] == first.tolist()
+    model3, _, _ = reference_model(s)
+    h = model3.epistemic_entropy(grid)
+    np.testing.assert_allclose(status["mean_entropy"], h.mean(), rtol=1e-6)
+    np.testing.assert_allclose(status["most_uncertain"], grid[np.argmax(h)])
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory) -> Session:
+    return make_session(tmp_path_factory.mktemp("fitted") / "s", 4)
+
+
+def test_next_equals_bayesian_promp_next_context(fitted):
+    model, _, _ = reference_model(fitted.path)
+    grid = fitted.grid()
+    c = fitted.next(plot=False)
+    assert np.all((c >= 0.1) & (c <= 1.0))
+    assert any(np.array_equal(c, g) for g in grid)  # a grid point, exactly
+    np.testing.assert_allclose(c, model.next_context(grid=grid), atol=1e-6)
+    c = fitted.next(method="continuous", n_starts=4, plot=False)
+    assert np.all((c >= 0.1) & (c <= 1.0))
+    np.testing.assert_allclose(
+        c, model.next_context(bounds=BOUNDS, n_starts=4, random_state=3), atol=1e-6
+    )
+    # one history entry per data state: the later next replaced the earlier one
+    assert [h["method"] for h in fitted.history()] == ["continuous"]
+
+
+def test_predict_csv_equals_predict_distribution(fitted, tmp_path):
+    model, _, _ = reference_model(fitted.path)
+    ref = model.predict_distribution([[0.4, 0.6]])
+    pred = fitted.predict([0.4, 0.6], out=tmp_path / "pred.csv")
+    np.testing.assert_array_equal(pred.mean, ref.mean[0])
+    np.testing.assert_array_equal(pred.epistemic_std, ref.epistemic_std[0])
+    table = np.loadtxt(tmp_path / "pred.csv", delimiter=",", skiprows=1)
+    header = (tmp_path / "pred.csv").read_text().splitlines()[0].split(",")
+    assert header[:4] == ["step", "angle", "angle_aleatoric_std", "angle_epistemic_std"]
+    np.testing.assert_array_equal(table[:, 0], np.arange(30))
+    for j in range(2):  # full precision: the numbers themselves
+        np.testing.assert_array_equal(table[:, 1 + 3 * j], ref.mean[0, :, j])
+        np.testing.assert_array_equal(table[:, 2 + 3 * j], ref.aleatoric_std[0, :, j])
+        np.testing.assert_array_equal(table[:, 3 + 3 * j], ref.epistemic_std[0, :, j])
+    assert_png(tmp_path / "pred.png")
+
+
+class SimulatedCrash(BaseException):
+    """A kill: not an Exception, so nothing on the way catches it."""
+
+
+def test_a_crash_between_the_demonstration_and_the_index_loses_nothing(tmp_path, monkeypatch):
+    s = make_session(tmp_path / "s", 2)
+    index_before = (s.path / "index.json").read_bytes()
+    save_json = io.save_json
+
+    def crash_on_index(path, obj):
+        if Path(path).name == "index.json":
+            raise SimulatedCrash
+        save_json(path, obj)
+
+    monkeypatch.setattr(io, "save_json", crash_on_index)
+    new = oracle([0.5, 0.5], 28, seed=9)
+    with pytest.raises(SimulatedCrash):
+        s.add([0.5, 0.5], new)
+    monkeypatch.undo()
+    assert (s.path / "index.json").read_bytes() == index_before  # the index is behind
+
+    # an interrupted demonstration write leaves only a dot-temporary file (atomic_write)
+    (s.path / "demos" / ".0003.npz.abc123.tmp").write_bytes(b"PK\x03\x04 half a zip")
+    reopened = Session.open(s.path)
+    contexts, trajectories = reopened.demonstrations(raw=True)
+    assert len(reopened) == 3 and reopened.demonstration_ids() == [0, 1, 2]
+    np.testing.assert_array_equal(contexts[2], [0.5, 0.5])
+    np.testing.assert_array_equal(trajectories[2], new)
+    assert not reopened.index_is_current() and not reopened.status()["index_current"]
+    # the next add continues the numbering and repairs the index
+    assert reopened.add([0.2, 0.2], oracle([0.2, 0.2], 30)) == 3
+    index = io.load_json(s.path / "index.json")["demonstrations"]
+    assert [e["id"] for e in index] == [0, 1, 2, 3] and reopened.index_is_current()
+
+
+def test_a_crash_inside_the_demonstration_write_changes_nothing(tmp_path, monkeypatch):
+    s = make_session(tmp_path / "s", 1)
+    before = folder_digest(s.path)
+
+    def crash(*args, **kwargs):
+        raise SimulatedCrash
+
+    monkeypatch.setattr(session_module.np, "savez_compressed", crash)
+    with pytest.raises(SimulatedCrash):
+        s.add([0.5, 0.5], oracle([0.5, 0.5], 28))
+    assert folder_digest(s.path) == before
+
+
+@pytest.fixture(scope="module")
+def one_demo(tmp_path_factory) -> tuple[Session, Path]:
+    """A session with one demonstration and the input files of the bad-input cases."""
+    root = tmp_path_factory.mktemp("bad")
+    s = make_session(root / "s", 1)
+    write_csv(root / "nan.csv", np.where(np.eye(10, 2) > 0, np.nan, 0.5))
+    write_csv(root / "inf.csv", np.full((10, 2), np.inf))
+    write_csv(root / "cols.csv", np.ones((10, 3)), header=None)
+    write_csv(root / "short.csv", np.ones((1, 2)))
+    write_csv(root / "header.csv", np.ones((10, 2)), header="angle,speed")
+    write_csv(root / "good.csv", oracle([0.5, 0.5], 20))
+    (root / "ragged.csv").write_text("1,2\n3\n")
+    (root / "garbage.npy").write_bytes(b"not numpy")
+    (root / "traj.txt").write_text("1,2\n")
+    _, raw = s.demonstrations(raw=True)
+    write_csv(root / "dup.csv", raw[0])
+    return s, root
+
+
+BAD_CLI = {
+    "context outside the box": ["add", "{s}", "{r}/good.csv", "--context", "1.5", "0.5"],
+    "context of the wrong dimension": ["add", "{s}", "{r}/good.csv", "--context", "0.5"],
+    "context with NaN": ["add", "{s}", "{r}/good.csv", "--context", "nan", "0.5"],
+    "trajectory with NaN": ["add", "{s}", "{r}/nan.csv", "--context", "0.5", "0.5"],
+    "trajectory with inf": ["add", "{s}", "{r}/inf.csv", "--context", "0.5", "0.5"],
+    "wrong number of columns": ["add", "{s}", "{r}/cols.csv", "--context", "0.5", "0.5"],
+    "too short": ["add", "{s}", "{r}/short.csv", "--context", "0.5", "0.5"],
+    "header not the dimensions": ["add", "{s}", "{r}/header.csv", "--context", "0.5", "0.5"],
+    "ragged CSV": ["add", "{s}", "{r}/ragged.csv", "--context", "0.5", "0.5"],
+    "missing file": ["add", "{s}", "{r}/missing.csv", "--context", "0.5", "0.5"],
+    "not an NPY file": ["add", "{s}", "{r}/garbage.npy", "--context", "0.5", "0.5"],
+    "unsupported file type": ["add", "{s}", "{r}/traj.txt", "--context", "0.5", "0.5"],
+    "duplicate": ["add", "{s}", "{r}/dup.csv", "--context", "{c0}", "{c1}"],
+    "next with one demonstration": ["next", "{s}"],
+    "predict with one demonstration": ["predict", "{s}", "--context", "0.5", "0.5"],
+    "predict outside the box": ["predict", "{s}", "--context", "0.5", "-1"],
+    "init over a session": ["init", "{s}", "--contexts", "a", "--bounds", "0", "1", "--dims", "x"],
+    "init with bad bounds": [
+        "init",
+        "{r}/new",
+        "--contexts",
+        "a",
+        "--bounds",
+        "1",
+        "0",
+        "--dims",
+        "x",
+    ],
+    "not a session": ["status", "{r}"],
+    "usage error": ["add", "{s}", "{r}/good.csv"],
+}
+
+
+@pytest.mark.parametrize("case", BAD_CLI)
+def test_bad_input_is_rejected_in_one_line_and_changes_nothing(one_demo, case, capsys):
+    s, root = one_demo
+    c0, c1 = (repr(float(v)) for v in s.demonstrations()[0][0])
+    args = [a.format(s=s.path, r=root, c0=c0, c1=c1) for a in BAD_CLI[case]]
+    before = folder_digest(root)
+    rc, _, err = run_cli(capsys, *args)
+    assert rc != 0
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in err, err
+    assert folder_digest(root) == before
+
+
+def test_bad_input_from_python_raises_value_error_and_changes_nothing(one_demo):
+    s, root = one_demo
+    before = folder_digest(root)
+    c, tr = s.demonstrations(raw=True)
+    good = oracle([0.5, 0.5], 20)
+    bad = [
+        lambda: s.add([0.5, 1.01], good),
+        lambda: s.add([0.5, 0.5, 0.5], good),
+        lambda: s.add(0.5, good),
+        lambda: s.add([0.5, 0.5], good[:, :1]),
+        lambda: s.add([0.5, 0.5], good[:1]),
+        lambda: s.add([0.5, 0.5], np.where(good > 1, np.nan, good)),
+        lambda: s.add([0.5, 0.5], [[1, 2], [3]]),
+        lambda: s.add(c[0], tr[0] + 1e-12),  # a duplicate within the tolerance
+        lambda: s.next(),
+        lambda: s.next(method="bayesian"),
+        lambda: s.predict([2.0, 0.5]),
+        lambda: s.status(grid_size=1),
+        lambda: Session.create(s.path, ["a"], [[0, 1]], ["x"]),
+        lambda: Session.create(root / "n", ["a", "a"], BOUNDS, ["x"]),
+        lambda: Session.create(root / "n", ["a"], [[0, 1]], ["x"], n_steps=1),
+        lambda: Session.create(root / "n", ["a"], [[0, 1]], ["x"], bogus=1),
+        lambda: Session.open(root),
+    ]
+    for i, call in enumerate(bad):
+        with pytest.raises(ValueError):
+            call()
+        assert folder_digest(root) == before, i
+    # with allow_duplicate the same demonstration goes in (documented choice)
+    assert s.add(c[0], tr[0], allow_duplicate=True) == 1
+
+
+def test_demonstrations_are_aligned_by_linear_interpolation(tmp_path):
+    s = Session.create(tmp_path / "s", ["c"], [[0.0, 1.0]], ["x"])  # n_steps None: longest
+    s.add(0.2, np.linspace(0, 1, 5))
+    s.add([0.7], np.linspace(0, 2, 9)[:, None])
+    contexts, trajectories = s.demonstrations()
+    assert contexts.shape == (2, 1) and trajectories.shape == (2, 9, 1)
+    np.testing.assert_allclose(trajectories[:, :, 0], [np.linspace(0, 1, 9), np.linspace(0, 2, 9)])
+    assert s.demonstration_ids() == [0, 1]
+
+
+def test_load_trajectory_file_reads_csv_and_npy(tmp_path):
+    tr = np.arange(12.0).reshape(6, 2)
+    dims = ["angle", "height"]
+    read = session_module.load_trajectory_file
+    np.testing.assert_array_equal(read(write_csv(tmp_path / "a.csv", tr), dims), tr)
+    swapped = write_csv(tmp_path / "b.csv", tr[:, ::-1], header='"height","angle"')
+    np.testing.assert_array_equal(read(swapped, dims), tr)
+    np.testing.assert_array_equal(read(write_csv(tmp_path / "c.csv", tr, None), dims), tr)
+    np.save(tmp_path / "d.npy", tr)
+    np.testing.assert_array_equal(read(tmp_path / "d.npy", dims), tr)
+
+
+def test_pictures_for_one_and_three_contexts(tmp_path):
+    """The 1-D curve and the >2-D slices (the 2-D map is drawn by the session tests)."""
+    for names in (["c"], ["a", "b", "c"]):
+        dc = len(names)
+        s = Session.create(tmp_path / f"s{dc}", names, [[0.0, 1.0]] * dc, ["x"], grid_size=6)
+        grid = s.grid()
+        demos = np.full((2, dc), 0.3)
+        fake = SimpleNamespace(
+            contexts_=demos, epistemic_entropy=lambda c: -np.sum((c - 0.8) ** 2, axis=1)
+        )
+        fig = s._next_figure(fake, grid, fake.epistemic_entropy(grid), grid[-1])
+        for j, ax in enumerate(fig.axes):  # each panel spans its own axis of the box
+            np.testing.assert_allclose(np.sort(ax.lines[0].get_xdata()), np.linspace(0, 1, 6))
+            assert ax.get_xlabel() == names[j]
+        session_module._save_png(fig, tmp_path / f"next{dc}")
+        assert_png(tmp_path / f"next{dc}.png")
+
+
+def test_example_script_runs(tmp_path, capsys):
+    from examples import session_script
+
+    entropies = session_script.main(
+        tmp_path / "example", n_rounds=2, n_steps=30, n_basis=5, n_components=2, grid_size=8
+    )
+    assert len(entropies) == 2 and all(np.isfinite(entropies))
+    assert "round 2: 3 demonstrations" in capsys.readouterr().out
+    assert len(Session.open(tmp_path / "example")) == 4
+    assert_png(tmp_path / "example" / "figures" / "next_0003.png")
