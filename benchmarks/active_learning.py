@@ -42,6 +42,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 STRATEGIES = ("ours", "random", "gp", "conkey19")
 N_BASIS = 20
+PHYSICS = {
+    "default": {},
+    "fast": {"solver": "CG", "iterations": 4, "ls_iterations": 4},
+}
 QUICK = dict(task="1d", repetitions=2, iterations=4, test_contexts=4)
 
 
@@ -56,6 +60,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--test-contexts", type=int, default=10, help="test contexts per axis of the box"
     )
     ap.add_argument("--backend", choices=("cpu", "mjx"), default="cpu")
+    ap.add_argument(
+        "--physics",
+        choices=tuple(PHYSICS),
+        default="default",
+        help="solver of the evaluation pours: default (Newton, 20 iterations, as the databases "
+        "were recorded) or fast (CG, 4 iterations: ~5x faster in MJX, counts within ~3 balls)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--precision", choices=("float32", "float64"), default="float64")
     ap.add_argument("--out", default=None, help="output folder (default outputs/al_<task>)")
@@ -124,7 +135,7 @@ def build_task(a: argparse.Namespace):
     from envs import datasets
     from envs.pouring import PouringEnv
 
-    env = PouringEnv(a.task, a.backend)
+    env = PouringEnv(a.task, a.backend, **PHYSICS[a.physics])
     basis = promp.rbf_basis(env.n_steps, N_BASIS, env.control_dim, dtype=np.float64)
     n_weights = N_BASIS * env.control_dim
 
@@ -139,6 +150,7 @@ def build_task(a: argparse.Namespace):
     meta = {
         "task": a.task,
         "backend": a.backend,
+        "physics": {"preset": a.physics, **PHYSICS[a.physics]},
         "n_basis": N_BASIS,
         "n_steps": env.n_steps,
         "control_dim": env.control_dim,
@@ -155,7 +167,8 @@ def build_task(a: argparse.Namespace):
     if a.task == "3d":
         from envs.demonstrator import demonstrate
 
-        demo_env = env if a.backend == "cpu" else PouringEnv(a.task, "cpu")
+        same = a.backend == "cpu" and a.physics == "default"
+        demo_env = env if same else PouringEnv(a.task, "cpu")  # demos: MuJoCo C, default
 
         def demo(contexts, seed):
             with jax.enable_x64(False):

@@ -122,9 +122,9 @@ def draw_entropy_map(
             ax.add_patch(
                 Ellipse(mu, width, height, angle=angle, color="white", alpha=0.15 + 0.5 * w)
             )
-    ax.plot(demos[:, 0], demos[:, 1], "*", color="0.6", mec="k", mew=0.5, ms=11)
+    ax.plot(demos[:, 0], demos[:, 1], "*", color="0.6", mec="k", mew=0.5, ms=11, clip_on=False)
     if query is not None:
-        ax.plot(query[0], query[1], "*", color="red", mec="k", mew=0.5, ms=14)
+        ax.plot(query[0], query[1], "*", color="red", mec="k", mew=0.5, ms=14, clip_on=False)
     ax.set_xlim(xs[0], xs[-1])
     ax.set_ylim(ys[0], ys[-1])
     ax.set_xlabel(labels[0])

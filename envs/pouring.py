@@ -517,10 +517,34 @@ class PouringEnv:
             jnp.asarray(n_active, jnp.int32),
         )
 
+    def shard_batch(self, arrays: tuple) -> tuple[tuple, int]:
+        """Split the batch axis of ``arrays`` across all JAX devices (JAX implementation).
+
+        With one device (or ``impl="warp"``, whose contact buffer spans one device's batch)
+        the arrays are returned as they are. Otherwise the batch is padded with copies of its
+        last environment to a multiple of the device count and placed with a
+        ``NamedSharding``; the jitted episode then runs data-parallel on every device.
+        Returns the arrays and the number of padding environments.
+        """
+        devices = jax.devices()
+        if len(devices) < 2 or self.impl == "warp":
+            return arrays, 0
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+        pad = -arrays[0].shape[0] % len(devices)
+        if pad:
+            arrays = tuple(jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) for a in arrays)
+        sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
+        return tuple(jax.device_put(a, sharding) for a in arrays), pad
+
     def _rollout_mjx(self, n_active, h, q_init, targets, qpos0, record_every):
-        fn = self.mjx_episode_fn(bool(record_every), len(qpos0))
-        counts, rec = fn(*self.mjx_inputs(n_active, h, q_init, targets, qpos0))
-        counts = np.asarray(counts, dtype=int)
+        b = len(qpos0)
+        inputs, pad = self.shard_batch(self.mjx_inputs(n_active, h, q_init, targets, qpos0))
+        fn = self.mjx_episode_fn(bool(record_every), b + pad)
+        counts, rec = fn(*inputs)
+        counts = np.asarray(counts, dtype=int)[:b]
+        if rec is not None:
+            rec = rec[:b]
         if record_every:
             rec = np.asarray(rec, dtype=float)[:, record_every - 1 :: record_every]
             rec = np.concatenate([qpos0[:, None], rec], axis=1)

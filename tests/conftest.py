@@ -3,6 +3,12 @@
 import jax
 import pytest
 
+# XLA's CPU client dispatches asynchronously by default; in long test processes (hundreds of
+# compiled programs, MuJoCo threads beside) it twice deadlocked waiting for a buffer whose
+# computation never ran (all XLA threads asleep, tests/test_entropy.py). Inline execution
+# removes that race; results are identical. Tests only: the library leaves the setting alone.
+jax.config.update("jax_cpu_enable_async_dispatch", False)
+
 
 @pytest.fixture
 def x64():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+from pathlib import Path
 
 import jax.numpy as jnp
 import mujoco
@@ -344,3 +345,42 @@ def test_warp_impl_fails_clearly_at_construction():
     PouringEnv("1d", "cpu", impl="warp", **kw)  # MuJoCo C ignores impl
     with pytest.raises(ValueError, match="impl must be one of"):
         PouringEnv("1d", "mjx", impl="cuda", **kw)
+
+
+SHARDED_MJX = """
+import numpy as np, jax
+from envs.pouring import PouringEnv
+assert len(jax.devices()) == 2
+env = PouringEnv("1d", "mjx", n_particles=4, duration=0.3)
+c = np.array([[1.0], [0.5], [0.75]])  # 3 environments: one padding environment
+t = (np.arange(env.n_steps) + 1) / env.n_steps
+x = np.stack([np.deg2rad(130.0) * t] * 3)[..., None]
+sharded = env.rollout(c, x)
+ref = PouringEnv("1d", "cpu", n_particles=4, duration=0.3).rollout(c, x)  # MuJoCo C
+for name in ("in_mug", "in_pitcher", "spilled"):
+    assert np.abs(getattr(sharded, name) - getattr(ref, name)).max() <= 1, (name, sharded, ref)
+assert ref.in_pitcher.max() < 4, ref  # the tilt poured something
+print("OK")
+"""
+
+
+@pytest.mark.slow
+def test_mjx_batch_sharded_over_two_devices_equals_one_device():
+    """With 2 (forced host) devices the MJX batch is split across them (3 environments, one
+    padding); every count agrees with MuJoCo C within 1 ball."""
+    import os
+    import subprocess
+    import sys
+
+    pytest.importorskip("mujoco.mjx")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    root = str(Path(__file__).resolve().parents[1])
+    proc = subprocess.run(
+        [sys.executable, "-c", SHARDED_MJX],
+        env=env,
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert proc.returncode == 0 and "OK" in proc.stdout, proc.stderr[-3000:]
