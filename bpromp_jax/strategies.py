@@ -372,6 +372,24 @@ class Random(_BGMMStrategy):
 # ----------------------------------------------------------------------------------------------
 
 
+class _ScoreArgmax(_Interface):
+    """Selection by the largest ``score`` (GP: predictive variance; Conkey19: distance to the
+    library): over the non-excluded candidates, or over ``n_box_samples`` uniform contexts in
+    the box. ``key`` draws the box samples only."""
+
+    n_box_samples: int
+
+    @_method_jit
+    def _select(self, key: Array, model, candidates: Array, exclude: Array):
+        scores = self.score(model, candidates)
+        return _pick(scores, exclude), scores
+
+    @_method_jit
+    def _select_in_box(self, key: Array, model, bounds: Array) -> Array:
+        samples = uniform_in_box(key, bounds, self.n_box_samples)
+        return samples[_pick(self.score(model, samples), jnp.zeros(len(samples), bool))]
+
+
 class GPModel(NamedTuple):
     """A GP from contexts to weights fitted on padded demonstrations.
 
@@ -449,7 +467,7 @@ def gp_predict(
 
 
 @dataclasses.dataclass(frozen=True)
-class GP(_Interface):
+class GP(_ScoreArgmax):
     """The GP baseline (Maeda et al., CoRL 2017, adapted to external contexts; paper Sec. V).
 
     A GP from contexts to the whole weight vector w, every output sharing the kernel
@@ -513,20 +531,6 @@ class GP(_Interface):
     def _predict(self, model: GPModel, contexts: Array) -> Array:
         """The GP mean E[w | c]; (M, D_w)."""
         return self.mean_and_variance(model, contexts)[0]
-
-    @_method_jit
-    def _select(
-        self, key: Array, model: GPModel, candidates: Array, exclude: Array
-    ) -> tuple[Array, Array]:
-        """The non-excluded candidate of largest predictive variance; scores = variances."""
-        scores = self.score(model, candidates)
-        return _pick(scores, exclude), scores
-
-    @_method_jit
-    def _select_in_box(self, key: Array, model: GPModel, bounds: Array) -> Array:
-        """Largest variance over ``n_box_samples`` uniform contexts in the box; (D_c,)."""
-        samples = uniform_in_box(key, bounds, self.n_box_samples)
-        return samples[_pick(self.score(model, samples), jnp.zeros(len(samples), bool))]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -691,7 +695,7 @@ def conkey_predict(model: Conkey19Model, n_context: int, contexts: Array) -> Arr
 
 
 @dataclasses.dataclass(frozen=True)
-class Conkey19(_Interface):
+class Conkey19(_ScoreArgmax):
     """The Conkey19 baseline (Conkey & Hermans, Humanoids 2019; paper Sec. V, paper-notes).
 
     A library of at most ``max_components`` = 22 joint Gaussians over ``[c, w]`` (enough for one
@@ -742,20 +746,6 @@ class Conkey19(_Interface):
     def _predict(self, model: Conkey19Model, contexts: Array) -> Array:
         """Gaussian-mixture regression E[w | c]; (M, D_w)."""
         return conkey_predict(model, self.n_context, contexts)
-
-    @_method_jit
-    def _select(
-        self, key: Array, model: Conkey19Model, candidates: Array, exclude: Array
-    ) -> tuple[Array, Array]:
-        """The non-excluded candidate farthest from the library; ``key`` is unused."""
-        scores = self.score(model, candidates)
-        return _pick(scores, exclude), scores
-
-    @_method_jit
-    def _select_in_box(self, key: Array, model: Conkey19Model, bounds: Array) -> Array:
-        """The farthest of ``n_box_samples`` uniform contexts in the box; (D_c,)."""
-        samples = uniform_in_box(key, bounds, self.n_box_samples)
-        return samples[_pick(self.score(model, samples), jnp.zeros(len(samples), bool))]
 
 
 # ----------------------------------------------------------------------------------------------
