@@ -237,3 +237,31 @@ def test_cli_tiny_pouring_run_writes_results_and_figures(tmp_path):
     assert set(info) >= {"ours", "gp"}
     with pytest.raises(SystemExit, match="--resume"):
         cli(*base, "--test-contexts", "1", "--out", str(out))
+
+
+def test_box_task_searches_the_box_and_asks_the_demonstrator(tmp_path, x64):
+    """A task without a database (the 3-D case): every strategy returns a context inside the
+    box, and the demonstrator's answer for exactly that context is appended."""
+    asked = []
+
+    def demonstrate(c, seed):
+        asked.append((c.copy(), seed))
+        return truth(c)
+
+    task = synthetic_task()
+    task.candidates = task.candidate_weights = None
+    task.demonstrate = demonstrate
+    config = experiment.ExperimentConfig(
+        strategies=("ours", "gp"), n_repetitions=2, n_iterations=2, seed=5
+    )
+    state = experiment.run(config, task, tmp_path / "box", progress=False)
+    assert state.exclude.shape == (2, 2, 0) and np.all(state.next_index == -1)
+    nxt = state.next_context[:, :, :-1, 0]
+    assert np.all((nxt >= 0.0) & (nxt <= 1.0))
+    # the initial call (both repetitions' 2 demos) and one call per request, seeded apart
+    assert [len(c) for c, _ in asked] == [4, 4, 4] and len({s for _, s in asked}) == 3
+    np.testing.assert_allclose(state.X[:, :, 2:, 0], nxt)
+    np.testing.assert_allclose(state.X[:, :, 2:, 1:], truth(nxt.reshape(-1, 1)).reshape(2, 2, 2, 3))
+    # Ours asks where its entropy is high: never at an existing demonstration
+    first = state.X[0, :, :2, 0]
+    assert np.all(np.abs(nxt[0, :, 0][:, None] - first).min(axis=1) > 0.05)

@@ -186,27 +186,6 @@ def test_bad_trajectories_raise(env20):
         PouringEnv("1d", backend="gpu")
 
 
-@pytest.mark.slow
-def test_mjx_matches_mujoco_c_on_short_pour():
-    """6 particles, 1.2 s: tilt to 100 deg in 0.4 s, on to 130 deg by 0.8 s, hold. MJX
-    (float32, default MJX numerics) and MuJoCo C must agree on every count within 1."""
-    pytest.importorskip("mujoco.mjx")
-    kw = dict(n_particles=6, duration=1.2)
-    cpu = PouringEnv("1d", "cpu", **kw)
-    mjx_env = PouringEnv("1d", "mjx", **kw)
-    c = np.array([[1.0], [0.5]])
-    t = (np.arange(cpu.n_steps) + 1) * cpu.control_dt
-    th = np.deg2rad(np.interp(t, [0.0, 0.4, 0.8], [0.0, 100.0, 130.0]))
-    x = np.stack([th, th])[..., None]
-    a = cpu.rollout(c, x)
-    b = mjx_env.rollout(c, x)
-    assert a.in_pitcher.max() < 6  # something was poured
-    assert a.in_mug.sum() > 0
-    for name in ("in_mug", "in_pitcher", "spilled"):
-        assert np.abs(getattr(a, name) - getattr(b, name)).max() <= 1, (name, a, b)
-    np.testing.assert_array_equal(b.in_mug + b.in_pitcher + b.spilled, b.n_poured)
-
-
 # --- MJX contact caps vs MuJoCo C ------------------------------------------------------
 #: contacts whose MJX (float32) and MuJoCo C (float64) depths differ by more than this
 #: (m) do not match; observed differences are ~2e-7 m.
@@ -351,23 +330,29 @@ SHARDED_MJX = """
 import numpy as np, jax
 from envs.pouring import PouringEnv
 assert len(jax.devices()) == 2
-env = PouringEnv("1d", "mjx", n_particles=4, duration=0.3)
+kw = dict(n_particles=6, duration=1.2)  # the pour of test_mjx_matches_mujoco_c_on_short_pour
+env = PouringEnv("1d", "mjx", **kw)
 c = np.array([[1.0], [0.5], [0.75]])  # 3 environments: one padding environment
-t = (np.arange(env.n_steps) + 1) / env.n_steps
-x = np.stack([np.deg2rad(130.0) * t] * 3)[..., None]
+t = (np.arange(env.n_steps) + 1) * env.control_dt
+th = np.deg2rad(np.interp(t, [0.0, 0.4, 0.8], [0.0, 100.0, 130.0]))
+x = np.stack([th] * 3)[..., None]
 sharded = env.rollout(c, x)
-ref = PouringEnv("1d", "cpu", n_particles=4, duration=0.3).rollout(c, x)  # MuJoCo C
+ref = PouringEnv("1d", "cpu", **kw).rollout(c, x)  # MuJoCo C
 for name in ("in_mug", "in_pitcher", "spilled"):
-    assert np.abs(getattr(sharded, name) - getattr(ref, name)).max() <= 1, (name, sharded, ref)
-assert ref.in_pitcher.max() < 4, ref  # the tilt poured something
+    a, b = getattr(sharded, name), getattr(ref, name)
+    assert np.abs(a - b).max() <= 1, (name, a, b)
+assert ref.in_pitcher.max() < 6 and ref.in_mug.sum() > 0  # something was poured
+np.testing.assert_array_equal(sharded.in_mug + sharded.in_pitcher + sharded.spilled,
+                              sharded.n_poured)
 print("OK")
 """
 
 
 @pytest.mark.slow
-def test_mjx_batch_sharded_over_two_devices_equals_one_device():
-    """With 2 (forced host) devices the MJX batch is split across them (3 environments, one
-    padding); every count agrees with MuJoCo C within 1 ball."""
+def test_mjx_matches_mujoco_c_on_short_pour_sharded_over_two_devices():
+    """6 particles, 1.2 s: tilt to 100 deg in 0.4 s, on to 130 deg by 0.8 s, hold. MJX
+    (float32, default MJX numerics and caps), its batch of 3 split across 2 forced host devices
+    (one padding environment), and MuJoCo C agree on every count within 1 ball."""
     import os
     import subprocess
     import sys
