@@ -30,6 +30,7 @@ up to float32 round-off in the IK (a chaotic pour may then differ by a particle)
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import jax
@@ -218,15 +219,7 @@ def demonstrate(
     )
 
 
-_IK_STEP: dict[int, object] = {}
-
-
+@functools.cache
 def _ik_step_fn(n_iter: int):
-    if n_iter not in _IK_STEP:
-
-        @jax.jit
-        def fn(tp, tm, q0):
-            return jax.vmap(lambda a, b_, c: K.ik_solve(a, b_, c, n_iter=n_iter))(tp, tm, q0)
-
-        _IK_STEP[n_iter] = fn
-    return _IK_STEP[n_iter]
+    """jit(vmap(ik_solve)) with ``n_iter`` iterations (one per value)."""
+    return jax.jit(jax.vmap(functools.partial(K.ik_solve, n_iter=n_iter)))

@@ -49,6 +49,7 @@ Backends
 from __future__ import annotations
 
 import copy
+import functools
 import os
 from dataclasses import dataclass
 
@@ -635,15 +636,8 @@ class CpuStepper:
 #: it every control step, and op-by-op dispatch of the vmapped kinematics cost ~25 ms each.
 _tilt_to_pose6_batch = jax.jit(jax.vmap(K.tilt_to_pose6))
 
-_IK_CACHE: dict[int, object] = {}
 
-
+@functools.cache
 def _ik_fn(n_iter: int):
-    if n_iter not in _IK_CACHE:
-
-        @jax.jit
-        def fn(tp, tm, q0):
-            return jax.vmap(lambda a, b, c: K.ik_trajectory(a, b, c, n_iter=n_iter))(tp, tm, q0)
-
-        _IK_CACHE[n_iter] = fn
-    return _IK_CACHE[n_iter]
+    """jit(vmap(ik_trajectory)) with ``n_iter`` iterations per step (one per value)."""
+    return jax.jit(jax.vmap(functools.partial(K.ik_trajectory, n_iter=n_iter)))

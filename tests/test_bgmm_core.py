@@ -214,3 +214,25 @@ def test_sampling_matches_the_mixture(x64):
             xs.mean(0), result.state.means[k], atol=4 * np.sqrt(cov.max() / len(xs))
         )
         np.testing.assert_allclose(np.cov(xs.T), cov, atol=0.05 * np.abs(cov).max())
+
+
+def test_n_init_returns_the_initialisation_with_the_best_lower_bound(x64):
+    """n_init = 6: the fit equals scikit-learn's best of the 6 runs started from the same
+    6 initial responsibilities (keys ``split(key, 6)``), judged by scikit-learn's lower bound."""
+    X = blobs(80, 2, 4, seed=2, spread=3.0)
+    s_mask, c_mask = np.ones(len(X), bool), np.ones(5, bool)
+    config = bgmm.BGMMConfig(n_init=6, init_params="random")
+    priors = priors_jit(X, s_mask, c_mask, "full")
+    key = jax.random.key(0)
+    best = fit_jit(key, X, priors, s_mask, c_mask, config=config)
+    runs = [
+        sklearn_from_resp(
+            X, np.asarray(kmeans.initial_responsibilities(k, X, s_mask, c_mask, "random"))
+        )
+        for k in jax.random.split(key, 6)
+    ]
+    bounds = np.array([r.lower_bound_ for r in runs])
+    assert bounds.max() - bounds.min() > 1e-3  # the initialisations differ: the choice matters
+    np.testing.assert_allclose(float(best.lower_bound), bounds.max(), rtol=1e-8)
+    winner = runs[int(np.argmax(bounds))]
+    np.testing.assert_allclose(np.asarray(best.state.means), winner.means_, rtol=1e-7, atol=1e-9)

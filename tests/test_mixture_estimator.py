@@ -67,20 +67,6 @@ def test_random_state_is_honoured(x64):
     np.testing.assert_array_equal(a.sample(20)[0], b.sample(20)[0])
 
 
-def test_n_init_keeps_the_best_lower_bound(x64):
-    X = blobs(80, 2, 4, seed=2, spread=3.0)
-    singles = [
-        BayesianGaussianMixture(n_components=5, init_params="random", random_state=s)
-        .fit(X)
-        .lower_bound_
-        for s in range(3)
-    ]
-    best = BayesianGaussianMixture(
-        n_components=5, init_params="random", n_init=6, random_state=0
-    ).fit(X)
-    assert best.lower_bound_ >= min(singles)
-
-
 BAD_INPUTS = [
     (np.array([[0.0, 1.0], [np.nan, 2.0], [1.0, 1.0]]), "NaN"),
     (np.array([[0.0, 1.0], [np.inf, 2.0], [1.0, 1.0]]), "infinity"),
