@@ -261,6 +261,10 @@ def main(argv=None) -> dict:
     check_args(a)
     import jax
 
+    from bpromp_jax.runtime import use_inline_cpu_dispatch
+
+    use_inline_cpu_dispatch()  # see bpromp_jax/runtime.py
+
     from bpromp_jax import experiment, io
 
     config = experiment.ExperimentConfig(

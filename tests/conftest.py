@@ -3,11 +3,10 @@
 import jax
 import pytest
 
-# XLA's CPU client dispatches asynchronously by default; in long test processes (hundreds of
-# compiled programs, MuJoCo threads beside) it twice deadlocked waiting for a buffer whose
-# computation never ran (all XLA threads asleep, tests/test_entropy.py). Inline execution
-# removes that race; results are identical. Tests only: the library leaves the setting alone.
-jax.config.update("jax_cpu_enable_async_dispatch", False)
+from bpromp_jax.runtime import use_inline_cpu_dispatch
+
+# Long test processes deadlocked in XLA's asynchronous CPU dispatch (bpromp_jax/runtime.py).
+use_inline_cpu_dispatch()
 
 
 @pytest.fixture
