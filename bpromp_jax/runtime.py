@@ -1,12 +1,12 @@
 """Process-wide JAX settings for the command-line entry points (never applied on import).
 
 XLA's CPU client dispatches computations asynchronously by default. On the development
-machine (JAX 0.10.2, 2 cores) long processes occasionally deadlocked: the main thread waited
-for a result buffer while every XLA thread slept (seen with py-spy in the test suite and in
-the experiment runner, after hundreds of compiled programs with MuJoCo threads beside them).
-Running CPU computations inline removes the race; results are identical and, for this
-workload of mostly small programs, the speed is the same. The console scripts call
-:func:`use_inline_cpu_dispatch` first; library users who see a hang on the CPU can too.
+machine (JAX 0.10.2, 2 cores) long processes occasionally hung: the main thread waited for a
+result while every XLA thread slept (seen with py-spy in the test suite and in the experiment
+runner). Inline dispatch removed the hangs from the test suite so far; the experiment runner
+still hung with it, inside the executor itself, after MuJoCo rollouts in the same process
+(README, "A known JAX issue"), where checkpoints and ``--resume`` are the remedy. The console
+scripts call :func:`use_inline_cpu_dispatch` first; results are identical either way.
 """
 
 from __future__ import annotations
