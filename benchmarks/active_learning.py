@@ -79,6 +79,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="the short CPU run: 1-D, 2 repetitions, 4 requests, 4 test contexts",
     )
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument(
+        "--stall-timeout",
+        type=float,
+        default=900.0,
+        help="run in a child process and restart it from the checkpoint when no evaluation "
+        "finishes for this many seconds (a known XLA CPU hang, see README); 0: in-process",
+    )
     a = ap.parse_args(argv)
     if a.quick:
         for k, v in QUICK.items():
@@ -255,10 +262,59 @@ def summary(results: dict) -> dict:
     return out
 
 
+def _mtime(path: Path) -> float | None:
+    try:
+        return path.stat().st_mtime_ns
+    except FileNotFoundError:
+        return None
+
+
+def supervise(
+    cmd: list[str],
+    checkpoint: Path,
+    stall_s: float,
+    max_restarts: int = 5,
+    poll_s: float = 2.0,
+) -> int:
+    """Run ``cmd``; when ``checkpoint`` has not changed for ``stall_s`` seconds, kill it and
+    run it again (the command resumes from the checkpoint, so the results are those of an
+    uninterrupted run). Returns the command's exit status (1 after ``max_restarts``)."""
+    import subprocess
+
+    for attempt in range(max_restarts + 1):
+        proc = subprocess.Popen(cmd)
+        stamp, last = _mtime(checkpoint), time.monotonic()
+        while proc.poll() is None:
+            time.sleep(poll_s)
+            now = _mtime(checkpoint)
+            if now != stamp:
+                stamp, last = now, time.monotonic()
+            elif time.monotonic() - last > stall_s:
+                proc.kill()
+                proc.wait()
+                break
+        else:
+            return proc.returncode
+        print(
+            f"no evaluation finished in {stall_s:.0f} s (the XLA CPU hang of the README): "
+            f"restarting from the checkpoint ({attempt + 1}/{max_restarts})",
+            file=sys.stderr,
+        )
+    return 1
+
+
 def main(argv=None) -> dict:
     """Run (or resume) the experiment and write results and figures; returns the summary."""
     a = parse_args(argv)
     check_args(a)
+    if a.stall_timeout > 0:  # the work runs in a child process, restarted if it hangs
+        args = list(sys.argv[1:] if argv is None else argv)
+        cmd = [sys.executable, str(Path(__file__).resolve()), *args, "--stall-timeout", "0"]
+        status = supervise([*cmd, "--resume"], Path(a.out) / "checkpoint.npz", a.stall_timeout)
+        summary_path = Path(a.out) / "summary.json"
+        if status != 0:
+            raise SystemExit(status)
+        return json.loads(summary_path.read_text()) if summary_path.exists() else {}
     import jax
 
     from bpromp_jax.runtime import use_inline_cpu_dispatch

@@ -198,7 +198,7 @@ def test_sharded_over_two_host_devices_equals_single_device(tmp_path):
 def cli(*args):
     from benchmarks import active_learning
 
-    return active_learning.main([*args, "--no-progress"])
+    return active_learning.main([*args, "--no-progress", "--stall-timeout", "0"])
 
 
 @pytest.mark.parametrize(
@@ -265,3 +265,32 @@ def test_box_task_searches_the_box_and_asks_the_demonstrator(tmp_path, x64):
     # Ours asks where its entropy is high: never at an existing demonstration
     first = state.X[0, :, :2, 0]
     assert np.all(np.abs(nxt[0, :, 0][:, None] - first).min(axis=1) > 0.05)
+
+
+def test_supervisor_restarts_a_hung_run_from_its_checkpoint(tmp_path):
+    """A worker that hangs on its first start (no checkpoint progress) is killed after the
+    stall timeout and started again; the second start finishes."""
+    from benchmarks.active_learning import supervise
+
+    ckpt, marker = tmp_path / "checkpoint.npz", tmp_path / "started"
+    code = (
+        "import pathlib, sys, time\n"
+        f"m = pathlib.Path({str(marker)!r})\n"
+        "if not m.exists():\n"
+        "    m.write_text('1'); time.sleep(60)\n"
+        f"pathlib.Path({str(ckpt)!r}).write_text('done')\n"
+    )
+    t0 = __import__("time").monotonic()
+    status = supervise([sys.executable, "-c", code], ckpt, stall_s=1.0, poll_s=0.1)
+    assert status == 0 and ckpt.read_text() == "done"
+    assert __import__("time").monotonic() - t0 < 30  # the hung first start was killed
+    assert (
+        supervise(
+            [sys.executable, "-c", "import time; time.sleep(60)"],
+            ckpt,
+            0.5,
+            max_restarts=1,
+            poll_s=0.1,
+        )
+        == 1
+    )
