@@ -46,6 +46,7 @@ from jax.scipy.linalg import cho_solve, solve_triangular
 from jax.scipy.special import logsumexp
 
 from bpromp_jax import acquisition, bgmm, entropy, predictive
+from bpromp_jax.bayesian_promp import _check_finite
 from bpromp_jax.predictive import DOF_MARGIN, ConditionalModel
 
 Array = jax.Array
@@ -781,11 +782,15 @@ def _as_float_array(name: str, a) -> np.ndarray:
     return a
 
 
-def _check_finite(name: str, a: np.ndarray) -> None:
-    if not np.all(np.isfinite(a)):
-        bad = np.argwhere(~np.isfinite(a))[0]
-        where = tuple(int(i) for i in bad)
-        raise ValueError(f"{name} contains NaN or inf (first at index {where})")
+def _check_context_array(name: str, a, n_context: int, letter: str) -> np.ndarray:
+    """``a`` as a finite float array (..., n >= 1, D_c); ``letter`` names n in the message."""
+    c = _as_float_array(name, a)
+    if c.ndim < 2 or c.shape[-1] != n_context:
+        raise ValueError(f"{name} must have shape ({letter}, {n_context}), got {c.shape}")
+    if c.shape[-2] == 0:
+        raise ValueError(f"{name} is empty")
+    _check_finite(name, c)
+    return c
 
 
 def validate_data(X, n_demos, n_context: int, covariance_prior=None) -> None:
@@ -826,12 +831,7 @@ def validate_candidates(candidates, n_context: int, exclude=None) -> None:
 
     At least one candidate per set must be allowed.
     """
-    c = _as_float_array("candidates", candidates)
-    if c.ndim < 2 or c.shape[-1] != n_context:
-        raise ValueError(f"candidates must have shape (G, {n_context}), got {c.shape}")
-    if c.shape[-2] == 0:
-        raise ValueError("the candidate set is empty")
-    _check_finite("candidates", c)
+    c = _check_context_array("candidates", candidates, n_context, "G")
     if exclude is not None:
         e = np.asarray(exclude)
         if e.dtype != bool:
@@ -844,12 +844,7 @@ def validate_candidates(candidates, n_context: int, exclude=None) -> None:
 
 def validate_contexts(contexts, n_context: int) -> None:
     """Check query contexts (..., M, D_c): M >= 1 and finite."""
-    c = _as_float_array("contexts", contexts)
-    if c.ndim < 2 or c.shape[-1] != n_context:
-        raise ValueError(f"contexts must have shape (M, {n_context}), got {c.shape}")
-    if c.shape[-2] == 0:
-        raise ValueError("contexts is empty")
-    _check_finite("contexts", c)
+    _check_context_array("contexts", contexts, n_context, "M")
 
 
 def validate_bounds(bounds, n_context: int) -> None:

@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from bpromp_jax import io
 
 FORMAT_VERSION = 1
 DATA_DIR = Path(__file__).resolve().parent / "data"
@@ -121,20 +121,8 @@ def generate(
 
 def save(data: dict, path: Path | str) -> None:
     """Write ``data`` (from ``generate``) atomically to ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {k: np.asarray(v) for k, v in data.items() if k != "metadata"}
-    arrays["metadata"] = np.array(json.dumps(data["metadata"], sort_keys=True))
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    arrays = {k: v for k, v in data.items() if k != "metadata"}
+    io.save_npz(path, {**arrays, "metadata": json.dumps(data["metadata"], sort_keys=True)})
 
 
 def load_file(path: Path | str) -> dict:
