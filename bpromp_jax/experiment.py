@@ -236,8 +236,12 @@ def model_step(
                 index, _ = strategy.select(k_select, model, candidates, excl)
                 index = index.astype(jnp.int32)
                 nxt = candidates[index]
-            # the BGMM on the same demonstrations, for every strategy (same fit key as Ours)
-            bgmm_model, _ = acquisition.fit_model(k_fit, x, n_demos, covariance_prior, acq)
+            # the BGMM on the same demonstrations, for every strategy (same fit key as Ours);
+            # Ours and Random fitted exactly this model already
+            if getattr(strategy, "acquisition_config", None) == acq:
+                bgmm_model = model
+            else:
+                bgmm_model, _ = acquisition.fit_model(k_fit, x, n_demos, covariance_prior, acq)
             values = entropy.epistemic_entropy(
                 bgmm_model, entropy_grid, acq.alpha, acq.bound, acq.dof_margin
             )

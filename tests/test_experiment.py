@@ -189,7 +189,7 @@ def test_sharded_over_two_host_devices_equals_single_device(tmp_path):
     code = SHARDED.format(root=str(ROOT), tests=str(ROOT / "tests"), out=str(tmp_path))
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     proc = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=480
     )
     assert proc.returncode == 0 and "OK" in proc.stdout, proc.stderr[-3000:]
 

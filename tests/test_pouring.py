@@ -366,6 +366,6 @@ def test_mjx_matches_mujoco_c_on_short_pour_sharded_over_two_devices():
         cwd=root,
         capture_output=True,
         text=True,
-        timeout=900,
+        timeout=480,  # under pytest-timeout's 600 s: a hung child reruns the test
     )
     assert proc.returncode == 0 and "OK" in proc.stdout, proc.stderr[-3000:]

@@ -1,0 +1,51 @@
+"""The suite's hang policy (pyproject.toml addopts): a hung test reruns, a failing one does not.
+
+XLA:CPU occasionally deadlocks (bpromp_jax/runtime.py). The project's pytest options kill a
+test that runs past its timeout and run it again on a fresh worker; an ordinary failure must
+still fail at once. This runs pytest with the project's own options (timeout shortened) on a
+scratch file holding a test that hangs on its first run only and a test that fails.
+"""
+
+import shlex
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCRATCH = """
+import pathlib, time
+MARK = pathlib.Path(__file__).with_name("hung-once")
+
+def test_hangs_on_first_run():
+    if not MARK.exists():
+        MARK.write_text("x")
+        time.sleep(600)  # stands in for the XLA deadlock: nothing Python-level interrupts it
+
+def test_fails():
+    assert False, "an ordinary failure"
+"""
+
+
+def project_addopts() -> list[str]:
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    return shlex.split(config["tool"]["pytest"]["ini_options"]["addopts"])
+
+
+def test_a_hung_test_reruns_and_a_failing_test_does_not(tmp_path):
+    opts = project_addopts()
+    assert "--timeout" in opts and "--reruns" in opts, opts
+    opts[opts.index("--timeout") + 1] = "5"
+    (tmp_path / "test_scratch.py").write_text(SCRATCH)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-o", "addopts=", *opts],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    tail = proc.stdout[-3000:]
+    assert (tmp_path / "hung-once").exists(), tail
+    assert "1 failed, 1 passed, 1 rerun" in tail, tail
+    assert "FAILED test_scratch.py::test_fails" in tail, tail
