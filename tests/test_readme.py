@@ -23,3 +23,20 @@ def test_fifteen_line_example_runs(capsys):
     seen = namespace["contexts"][namespace["seen"]]
     assert np.min(np.linalg.norm(seen - c_next, axis=1)) > 0.1
     assert "[" in capsys.readouterr().out
+
+
+def test_api_guide_vmapped_strategy_step_runs():
+    """docs/api.md's 20-repetition snippet runs as printed and picks a sensible context."""
+    text = (README.parent / "docs" / "api.md").read_text()
+    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    namespace: dict = {}
+    exec(compile(code, "docs/api.md", "exec"), namespace)
+    index, scores, grid = (np.asarray(namespace[k]) for k in ("index", "scores", "grid"))
+    R = namespace["R"]
+    assert index.shape == (R,) and scores.shape == (R, len(grid))
+    assert np.all(np.isfinite(scores))
+    np.testing.assert_array_equal(index, np.argmax(scores, axis=1))
+    # each repetition asks for a context far from its own 4 demonstrations
+    seen = np.asarray(namespace["X"])[:, : namespace["n_demos"], 0]
+    gap = np.min(np.abs(seen - grid[index, 0][:, None]), axis=1)
+    assert np.all(gap > 0.05), gap
