@@ -1,5 +1,12 @@
 """Shared fixtures. Float64 is switched on per test (``x64``), never globally."""
 
+import datetime
+import os
+import shutil
+import subprocess
+import threading
+from pathlib import Path
+
 import jax
 import pytest
 
@@ -7,6 +14,43 @@ from bpromp_jax.runtime import use_inline_cpu_dispatch
 
 # Long test processes deadlocked in XLA's asynchronous CPU dispatch (bpromp_jax/runtime.py).
 use_inline_cpu_dispatch()
+
+# Native stacks of a hung test, for the XLA:CPU deadlock whose cause is still unknown: pytest-
+# timeout kills the worker at its timeout (pyproject.toml) and prints Python frames only, so
+# shortly before that gdb writes every thread's C++ stack here; .ci/run prints the files.
+HANG_DIR = Path(__file__).resolve().parents[1] / ".pytest-hangs"
+HANG_MARGIN_S = 30.0
+
+
+def _dump_native_stacks(nodeid: str) -> None:
+    HANG_DIR.mkdir(exist_ok=True)
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    path = HANG_DIR / f"{stamp}-{os.getpid()}.txt"
+    with open(path, "w") as f:
+        f.write(f"{nodeid} still running; native stacks of pid {os.getpid()}:\n")
+        f.flush()
+        subprocess.run(
+            ["gdb", "-p", str(os.getpid()), "-batch", "-ex", "thread apply all bt 40"],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            timeout=60,
+            check=False,
+        )
+
+
+@pytest.fixture(autouse=True)
+def _native_stacks_before_timeout(request):
+    timeout = request.config.getoption("timeout", None)
+    if not timeout or shutil.which("gdb") is None or timeout <= 2 * HANG_MARGIN_S:
+        yield
+        return
+    timer = threading.Timer(timeout - HANG_MARGIN_S, _dump_native_stacks, [request.node.nodeid])
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
 
 
 @pytest.fixture

@@ -49,3 +49,21 @@ def test_a_hung_test_reruns_and_a_failing_test_does_not(tmp_path):
     assert (tmp_path / "hung-once").exists(), tail
     assert "1 failed, 1 passed, 1 rerun" in tail, tail
     assert "FAILED test_scratch.py::test_fails" in tail, tail
+
+
+def test_native_stacks_of_a_hung_test_are_written(tmp_path, monkeypatch):
+    """The conftest's pre-timeout dump names the test and holds gdb's per-thread backtraces."""
+    import shutil
+
+    import pytest
+
+    from tests import conftest
+
+    if shutil.which("gdb") is None:
+        pytest.skip("gdb is not installed")
+    monkeypatch.setattr(conftest, "HANG_DIR", tmp_path / "hangs")
+    conftest._dump_native_stacks("tests/test_x.py::test_y")
+    (dump,) = (tmp_path / "hangs").iterdir()
+    text = dump.read_text()
+    assert text.startswith("tests/test_x.py::test_y still running")
+    assert "Thread 1 " in text and "#0 " in text, text[-2000:]
