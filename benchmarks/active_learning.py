@@ -40,12 +40,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from envs.pouring import PHYSICS_PRESETS
+
 STRATEGIES = ("ours", "random", "gp", "conkey19")
 N_BASIS = 20
-PHYSICS = {
-    "default": {},
-    "fast": {"solver": "CG", "iterations": 4, "ls_iterations": 4},
-}
 QUICK = dict(task="1d", repetitions=2, iterations=4, test_contexts=4)
 
 
@@ -62,10 +60,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--backend", choices=("cpu", "mjx"), default="cpu")
     ap.add_argument(
         "--physics",
-        choices=tuple(PHYSICS),
+        choices=tuple(PHYSICS_PRESETS),
         default="default",
-        help="solver of the evaluation pours: default (Newton, 20 iterations, as the databases "
-        "were recorded) or fast (CG, 4 iterations: ~5x faster in MJX, counts within ~3 balls)",
+        help="physics of the evaluation pours: default (Newton, 20 iterations, 2 ms, as the "
+        "databases were recorded), fast (CG, 4 iterations: ~2.4x faster in MuJoCo C, ~5x in "
+        "MJX) or faster (CG 4, 4 ms steps: ~3.7x in MuJoCo C); envs/SCENE.md gives the count "
+        "differences",
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--precision", choices=("float32", "float64"), default="float64")
@@ -142,7 +142,7 @@ def build_task(a: argparse.Namespace):
     from envs import datasets
     from envs.pouring import PouringEnv
 
-    env = PouringEnv(a.task, a.backend, **PHYSICS[a.physics])
+    env = PouringEnv(a.task, a.backend, **PHYSICS_PRESETS[a.physics])
     basis = promp.rbf_basis(env.n_steps, N_BASIS, env.control_dim, dtype=np.float64)
     n_weights = N_BASIS * env.control_dim
 
@@ -157,7 +157,7 @@ def build_task(a: argparse.Namespace):
     meta = {
         "task": a.task,
         "backend": a.backend,
-        "physics": {"preset": a.physics, **PHYSICS[a.physics]},
+        "physics": {"preset": a.physics, **PHYSICS_PRESETS[a.physics]},
         "n_basis": N_BASIS,
         "n_steps": env.n_steps,
         "control_dim": env.control_dim,
@@ -317,9 +317,9 @@ def main(argv=None) -> dict:
         return json.loads(summary_path.read_text()) if summary_path.exists() else {}
     import jax
 
-    from bpromp_jax.runtime import use_inline_cpu_dispatch
+    from bpromp_jax.runtime import configure_cpu_runtime
 
-    use_inline_cpu_dispatch()  # see bpromp_jax/runtime.py
+    configure_cpu_runtime()  # see bpromp_jax/runtime.py
 
     from bpromp_jax import experiment, io
 

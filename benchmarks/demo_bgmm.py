@@ -205,6 +205,10 @@ def main(argv=None) -> Path:
     parser.add_argument("--repetitions", type=int, default=20, help="datasets in step 3")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if argv is None:  # the console script: the batched-LAPACK deadlock (bpromp_jax/runtime.py)
+        from bpromp_jax.runtime import configure_cpu_runtime
+
+        configure_cpu_runtime()
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -229,9 +229,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exit_.code or 0)
     if argv is None:
         _use_compilation_cache()
-        from bpromp_jax.runtime import use_inline_cpu_dispatch
+        from bpromp_jax.runtime import configure_cpu_runtime
 
-        use_inline_cpu_dispatch()  # see bpromp_jax/runtime.py
+        configure_cpu_runtime()  # see bpromp_jax/runtime.py
     try:
         _COMMANDS[a.command](a)
     except (ValueError, OSError) as err:  # bad input: one line, the session is unchanged

@@ -66,6 +66,16 @@ BACKENDS = ("cpu", "mjx")
 MJX_IMPLS = (None, "jax", "warp")
 CONTROL_DT = 0.02
 DURATION = 6.0
+# Scene settings of the evaluation pours (PouringEnv keyword arguments). "default" is the
+# physics the databases were recorded with; the others trade fidelity for speed, measured by
+# benchmarks/physics_variants.py (envs/SCENE.md, "Cheaper physics"): on 24 database pours,
+# |in_mug - default| averages 0.7-0.9 (fast) and 1.2 (faster) balls against a chaos floor of
+# 0.6-0.8 (the default physics with commands moved by 1e-5 rad).
+PHYSICS_PRESETS = {
+    "default": {},  # Newton, 20 iterations, 10 line search, 2 ms
+    "fast": {"solver": "CG", "iterations": 4, "ls_iterations": 4},
+    "faster": {"solver": "CG", "iterations": 4, "ls_iterations": 4, "timestep": 0.004},
+}
 PITCHER_CAPACITY = 100
 MUG_CAPACITY = 50
 DEFAULT_GRASP_HEIGHT = 0.5

@@ -10,10 +10,10 @@ from pathlib import Path
 import jax
 import pytest
 
-from bpromp_jax.runtime import use_inline_cpu_dispatch
+from bpromp_jax.runtime import configure_cpu_runtime
 
-# Long test processes deadlocked in XLA's asynchronous CPU dispatch (bpromp_jax/runtime.py).
-use_inline_cpu_dispatch()
+# One XLA:CPU intra-op thread: the batched-LAPACK deadlock (bpromp_jax/runtime.py).
+configure_cpu_runtime()
 
 # Native stacks of a hung test, for the XLA:CPU deadlock whose cause is still unknown: pytest-
 # timeout kills the worker at its timeout (pyproject.toml) and prints Python frames only, so

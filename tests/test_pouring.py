@@ -369,3 +369,28 @@ def test_mjx_matches_mujoco_c_on_short_pour_sharded_over_two_devices():
         timeout=480,  # under pytest-timeout's 600 s: a hung child reruns the test
     )
     assert proc.returncode == 0 and "OK" in proc.stdout, proc.stderr[-3000:]
+
+
+def test_physics_presets_replay_database_pours_near_the_default(tmp_path):
+    """benchmarks/physics_variants.py: the default physics replays the database's counts
+    exactly; the ``faster`` preset (CG 4, 4 ms) halves the steps and moves the counts by a few
+    balls at most; every ball is accounted for; the report is written as JSON."""
+    import json
+
+    from benchmarks import physics_variants
+    from envs.pouring import PHYSICS_PRESETS
+
+    assert PHYSICS_PRESETS["faster"]["timestep"] == 0.004
+    out = tmp_path / "variants.json"
+    report = physics_variants.main(
+        ["--task", "1d", "--contexts", "2", "--variants", "faster", "--out", str(out)]
+    )
+    assert json.loads(out.read_text()) == json.loads(json.dumps(report))
+    rows = {r["variant"]: r for r in report["variants"]}
+    assert set(rows) == {"default", "faster"}
+    assert rows["default"]["mean_abs_d_in_mug_vs_database"] == 0.0  # deterministic replay
+    assert rows["default"]["steps_per_pour"] == 3000 and rows["faster"]["steps_per_pour"] == 1500
+    assert rows["faster"]["max_abs_d_in_mug"] <= 8
+    assert all(r["balls_conserved"] for r in rows.values())
+    with pytest.raises(SystemExit):
+        physics_variants.main(["--variants", "fast,nope"])

@@ -1,0 +1,148 @@
+"""Cheaper physics for the evaluation pours: what each variant costs and how far it moves counts.
+
+The active-learning runs spend nearly all their time pouring (a 6 s pour is 3,000 physics steps
+of 2 ms). This replays recorded demonstrations of a shipped database (an evenly spaced subset)
+under several solver / time-step variants of the same scene and reports, per variant, the wall
+time and env-steps/s, and how the final ball counts differ from the reference physics the
+database was recorded with (``default``: Newton, 20 iterations, 2 ms) — mean and max
+|in_mug - in_mug_ref| and |spilled - spilled_ref|, and whether every ball is accounted for.
+
+A variant is usable for the experiments' task cost if it moves counts by about as much as the
+demonstrator's own tolerance (a few balls) while cutting the work per pour. Steps per pour scale
+with 1 / time step on every backend; the per-step cost is measured here on MuJoCo C.
+
+Examples::
+
+    python benchmarks/physics_variants.py --task 1d --contexts 20 --out results/physics_1d.json
+    python benchmarks/physics_variants.py --variants default,fast-4ms --backend mjx   # a GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from envs.pouring import PHYSICS_PRESETS
+
+# name -> PouringEnv scene keyword arguments (envs.scene.build_scene_xml); the presets of
+# benchmarks/active_learning.py --physics, and the other points of the study
+VARIANTS = {
+    **PHYSICS_PRESETS,
+    # the reference physics, commands moved by 1e-5 rad: the chaos floor of the counts
+    "default-perturbed": {"perturb": 1e-5},
+    "newton-4ms": {"timestep": 0.004},
+    "fast-5ms": {"solver": "CG", "iterations": 4, "ls_iterations": 4, "timestep": 0.005},
+}
+
+
+def _args(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--task", choices=("1d", "2d"), default="1d")
+    ap.add_argument("--contexts", type=int, default=20, help="database entries replayed")
+    ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated")
+    ap.add_argument("--backend", choices=("cpu", "mjx"), default="cpu")
+    ap.add_argument("--data-dir", default=None)
+    ap.add_argument("--out", default=None, help="JSON file (default: stdout only)")
+    a = ap.parse_args(argv)
+    a.variants = [v.strip() for v in a.variants.split(",") if v.strip()]
+    unknown = sorted(set(a.variants) - set(VARIANTS))
+    if unknown:
+        ap.error(f"unknown variant(s) {unknown}; known: {sorted(VARIANTS)}")
+    if "default" not in a.variants:
+        a.variants.insert(0, "default")  # the reference every variant is compared with
+    if a.contexts < 1:
+        ap.error("--contexts must be >= 1")
+    return a
+
+
+def replay(task, backend, contexts, trajectories, kwargs):
+    """Pour every trajectory once; (counts, wall s, physics steps summed over the batch, dt).
+
+    ``kwargs``: PouringEnv scene keywords, plus ``perturb`` (rad): Gaussian noise of that
+    size added to the commands."""
+    from envs.pouring import PouringEnv
+
+    kwargs = dict(kwargs)
+    perturb = kwargs.pop("perturb", 0.0)
+    if perturb:
+        noise = np.random.default_rng(0).standard_normal(trajectories.shape)
+        trajectories = trajectories + perturb * noise
+    env = PouringEnv(task, backend, **kwargs)
+    env.rollout(contexts[:1], trajectories[:1])  # warm-up (MJX compiles; IK jits)
+    t0 = time.perf_counter()
+    res = env.rollout(contexts, trajectories)
+    wall = time.perf_counter() - t0
+    steps = len(contexts) * env.n_steps * env.n_substeps
+    counts = {k: np.asarray(getattr(res, k)) for k in ("in_mug", "in_pitcher", "spilled")}
+    counts["n_poured"] = np.asarray(res.n_poured)
+    return counts, wall, steps, float(env.model.opt.timestep)
+
+
+def main(argv=None) -> dict:
+    a = _args(argv)
+    from envs import datasets
+
+    data = datasets.load_file(datasets.path_for(a.task, a.data_dir))
+    n = len(data["contexts"])
+    idx = np.unique(np.linspace(0, n - 1, min(a.contexts, n)).round().astype(int))
+    contexts, trajectories = data["contexts"][idx], data["trajectories"][idx]
+    print(f"{a.task}: replaying {len(idx)} of {n} demonstrations on {a.backend}")
+
+    rows, ref = [], None
+    for name in a.variants:
+        counts, wall, steps, dt = replay(a.task, a.backend, contexts, trajectories, VARIANTS[name])
+        ref = counts if name == "default" else ref
+        d_mug = np.abs(counts["in_mug"] - ref["in_mug"])
+        d_spill = np.abs(counts["spilled"] - ref["spilled"])
+        total = counts["in_mug"] + counts["in_pitcher"] + counts["spilled"]
+        row = {
+            "variant": name,
+            "settings": VARIANTS[name],
+            "timestep": dt,
+            "steps_per_pour": steps // len(idx),
+            "wall_s": wall,
+            "env_steps_per_s": steps / wall,
+            "pours_per_s": len(idx) / wall,
+            "mean_abs_d_in_mug": float(d_mug.mean()),
+            "max_abs_d_in_mug": int(d_mug.max()),
+            "mean_abs_d_spilled": float(d_spill.mean()),
+            "max_abs_d_spilled": int(d_spill.max()),
+            "balls_conserved": bool(np.all(total == counts["n_poured"])),
+            "mean_abs_d_in_mug_vs_database": float(
+                np.abs(counts["in_mug"] - data["in_mug"][idx]).mean()
+            ),
+            "in_mug": counts["in_mug"].tolist(),
+        }
+        rows.append(row)
+        print(
+            f"{name:>11}: dt {dt * 1e3:.0f} ms, {wall:7.1f} s, {row['pours_per_s']:.3f} pours/s, "
+            f"|d in_mug| mean {row['mean_abs_d_in_mug']:.2f} max {row['max_abs_d_in_mug']}, "
+            f"|d spilled| mean {row['mean_abs_d_spilled']:.2f} max {row['max_abs_d_spilled']}, "
+            f"conserved {row['balls_conserved']}"
+        )
+    report = {
+        "task": a.task,
+        "backend": a.backend,
+        "database_indices": idx.tolist(),
+        "host": platform.node(),
+        "processor": platform.processor() or platform.machine(),
+        "variants": rows,
+    }
+    if a.out:
+        from bpromp_jax.io import save_json
+
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        save_json(Path(a.out), report)
+        print(f"wrote {a.out}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
