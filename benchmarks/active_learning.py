@@ -317,9 +317,10 @@ def main(argv=None) -> dict:
         return json.loads(summary_path.read_text()) if summary_path.exists() else {}
     import jax
 
-    from bpromp_jax.runtime import configure_cpu_runtime
+    if argv is None:  # the script itself (tests call main in-process, already configured)
+        from bpromp_jax.runtime import configure_cpu_runtime
 
-    configure_cpu_runtime()  # see bpromp_jax/runtime.py
+        configure_cpu_runtime()  # the batched-LAPACK deadlock (bpromp_jax/runtime.py)
 
     from bpromp_jax import experiment, io
 

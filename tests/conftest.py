@@ -19,23 +19,29 @@ configure_cpu_runtime()
 # timeout kills the worker at its timeout (pyproject.toml) and prints Python frames only, so
 # shortly before that gdb writes every thread's C++ stack here; .ci/run prints the files.
 HANG_DIR = Path(__file__).resolve().parents[1] / ".pytest-hangs"
-HANG_MARGIN_S = 30.0
+HANG_MARGIN_S = 150.0  # gdb needs up to ~100 s on a loaded machine (jaxlib's symbols)
 
 
-def _dump_native_stacks(nodeid: str) -> None:
+def _dump_native_stacks(nodeid: str, pid: int | None = None) -> Path:
+    """Write gdb's backtraces of every thread of ``pid`` (default: this process)."""
+    pid = os.getpid() if pid is None else pid
     HANG_DIR.mkdir(exist_ok=True)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    path = HANG_DIR / f"{stamp}-{os.getpid()}.txt"
+    path = HANG_DIR / f"{stamp}-{pid}.txt"
     with open(path, "w") as f:
-        f.write(f"{nodeid} still running; native stacks of pid {os.getpid()}:\n")
+        f.write(f"{nodeid} still running; native stacks of pid {pid}:\n")
         f.flush()
-        subprocess.run(
-            ["gdb", "-p", str(os.getpid()), "-batch", "-ex", "thread apply all bt 40"],
-            stdout=f,
-            stderr=subprocess.STDOUT,
-            timeout=60,
-            check=False,
-        )
+        try:
+            subprocess.run(
+                ["gdb", "-p", str(pid), "-batch", "-ex", "thread apply all bt 40"],
+                stdout=f,
+                stderr=subprocess.STDOUT,
+                timeout=HANG_MARGIN_S - 20,
+                check=False,
+            )
+        except subprocess.TimeoutExpired:
+            f.write("gdb did not finish in time\n")
+    return path
 
 
 @pytest.fixture(autouse=True)

@@ -52,7 +52,9 @@ def test_a_hung_test_reruns_and_a_failing_test_does_not(tmp_path):
 
 
 def test_native_stacks_of_a_hung_test_are_written(tmp_path, monkeypatch):
-    """The conftest's pre-timeout dump names the test and holds gdb's per-thread backtraces."""
+    """The conftest's pre-timeout dump names the test and holds gdb's per-thread backtraces
+    (of a small sleeping process here: attaching to a worker that has jaxlib loaded takes
+    gdb a minute or more)."""
     import shutil
 
     import pytest
@@ -62,8 +64,12 @@ def test_native_stacks_of_a_hung_test_are_written(tmp_path, monkeypatch):
     if shutil.which("gdb") is None:
         pytest.skip("gdb is not installed")
     monkeypatch.setattr(conftest, "HANG_DIR", tmp_path / "hangs")
-    conftest._dump_native_stacks("tests/test_x.py::test_y")
-    (dump,) = (tmp_path / "hangs").iterdir()
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    try:
+        dump = conftest._dump_native_stacks("tests/test_x.py::test_y", pid=sleeper.pid)
+    finally:
+        sleeper.kill()
+        sleeper.wait()
     text = dump.read_text()
     assert text.startswith("tests/test_x.py::test_y still running")
-    assert "Thread 1 " in text and "#0 " in text, text[-2000:]
+    assert "Thread 1 " in text and "#0 " in text and "sleep" in text, text[-2000:]
