@@ -44,6 +44,7 @@ def _args(argv=None):
     ap.add_argument("--solver", default="Newton")
     ap.add_argument("--iterations", type=int, default=20)
     ap.add_argument("--ls-iterations", type=int, default=10)
+    ap.add_argument("--timestep", type=float, default=0.002, help="physics step (s)")
     ap.add_argument("--max-contact-points", type=int, default=None)
     ap.add_argument("--max-geom-pairs", type=int, default=None)
     ap.add_argument("--cpu-steps", type=int, default=1000, help="steps of the C baselines")
@@ -63,7 +64,9 @@ def _args(argv=None):
 def _env(a, backend):
     from envs.pouring import PouringEnv
 
-    kw = dict(solver=a.solver, iterations=a.iterations, ls_iterations=a.ls_iterations)
+    kw = dict(
+        solver=a.solver, iterations=a.iterations, ls_iterations=a.ls_iterations, timestep=a.timestep
+    )
     if a.max_contact_points is not None:
         kw["max_contact_points"] = a.max_contact_points
     if a.max_geom_pairs is not None:

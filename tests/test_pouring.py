@@ -394,3 +394,22 @@ def test_physics_presets_replay_database_pours_near_the_default(tmp_path):
     assert all(r["balls_conserved"] for r in rows.values())
     with pytest.raises(SystemExit):
         physics_variants.main(["--variants", "fast,nope"])
+
+
+def test_bench_sim_tiny_cpu_report_follows_the_time_step(tmp_path):
+    """benchmarks/bench_sim.py --tiny (MuJoCo C only): a well-formed report whose pour length
+    follows --timestep (a 6 s pour is 3000 steps of 2 ms, 1500 of 4 ms)."""
+    import json
+
+    from benchmarks import bench_sim
+
+    for dt, pour_steps in ((0.002, 3000), (0.004, 1500)):
+        out = tmp_path / f"sim_{dt}.json"
+        report = bench_sim.main(["--tiny", "--skip-mjx", "--timestep", str(dt), "--out", str(out)])
+        assert json.loads(out.read_text())["physics"] == report["physics"]
+        assert report["physics"]["pour_physics_steps"] == pour_steps
+        assert report["physics"]["substeps_per_control"] == round(0.02 / dt)
+        for name in ("mujoco_c_single_thread", "mujoco_rollout_threads"):
+            entry = report[name]
+            assert entry["steps_per_s"] > 0
+            np.testing.assert_allclose(entry["pours_per_s"], entry["steps_per_s"] / pour_steps)

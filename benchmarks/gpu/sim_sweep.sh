@@ -9,6 +9,7 @@ for cfg in ${CONFIGS:-fast}; do
   case $cfg in
     default) run default ;;
     fast) run fast --solver CG --iterations 4 --ls-iterations 4 ;;
+    faster) run faster --solver CG --iterations 4 --ls-iterations 4 --timestep 0.004 ;;
     newton2) run newton2 --solver Newton --iterations 2 --ls-iterations 4 ;;
     fast_half) run fast_half --fill 0.5 --solver CG --iterations 4 --ls-iterations 4 ;;
     warp) run warp --impl warp --solver CG --iterations 4 --ls-iterations 4 ;;
