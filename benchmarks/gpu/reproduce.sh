@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# One slice of a full reproduction on a GPU device call; repeat the same call while the machine
+# is warm until it prints "complete". The run lives in /tmp/al_<task> on the device (it survives
+# between calls of a warm machine), resumes from its checkpoint, reuses compiled programs
+# (JAX_COMPILATION_CACHE_DIR) and is copied to $OUT/al_<task> after every slice, so what a slice
+# finished comes back even when the call runs out of time.
+# Usage: bash benchmarks/gpu/reproduce.sh 2d --test-contexts 3     (same arguments every call)
+[ -d .whl ] && source benchmarks/gpu/setup.sh  # the carried MuJoCo/MJX wheels
+task=${1:?usage: reproduce.sh TASK [active_learning.py arguments]}
+shift
+run_dir=/tmp/al_$task
+dest=${OUT:-outputs}/al_$task
+export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
+resume=()
+[ -f "$run_dir/checkpoint.npz" ] && resume=(--resume)
+timeout "${SLICE_S:-500}" python benchmarks/active_learning.py --task "$task" --backend mjx \
+  --physics "${PHYSICS:-faster}" --out "$run_dir" --no-progress --stall-timeout 0 \
+  "${resume[@]}" "$@"
+status=$?
+[ -d "$run_dir" ] && mkdir -p "$dest" && cp -r "$run_dir/." "$dest/"
+if [ $status -eq 0 ]; then echo complete; else echo "slice ended (status $status); call again"; fi
+exit 0
