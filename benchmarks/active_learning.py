@@ -63,8 +63,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         choices=tuple(PHYSICS_PRESETS),
         default="default",
         help="physics of the evaluation pours: default (Newton, 20 iterations, 2 ms, as the "
-        "databases were recorded), fast (CG, 4 iterations: ~2.4x faster in MuJoCo C, ~5x in "
-        "MJX) or faster (CG 4, 4 ms steps: ~3.7x in MuJoCo C); envs/SCENE.md gives the count "
+        "databases were recorded), fast (CG, 4 iterations: ~2x faster in MuJoCo C, ~4.5x in "
+        "MJX) or faster (CG 4, 4 ms steps: ~3x in MuJoCo C); envs/SCENE.md gives the count "
         "differences",
     )
     ap.add_argument("--seed", type=int, default=0)

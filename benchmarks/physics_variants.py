@@ -14,7 +14,7 @@ with 1 / time step on every backend; the per-step cost is measured here on MuJoC
 Examples::
 
     python benchmarks/physics_variants.py --task 1d --contexts 20 --out results/physics_1d.json
-    python benchmarks/physics_variants.py --variants default,fast-4ms --backend mjx   # a GPU
+    python benchmarks/physics_variants.py --variants default,faster --backend mjx   # a GPU
 """
 
 from __future__ import annotations
@@ -55,8 +55,8 @@ def _args(argv=None):
     unknown = sorted(set(a.variants) - set(VARIANTS))
     if unknown:
         ap.error(f"unknown variant(s) {unknown}; known: {sorted(VARIANTS)}")
-    if "default" not in a.variants:
-        a.variants.insert(0, "default")  # the reference every variant is compared with
+    # the reference every variant is compared with runs first
+    a.variants = ["default"] + [v for v in dict.fromkeys(a.variants) if v != "default"]
     if a.contexts < 1:
         ap.error("--contexts must be >= 1")
     return a

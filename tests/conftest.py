@@ -15,7 +15,7 @@ from bpromp_jax.runtime import configure_cpu_runtime
 # One XLA:CPU intra-op thread: the batched-LAPACK deadlock (bpromp_jax/runtime.py).
 configure_cpu_runtime()
 
-# Native stacks of a hung test, for the XLA:CPU deadlock whose cause is still unknown: pytest-
+# Native stacks of a hung test (a safety net: the one deadlock found is avoided above): pytest-
 # timeout kills the worker at its timeout (pyproject.toml) and prints Python frames only, so
 # shortly before that gdb writes every thread's C++ stack here; .ci/run prints the files.
 HANG_DIR = Path(__file__).resolve().parents[1] / ".pytest-hangs"

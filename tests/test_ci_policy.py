@@ -1,9 +1,10 @@
 """The suite's hang policy (pyproject.toml addopts): a hung test reruns, a failing one does not.
 
-XLA:CPU occasionally deadlocks (bpromp_jax/runtime.py). The project's pytest options kill a
-test that runs past its timeout and run it again on a fresh worker; an ordinary failure must
-still fail at once. This runs pytest with the project's own options (timeout shortened) on a
-scratch file holding a test that hangs on its first run only and a test that fails.
+A safety net for hangs like the XLA:CPU deadlock (bpromp_jax/runtime.py): the project's pytest
+options kill a test that runs past its timeout and run it again on a fresh worker; an ordinary
+failure must still fail at once. This runs pytest with the project's own options (timeout
+shortened) on a scratch file holding a test that hangs on its first run only and a test that
+fails.
 """
 
 import shlex

@@ -383,11 +383,11 @@ def test_physics_presets_replay_database_pours_near_the_default(tmp_path):
     assert PHYSICS_PRESETS["faster"]["timestep"] == 0.004
     out = tmp_path / "variants.json"
     report = physics_variants.main(
-        ["--task", "1d", "--contexts", "2", "--variants", "faster", "--out", str(out)]
+        ["--task", "1d", "--contexts", "2", "--variants", "faster,default", "--out", str(out)]
     )
     assert json.loads(out.read_text()) == json.loads(json.dumps(report))
+    assert [r["variant"] for r in report["variants"]] == ["default", "faster"]  # reference first
     rows = {r["variant"]: r for r in report["variants"]}
-    assert set(rows) == {"default", "faster"}
     assert rows["default"]["mean_abs_d_in_mug_vs_database"] == 0.0  # deterministic replay
     assert rows["default"]["steps_per_pour"] == 3000 and rows["faster"]["steps_per_pour"] == 1500
     assert rows["faster"]["max_abs_d_in_mug"] <= 8

@@ -18,5 +18,8 @@ timeout "${SLICE_S:-500}" python benchmarks/active_learning.py --task "$task" --
   "${resume[@]}" "$@"
 status=$?
 [ -d "$run_dir" ] && mkdir -p "$dest" && cp -r "$run_dir/." "$dest/"
-if [ $status -eq 0 ]; then echo complete; else echo "slice ended (status $status); call again"; fi
-exit 0
+case $status in
+  0) echo complete ;;
+  124) echo "slice ended (time limit); call again" ;;
+  *) echo "failed (status $status)"; exit "$status" ;;
+esac
