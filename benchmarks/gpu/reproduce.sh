@@ -5,21 +5,22 @@
 # (JAX_COMPILATION_CACHE_DIR) and is packed into $OUT/al_<task>.tar.gz after every slice (one
 # file: a device call returns at most 8), so what a slice finished comes back even when the call
 # runs out of time. BACKEND=cpu pours with MuJoCo C on the host's cores (the model side stays on
-# the GPU); PHYSICS picks the evaluation physics (default: faster).
+# the GPU); PHYSICS picks the evaluation physics (default: faster); RUN_DIR and PYTHON override
+# the run folder and the interpreter.
 # Usage: bash benchmarks/gpu/reproduce.sh 2d --test-contexts 3     (same arguments every call)
-{ [ -d .whl ] || [ -d /tmp/site/mujoco ]; } && source benchmarks/gpu/setup.sh  # MuJoCo/MJX wheels
+source benchmarks/gpu/setup.sh  # the carried MuJoCo/MJX wheels, where there are any
 task=${1:?usage: reproduce.sh TASK [active_learning.py arguments]}
 shift
-run_dir=/tmp/al_$task
+run_dir=${RUN_DIR:-/tmp/al_$task}
 dest=${OUT:-outputs}
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 resume=()
 [ -f "$run_dir/checkpoint.npz" ] && resume=(--resume)
-timeout "${SLICE_S:-500}" python benchmarks/active_learning.py --task "$task" \
+timeout "${SLICE_S:-500}" "${PYTHON:-python}" benchmarks/active_learning.py --task "$task" \
   --backend "${BACKEND:-mjx}" --physics "${PHYSICS:-faster}" --out "$run_dir" --no-progress \
   --stall-timeout 0 "${resume[@]}" "$@"
 status=$?
-[ -d "$run_dir" ] && mkdir -p "$dest" && tar -czf "$dest/al_$task.tar.gz" -C /tmp "al_$task"
+[ -d "$run_dir" ] && mkdir -p "$dest" && tar -czf "$dest/al_$task.tar.gz" -C "$(dirname "$run_dir")" "$(basename "$run_dir")"
 case $status in
   0) echo complete ;;
   124) echo "slice ended (time limit); call again" ;;

@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# Installs the carried MuJoCo/MJX (+ scikit-learn) wheels on a GPU host that has JAX.
-# Usage: source benchmarks/gpu/setup.sh   (wheels in .whl/, see benchmarks/RESULTS.md)
-set -e
-if [ ! -d /tmp/site/mujoco ]; then
-  pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl >/dev/null 2>&1 || \
-  python -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl
+# Installs the carried MuJoCo/MJX wheels (.whl/, see benchmarks/RESULTS.md) into /tmp/site on a
+# GPU host that has JAX, once per machine, and puts them and the repository on PYTHONPATH.
+# Usage: source benchmarks/gpu/setup.sh   (a failed install warns and leaves the shell as it was)
+if [ ! -d /tmp/site/mujoco ] && [ -d .whl ]; then
+  python -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl \
+    || echo "setup.sh: could not install .whl/*.whl; using the installed packages" >&2
 fi
-export PYTHONPATH=/tmp/site:$PWD${PYTHONPATH:+:$PYTHONPATH}
-set +e
+if [ -d /tmp/site/mujoco ]; then
+  export PYTHONPATH=/tmp/site:$PWD${PYTHONPATH:+:$PYTHONPATH}
+fi
