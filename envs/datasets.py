@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,9 @@ DATA_DIR = Path(__file__).resolve().parent / "data"
 DEFAULT_SEED = 0
 #: demonstrations simulated together; entry i belongs to batch i // BATCH.
 BATCH = 4
+#: the MuJoCo release the shipped databases were recorded with (pinned in pyproject.toml):
+#: pours are chaotic, and MuJoCo 4.1.0 already replays a database pour ~1 ball differently.
+RECORDED_WITH_MUJOCO = "4.0.1"
 
 
 def database_contexts(task: str) -> np.ndarray:
@@ -135,11 +139,33 @@ def load_file(path: Path | str) -> dict:
     return data
 
 
+def check_mujoco_version() -> bool:
+    """Warn (UserWarning) unless MuJoCo is the release the databases were recorded with;
+    returns whether it is."""
+    import mujoco
+
+    if mujoco.__version__ == RECORDED_WITH_MUJOCO:
+        return True
+    warnings.warn(
+        f"MuJoCo {mujoco.__version__} is not the release the shipped pouring databases were "
+        f"recorded with ({RECORDED_WITH_MUJOCO}): replayed demonstrations will not reproduce "
+        "their ball counts exactly (pours are chaotic; a ball or so). Install "
+        f"mujoco=={RECORDED_WITH_MUJOCO} (as pyproject.toml pins it) to compare with "
+        "benchmarks/RESULTS.md.",
+        stacklevel=2,
+    )
+    return False
+
+
 def load(task: str, data_dir: Path | str | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(contexts (N, D_c), trajectories (N, T, D)) of the shipped database of ``task``."""
+    """(contexts (N, D_c), trajectories (N, T, D)) of the shipped database of ``task``.
+
+    Warns when MuJoCo is not the release the databases were recorded with
+    (:func:`check_mujoco_version`)."""
     if task not in ("1d", "2d"):
         raise ValueError(f"databases exist for tasks '1d' and '2d', got {task!r}")
     data = load_file(path_for(task, data_dir))
+    check_mujoco_version()
     return data["contexts"], data["trajectories"]
 
 

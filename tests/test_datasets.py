@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -55,3 +57,21 @@ def test_save_is_atomic_and_round_trips(tmp_path):
     np.testing.assert_array_equal(back["trajectories"], data["trajectories"])
     assert back["metadata"] == data["metadata"]
     assert [p.name for p in tmp_path.iterdir()] == ["x.npz"]  # no temporary left
+
+
+def test_mujoco_is_pinned_to_the_recording_release_and_others_warn(monkeypatch):
+    import tomllib
+    import warnings
+
+    import mujoco
+
+    root = Path(__file__).resolve().parents[1]
+    deps = tomllib.loads((root / "pyproject.toml").read_text())["project"]["dependencies"]
+    assert f"mujoco=={D.RECORDED_WITH_MUJOCO}" in deps
+    assert mujoco.__version__ == D.RECORDED_WITH_MUJOCO  # the pinned install
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        D.load("1d")
+    monkeypatch.setattr(mujoco, "__version__", "4.1.0")
+    with pytest.warns(UserWarning, match=r"MuJoCo 4\.1\.0 is not .* recorded with \(4\.0\.1\)"):
+        D.load("1d")
