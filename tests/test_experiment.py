@@ -235,6 +235,10 @@ def test_cli_tiny_pouring_run_writes_results_and_figures(tmp_path):
     assert res["cost"].shape == (2, 1, 2, 1)
     assert np.all(res["cost"] >= 45) and np.all(res["cost"] <= 50)
     assert set(info) >= {"ours", "gp"}
+    import mujoco
+
+    versions = json.loads((out / "summary.json").read_text())["_run"]["versions"]
+    assert versions["mujoco"] == mujoco.__version__ and versions["jax"] == jax.__version__
     with pytest.raises(SystemExit, match="--resume"):
         cli(*base, "--test-contexts", "1", "--out", str(out))
 
