@@ -72,3 +72,65 @@ def test_a_failing_run_is_reported_as_a_failure(tmp_path):
     )
     assert proc.returncode != 0
     assert "failed (status" in proc.stdout and "unknown strategy" in proc.stderr
+
+
+def _fake_warp_parts(root: Path, payload: bytes) -> None:
+    """What pack_warp.sh writes, for a tiny fake warp: .warpA (checksum + first part),
+    .warpB (the rest of warp.so.xz + the tar of the other files)."""
+    import hashlib
+    import lzma
+
+    a, b = root / ".warpA", root / ".warpB"
+    a.mkdir()
+    b.mkdir()
+    (a / "warp_so.sha256").write_text(hashlib.sha256(payload).hexdigest() + "\n")
+    xz = lzma.compress(payload)
+    (a / "warp.so.xz.part0").write_bytes(xz[: len(xz) // 2])
+    (b / "warp.so.xz.part1").write_bytes(xz[len(xz) // 2 :])
+    pkg = root / "pkg"
+    (pkg / "warp" / "bin").mkdir(parents=True)
+    (pkg / "warp" / "__init__.py").write_text("")
+    with tarfile.open(b / "warp_rest.tar.xz", "w:xz") as tar:
+        tar.add(pkg / "warp", arcname="warp")
+
+
+def _source_setup_warp(cwd: Path, stage: Path, site: Path):
+    script = ROOT / "benchmarks" / "gpu" / "setup_warp.sh"
+    cmd = f'source "{script}"; echo "PYTHONPATH=$PYTHONPATH"'
+    env = dict(os.environ, WARP_STAGE=str(stage), WARP_SITE=str(site), PYTHONPATH="")
+    return subprocess.run(
+        ["bash", "-c", cmd], cwd=cwd, env=env, capture_output=True, text=True, timeout=60
+    )
+
+
+def test_warp_parts_assemble_over_two_calls_and_are_checked(tmp_path):
+    payload = np.random.default_rng(0).bytes(200_000)
+    src = tmp_path / "src"
+    src.mkdir()
+    _fake_warp_parts(src, payload)
+    stage, site = tmp_path / "stage", tmp_path / "site"
+    call1, call2 = tmp_path / "call1", tmp_path / "call2"  # each call carries one folder
+    call1.mkdir()
+    call2.mkdir()
+    (src / ".warpA").rename(call1 / ".warpA")
+    (src / ".warpB").rename(call2 / ".warpB")
+    first = _source_setup_warp(call1, stage, site)
+    assert "carry .warpB in the next call" in first.stderr
+    assert str(site) not in first.stdout
+    second = _source_setup_warp(call2, stage, site)
+    assert "warp installed" in second.stdout, second.stderr
+    assert f"PYTHONPATH={site}" in second.stdout
+    assert (site / "warp" / "bin" / "warp.so").read_bytes() == payload
+    assert (site / "warp" / "__init__.py").exists()
+    # a damaged part is refused, not installed (both folders in one call also work)
+    stage2, site2 = tmp_path / "stage2", tmp_path / "site2"
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    _fake_warp_parts(bad, payload)
+    part = bad / ".warpB" / "warp.so.xz.part1"
+    data = bytearray(part.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one flipped byte inside the compressed payload
+    part.write_bytes(bytes(data))
+    damaged = _source_setup_warp(bad, stage2, site2)
+    assert "checksum mismatch" in damaged.stderr
+    assert str(site2) not in damaged.stdout
