@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import sys
 import tempfile
 import time
@@ -378,7 +379,7 @@ def _versions() -> dict:
         "jax": jax.__version__,
         "mujoco": mujoco.__version__,
         "mujoco_mjx": metadata.version("mujoco-mjx"),
-        "python": sys.version.split()[0],
+        "python": platform.python_version(),
     }
 
 

@@ -4,9 +4,13 @@
 # xz-compressed (~81 MB), in two folders that travel with two consecutive calls of a warm
 # machine: .warpA (beside the ~29 MB of .whl) and .warpB. On the device,
 # `source benchmarks/gpu/setup_warp.sh` in each call; the second one installs it.
-# Usage: bash benchmarks/gpu/pack_warp.sh [VERSION]   (default 1.18.0, what mujoco-mjx 3.17.0 pins)
+# Usage: bash benchmarks/gpu/pack_warp.sh [VERSION]   (default: the warp-lang that the installed
+# mujoco-mjx[warp] pins; PYTHON names the interpreter that has it, default .venv/bin/python)
 set -euo pipefail
-version=${1:-1.18.0}
+version=${1:-$("${PYTHON:-.venv/bin/python}" -c "
+from importlib.metadata import requires
+print(next(r.split('==')[1].split(';')[0].strip() for r in requires('mujoco-mjx') if r.startswith('warp-lang==')))")}
+echo "warp-lang $version" 
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
