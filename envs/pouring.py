@@ -44,6 +44,12 @@ Backends
     contacts MuJoCo C sees in full pours; pass either as a keyword to override, None to
     drop the cap). ``impl="warp"`` needs warp-lang (``mujoco-mjx[warp]``) and a CUDA GPU
     visible to JAX; the constructor says which is missing.
+    ``"hybrid"``: both at once. A batch is split (``cpu_share``, or the caller's ``on_cpu``
+    mask): the MJX part is dispatched first and runs asynchronously on the accelerator
+    while MuJoCo C pours the rest on the host's threads, so a GPU host pours at the sum of
+    the two rates (on one H200: ~21.6 + ~20 pours/s). Each environment's counts are
+    exactly those of its backend (MJX float32 with caps, or MuJoCo C); the caps are
+    custom numerics, which MuJoCo C ignores.
 """
 
 from __future__ import annotations
@@ -62,7 +68,7 @@ from envs import kinematics as K
 from envs import scene as S
 
 TASKS = ("1d", "2d", "3d")
-BACKENDS = ("cpu", "mjx")
+BACKENDS = ("cpu", "mjx", "hybrid")
 MJX_IMPLS = (None, "jax", "warp")
 CONTROL_DT = 0.02
 DURATION = 6.0
@@ -143,14 +149,17 @@ class PouringEnv:
 
     Args:
       task: ``"1d"``, ``"2d"`` or ``"3d"``.
-      backend: ``"cpu"`` (MuJoCo C, ``mujoco.rollout`` threads) or ``"mjx"``.
+      backend: ``"cpu"`` (MuJoCo C, ``mujoco.rollout`` threads), ``"mjx"`` or
+        ``"hybrid"`` (part of each batch on each, at the same time).
       n_particles: particle bodies in the scene (capacity of a full pitcher).
       mug_capacity: desired count of a full mug (1-D task; 2-D/3-D scale it by mug_fill).
       duration, control_dt: episode length and control period (s); T = duration / control_dt.
       nthread: MuJoCo C threads (default: all cores).
       impl: MJX implementation for ``mjx.put_model`` (None: default, "jax", "warp"); only
-        the ``"mjx"`` backend uses it. "warp" raises RuntimeError here if warp-lang or a
-        CUDA GPU is missing.
+        the ``"mjx"`` and ``"hybrid"`` backends use it. "warp" raises RuntimeError here if
+        warp-lang or a CUDA GPU is missing.
+      cpu_share: ``"hybrid"``: the fraction of a batch MuJoCo C pours (the last
+        round(cpu_share * B) environments, unless ``rollout`` gets ``on_cpu``).
       ik_iterations: damped-least-squares iterations per control step.
       **scene_kwargs: passed to ``scene.build_scene_xml`` (solver, iterations,
         max_contact_points, max_geom_pairs, ...). The ``"mjx"`` backend defaults the two
@@ -170,6 +179,7 @@ class PouringEnv:
         impl: str | None = None,
         ik_iterations: int = 8,
         particle_damping: float = PARTICLE_DAMPING,
+        cpu_share: float = 0.5,
         **scene_kwargs,
     ) -> None:
         if task not in TASKS:
@@ -180,13 +190,15 @@ class PouringEnv:
             raise ValueError(f"n_particles must lie in [1, {len(S.pitcher_lattice())}]")
         if impl not in MJX_IMPLS:
             raise ValueError(f"impl must be one of {MJX_IMPLS}, got {impl!r}")
-        if backend == "mjx" and impl == "warp":
+        if not 0.0 <= cpu_share <= 1.0:
+            raise ValueError(f"cpu_share must lie in [0, 1], got {cpu_share}")
+        if backend != "cpu" and impl == "warp":
             check_warp_available()  # fail here, not at the first rollout inside jit
         self.task = task
         self.backend = backend
         self.n_particles = int(n_particles)
         self.mug_capacity = int(mug_capacity)
-        if backend == "mjx":  # the caps only matter to MJX; MuJoCo C's MJCF stays unchanged
+        if backend != "cpu":  # the caps only matter to MJX; MuJoCo C's MJCF stays unchanged
             scene_kwargs = {**S.mjx_numerics(self.n_particles), **scene_kwargs}
         self.scene_kwargs = dict(scene_kwargs, particle_damping=particle_damping)
         self.particle_damping = float(particle_damping)
@@ -210,6 +222,7 @@ class PouringEnv:
         self.context_names = CONTEXT_NAMES[task]
         self.nthread = nthread or os.cpu_count() or 1
         self.impl = impl
+        self.cpu_share = float(cpu_share)
         self.ik_iterations = int(ik_iterations)
         self._models: dict[float, mujoco.MjModel] = {DEFAULT_GRASP_HEIGHT: self.model}
         self._mjx_fns: dict[tuple[bool, int | None], object] = {}
@@ -354,24 +367,33 @@ class PouringEnv:
         return c, n_active, h, q_init, targets, self.initial_qpos(n_active, q_init)
 
     # ---------------------------------------------------------------- rollouts
-    def rollout(self, contexts, trajectories, *, record_every: int | None = None) -> RolloutResult:
+    def rollout(
+        self, contexts, trajectories, *, record_every: int | None = None, on_cpu=None
+    ) -> RolloutResult:
         """Run B pours.
 
         Args:
           contexts: (B, D_c) inside ``context_bounds``.
           trajectories: (B, T, D) commands (see the module docstring).
           record_every: record ``qpos`` every this many control steps (and at t = 0).
+          on_cpu: ``"hybrid"`` backend only: (B,) bool, True where MuJoCo C pours (default:
+            the last round(cpu_share * B) environments).
 
         Returns:
           RolloutResult with final counts (B,) and optionally recorded states.
         """
         if record_every is not None and int(record_every) < 1:
             raise ValueError("record_every must be >= 1")
+        if on_cpu is not None and self.backend != "hybrid":
+            raise ValueError(f"on_cpu needs backend='hybrid', not {self.backend!r}")
         c, n_active, h, q_init, targets, qpos0 = self.prepare(contexts, trajectories)
+        inputs = (n_active, h, q_init, targets, qpos0, record_every)
         if self.backend == "cpu":
-            counts, rec = self._rollout_cpu(n_active, h, q_init, targets, qpos0, record_every)
+            counts, rec = self._rollout_cpu(*inputs)
+        elif self.backend == "mjx":
+            counts, rec = self._start_mjx(*inputs)()
         else:
-            counts, rec = self._rollout_mjx(n_active, h, q_init, targets, qpos0, record_every)
+            counts, rec = self._rollout_hybrid(*inputs, self.cpu_mask(len(c), on_cpu))
         times = None
         if rec is not None:
             times = np.arange(rec.shape[1]) * record_every * self.control_dt
@@ -548,17 +570,52 @@ class PouringEnv:
         sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
         return tuple(jax.device_put(a, sharding) for a in arrays), pad
 
-    def _rollout_mjx(self, n_active, h, q_init, targets, qpos0, record_every):
+    def _start_mjx(self, n_active, h, q_init, targets, qpos0, record_every):
+        """Dispatch an MJX rollout; returns ``finish() -> (counts (B, 3), qpos or None)``,
+        which waits for it (JAX dispatch is asynchronous: the host is free until then)."""
         b = len(qpos0)
         inputs, pad = self.shard_batch(self.mjx_inputs(n_active, h, q_init, targets, qpos0))
         fn = self.mjx_episode_fn(bool(record_every), b + pad)
         counts, rec = fn(*inputs)
-        counts = np.asarray(counts, dtype=int)[:b]
-        if rec is not None:
-            rec = rec[:b]
-        if record_every:
-            rec = np.asarray(rec, dtype=float)[:, record_every - 1 :: record_every]
-            rec = np.concatenate([qpos0[:, None], rec], axis=1)
+
+        def finish():
+            out = np.asarray(counts, dtype=int)[:b]
+            if not record_every:
+                return out, None
+            r = np.asarray(rec[:b], dtype=float)[:, record_every - 1 :: record_every]
+            return out, np.concatenate([qpos0[:, None], r], axis=1)
+
+        return finish
+
+    def cpu_mask(self, batch: int, on_cpu=None) -> np.ndarray:
+        """(batch,) bool: the environments MuJoCo C pours in a ``"hybrid"`` rollout."""
+        if on_cpu is None:
+            n_cpu = round(self.cpu_share * batch)
+            return np.arange(batch) >= batch - n_cpu
+        mask = np.asarray(on_cpu)
+        if mask.shape != (batch,) or mask.dtype != bool:
+            raise ValueError(
+                f"on_cpu must be a bool array of shape ({batch},), got {mask.dtype} {mask.shape}"
+            )
+        return mask
+
+    def _rollout_hybrid(self, n_active, h, q_init, targets, qpos0, record_every, on_cpu):
+        arrays = (n_active, h, q_init, targets, qpos0)
+        counts = np.empty((len(qpos0), 3), dtype=int)
+        rec = None
+        parts = []
+        if not on_cpu.all():  # dispatched first: MJX runs while MuJoCo C pours below
+            finish = self._start_mjx(*(a[~on_cpu] for a in arrays), record_every)
+            parts.append((~on_cpu, finish))
+        if on_cpu.any():
+            out = self._rollout_cpu(*(a[on_cpu] for a in arrays), record_every)
+            parts.append((on_cpu, lambda out=out: out))
+        for mask, result in parts:
+            c, r = result()
+            counts[mask] = c
+            if r is not None:
+                rec = np.empty((len(qpos0), *r.shape[1:])) if rec is None else rec
+                rec[mask] = r
         return counts, rec
 
 

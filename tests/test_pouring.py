@@ -413,3 +413,42 @@ def test_bench_sim_tiny_cpu_report_follows_the_time_step(tmp_path):
             entry = report[name]
             assert entry["steps_per_s"] > 0
             np.testing.assert_allclose(entry["pours_per_s"], entry["steps_per_s"] / pour_steps)
+
+
+@pytest.mark.slow
+def test_hybrid_backend_pours_each_part_exactly_as_its_backend_alone():
+    """``backend="hybrid"``: the environments in ``on_cpu`` get MuJoCo C's counts and recorded
+    states, the others MJX's, each equal to that backend alone on the same joint targets (6
+    particles, 0.8 s: MJX on the CPU takes ~0.1 s a step); bad masks and shares are refused."""
+    pytest.importorskip("mujoco.mjx")
+    kw = dict(n_particles=6, duration=0.8)
+    hybrid = PouringEnv("1d", "hybrid", **kw)
+    c = np.array([[1.0], [0.5], [0.75], [0.3]])
+    t = (np.arange(hybrid.n_steps) + 1) * hybrid.control_dt
+    th = np.deg2rad(np.interp(t, [0.0, 0.3, 0.5], [0.0, 110.0, 140.0]))
+    x = np.stack([th] * len(c))[..., None]
+    on_cpu = np.array([True, False, False, True])
+    got = hybrid.rollout(c, x, on_cpu=on_cpu, record_every=20)
+    # each backend alone on the same inputs (IK in float32 depends on the batch it runs in)
+    _, *inputs = hybrid.prepare(c, x)
+    alone = {
+        True: hybrid._rollout_cpu(*(a[on_cpu] for a in inputs), 20),
+        False: hybrid._start_mjx(*(a[~on_cpu] for a in inputs), 20)(),
+    }
+    for part, (counts, qpos) in alone.items():
+        mask = on_cpu == part
+        got_counts = np.stack([got.in_mug, got.in_pitcher, got.spilled], axis=1)
+        np.testing.assert_array_equal(got_counts[mask], counts)
+        np.testing.assert_array_equal(got.qpos[mask], qpos)
+        assert np.all(counts[:, 1] < got.n_poured[mask])  # both parts poured something
+    np.testing.assert_array_equal(got.in_mug + got.in_pitcher + got.spilled, got.n_poured)
+    np.testing.assert_array_equal(got.n_poured, [6, 3, 4, 2])
+    # the default split: the last round(cpu_share * B) environments go to MuJoCo C
+    np.testing.assert_array_equal(hybrid.cpu_mask(4), [False, False, True, True])
+    np.testing.assert_array_equal(hybrid.cpu_mask(6), [False] * 3 + [True] * 3)
+    with pytest.raises(ValueError, match="on_cpu must be a bool array of shape"):
+        hybrid.rollout(c, x, on_cpu=on_cpu[:3])
+    with pytest.raises(ValueError, match="on_cpu needs backend='hybrid'"):
+        PouringEnv("1d", "cpu", **kw).rollout(c, x, on_cpu=on_cpu)
+    with pytest.raises(ValueError, match=r"cpu_share must lie in \[0, 1\]"):
+        PouringEnv("1d", "hybrid", cpu_share=1.5, **kw)

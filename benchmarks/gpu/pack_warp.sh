@@ -2,7 +2,7 @@
 # Packs warp-lang (MJX's Warp implementation) for a device whose calls carry at most 64 MiB:
 # the ~150 MB wheel without its CPU compiler (warp-clang.so), examples and tests, warp.so
 # xz-compressed (~81 MB), in two folders that travel with two consecutive calls of a warm
-# machine: .warpA (beside the ~29 MB of .whl) and .warpB. On the device,
+# machine: .warpA (28 MB, beside the ~29 MB of .whl and the ~4 MB tree) and .warpB. On the device,
 # `source benchmarks/gpu/setup_warp.sh` in each call; the second one installs it.
 # Usage: bash benchmarks/gpu/pack_warp.sh [VERSION]   (default: the warp-lang that the installed
 # mujoco-mjx[warp] pins; PYTHON names the interpreter that has it, default .venv/bin/python)
@@ -21,7 +21,7 @@ mkdir "$work/x"
   && mv warp/bin/warp.so ../warp.so && tar -cJf ../warp_rest.tar.xz .)
 rm -rf .warpA .warpB && mkdir .warpA .warpB
 sha256sum "$work/warp.so" | cut -d' ' -f1 > .warpA/warp_so.sha256
-xz -T0 -6 -c "$work/warp.so" | split -b 33000000 -d -a 1 - "$work/warp.so.xz.part"
+xz -T0 -6 -c "$work/warp.so" | split -b 28000000 -d -a 1 - "$work/warp.so.xz.part"
 mv "$work/warp.so.xz.part0" .warpA/
 mv "$work"/warp.so.xz.part[1-9] "$work/warp_rest.tar.xz" .warpB/
 du -sh .warpA .warpB
