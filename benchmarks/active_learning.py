@@ -58,7 +58,20 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument(
         "--test-contexts", type=int, default=10, help="test contexts per axis of the box"
     )
-    ap.add_argument("--backend", choices=("cpu", "mjx"), default="cpu")
+    ap.add_argument(
+        "--backend",
+        choices=("cpu", "mjx", "hybrid"),
+        default="cpu",
+        help="simulator of the evaluation pours: MuJoCo C threads, MJX, or both at once "
+        "(hybrid: the last --cpu-share of the repetitions pour with MuJoCo C, the others with "
+        "MJX, so that every strategy of a repetition gets the same physics)",
+    )
+    ap.add_argument(
+        "--cpu-share",
+        type=float,
+        default=0.5,
+        help="hybrid backend: fraction of the repetitions poured with MuJoCo C",
+    )
     ap.add_argument(
         "--physics",
         choices=tuple(PHYSICS_PRESETS),
@@ -104,6 +117,8 @@ def check_args(a: argparse.Namespace) -> None:
     for name in ("repetitions", "test_contexts"):
         if getattr(a, name) < 1:
             raise SystemExit(f"error: --{name.replace('_', '-')} must be >= 1")
+    if not 0.0 <= a.cpu_share <= 1.0:
+        raise SystemExit("error: --cpu-share must lie in [0, 1]")
     if a.initial < 2:
         raise SystemExit("error: --initial must be >= 2")
     if a.iterations < 0:
@@ -133,6 +148,13 @@ def context_grid(bounds: np.ndarray, n: int) -> np.ndarray:
     return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes))
 
 
+def cpu_repetitions(backend: str, n_repetitions: int, cpu_share: float) -> np.ndarray:
+    """The repetitions whose evaluation pours MuJoCo C runs: all (cpu backend), none (mjx) or
+    the last round(cpu_share * n_repetitions) (hybrid; MJX pours the others)."""
+    n_cpu = {"cpu": n_repetitions, "mjx": 0}.get(backend, round(cpu_share * n_repetitions))
+    return np.arange(n_repetitions - n_cpu, n_repetitions)
+
+
 def build_task(a: argparse.Namespace):
     """The :class:`bpromp_jax.experiment.Task` of ``a.task`` on the pouring environment."""
     import jax
@@ -143,7 +165,9 @@ def build_task(a: argparse.Namespace):
     from envs import datasets
     from envs.pouring import PouringEnv
 
-    env = PouringEnv(a.task, a.backend, **PHYSICS_PRESETS[a.physics])
+    env = PouringEnv(a.task, a.backend, cpu_share=a.cpu_share, **PHYSICS_PRESETS[a.physics])
+    test_contexts = context_grid(env.context_bounds, a.test_contexts)
+    cpu_reps = cpu_repetitions(a.backend, a.repetitions, a.cpu_share)
     basis = promp.rbf_basis(env.n_steps, N_BASIS, env.control_dim, dtype=np.float64)
     n_weights = N_BASIS * env.control_dim
 
@@ -152,12 +176,17 @@ def build_task(a: argparse.Namespace):
 
     def evaluate(contexts, weights):
         trajectories = np.asarray(promp.reconstruct(basis, weights), float)
+        kw = {}
+        if a.backend == "hybrid":  # batch order (strategy, repetition, test context)
+            rep = np.arange(len(contexts)) // len(test_contexts) % a.repetitions
+            kw["on_cpu"] = np.isin(rep, cpu_reps)
         with jax.enable_x64(False):  # the environment's IK and MJX run in float32
-            return env.rollout(contexts, trajectories).cost
+            return env.rollout(contexts, trajectories, **kw).cost
 
     meta = {
         "task": a.task,
         "backend": a.backend,
+        "mujoco_c_repetitions": cpu_reps.tolist(),
         "physics": {"preset": a.physics, **PHYSICS_PRESETS[a.physics]},
         "n_basis": N_BASIS,
         "n_steps": env.n_steps,
@@ -168,7 +197,7 @@ def build_task(a: argparse.Namespace):
     kw = dict(
         bounds=env.context_bounds,
         covariance_prior=paper_covariance_prior(env.context_dim, n_weights),
-        test_contexts=context_grid(env.context_bounds, a.test_contexts),
+        test_contexts=test_contexts,
         evaluate=evaluate,
         metadata=meta,
     )
@@ -354,6 +383,8 @@ def main(argv=None) -> dict:
     info["_run"] = {
         "wall_s_this_call": round(time.perf_counter() - t0, 1),
         "wall_s_evaluations": round(float(state.elapsed), 1),
+        "wall_s_model": round(float(np.nansum(state.seconds[:, 0])), 1),
+        "wall_s_simulator": round(float(np.nansum(state.seconds[:, 1])), 1),
         "devices": [str(d) for d in jax.devices()],
         "command": " ".join(sys.argv),
         "cpu_count": os.cpu_count(),

@@ -45,6 +45,8 @@ Array = jax.Array
 CHECKPOINT = "checkpoint.npz"
 RESULTS = "results.npz"
 CONFIG = "config.json"
+#: RunState fields that hold wall times (they differ between otherwise identical runs)
+TIMING_FIELDS = ("elapsed", "seconds")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -267,7 +269,9 @@ class RunState:
 
     ``completed`` evaluations are recorded; arrays have a leading (S, R) and an evaluation
     axis of length ``n_iterations + 1`` (NaN / -1 where not yet done). ``*_map`` and
-    ``marginal_*`` are kept for repetition 0 only (the Fig. 7 panels).
+    ``marginal_*`` are kept for repetition 0 only (the Fig. 7 panels). ``seconds[e]`` is the
+    wall time of evaluation e's model step (fits, entropy, selection) and of its simulator
+    work (the evaluation pours, and for a box task the requested demonstrations).
     """
 
     completed: int
@@ -281,6 +285,7 @@ class RunState:
     marginal_weights: np.ndarray  # (S, I + 1, K)
     marginal_means: np.ndarray  # (S, I + 1, K, D_c)
     marginal_scales: np.ndarray  # (S, I + 1, K, D_c, D_c)
+    seconds: np.ndarray  # (I + 1, 2) wall s per evaluation: [model step, simulator]
     elapsed: float = 0.0
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -288,6 +293,8 @@ class RunState:
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> RunState:
+        if "seconds" not in arrays:  # a checkpoint of a release that did not time the parts
+            arrays = {**arrays, "seconds": np.full((arrays["cost"].shape[2], 2), np.nan)}
         kw = {f.name: arrays[f.name] for f in dataclasses.fields(cls)}
         kw["completed"] = int(kw["completed"])
         kw["elapsed"] = float(kw["elapsed"])
@@ -329,6 +336,7 @@ def initial_state(config: ExperimentConfig, task: Task) -> RunState:
         marginal_weights=np.full((n_s, n_i + 1, k), nan),
         marginal_means=np.full((n_s, n_i + 1, k, dc), nan),
         marginal_scales=np.full((n_s, n_i + 1, k, dc, dc), nan),
+        seconds=np.full((n_i + 1, 2), nan),
     )
 
 
@@ -391,7 +399,9 @@ def advance(
     e = state.completed
     if e > config.n_iterations:
         raise ValueError("the run is already complete")
+    t0 = time.perf_counter()
     out = evaluate_once(config, task, state, strategies, devices)
+    t1 = time.perf_counter()
     n_s, n_r, m = len(strategies), config.n_repetitions, len(task.test_contexts)
     contexts = np.broadcast_to(task.test_contexts, (n_s, n_r, *task.test_contexts.shape))
     predicted = np.asarray(out.predicted, dtype=float)
@@ -422,6 +432,7 @@ def advance(
             w = np.asarray(task.demonstrate(c.reshape(-1, task.n_context), config.seed * 1000 + e))
             w = w.reshape(n_s, n_r, -1)
         state.X[:, :, n] = np.concatenate([c, w], axis=-1)
+    state.seconds[e] = t1 - t0, time.perf_counter() - t1
     state.completed = e + 1
     return state
 

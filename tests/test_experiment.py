@@ -93,6 +93,9 @@ def test_run_completes_and_writes_well_formed_results(reference):
     np.testing.assert_array_equal(
         res["X"][:, :, :2], np.broadcast_to(res["X"][:1, :, :2], (4, 2, 2, 4))
     )
+    # every evaluation timed its model step and its simulator work, within the run's time
+    assert res["seconds"].shape == (n_e, 2) and np.all(res["seconds"] > 0)
+    assert res["seconds"].sum() <= res["elapsed"] + 1e-6
     # the entropy map of repetition 0 averages to the recorded mean
     np.testing.assert_allclose(res["entropy_map"].mean(-1), res["mean_entropy"][:, 0], rtol=1e-10)
 
@@ -120,7 +123,7 @@ def test_same_seed_same_results_other_seed_differs(tmp_path, reference, x64):
     state, _ = reference
     again = run(tmp_path, "b")
     for k, v in state.arrays().items():
-        if k != "elapsed":
+        if k not in experiment.TIMING_FIELDS:
             np.testing.assert_array_equal(getattr(again, k), v, err_msg=k)
     other = run(tmp_path, "c", experiment.ExperimentConfig(**{**CONFIG.to_dict(), "seed": 4}))
     assert not np.array_equal(other.X, state.X)
@@ -137,8 +140,18 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, reference, x64
         run(tmp_path, "d", other, resume=True)
     resumed = run(tmp_path, "d", resume=True)
     for k, v in state.arrays().items():
-        if k != "elapsed":
+        if k not in experiment.TIMING_FIELDS:
             np.testing.assert_array_equal(getattr(resumed, k), v, err_msg=k)
+
+
+def test_checkpoint_without_timings_still_loads(reference):
+    """Checkpoints written before the per-evaluation timings resume with NaN timings."""
+    _, out = reference
+    arrays = experiment.io.load_npz(out / experiment.CHECKPOINT)
+    del arrays["seconds"], arrays["config_json"]
+    state = experiment.RunState.from_arrays(arrays)
+    assert state.seconds.shape == (CONFIG.n_iterations + 1, 2) and np.isnan(state.seconds).all()
+    np.testing.assert_array_equal(state.cost, arrays["cost"])
 
 
 def test_bad_configurations_raise():
@@ -178,7 +191,7 @@ with jax.enable_x64(True):
     b = experiment.run(CONFIG, synthetic_task(), {out!r} + "/single", progress=False,
                        devices=jax.devices()[:1])
 for k, v in a.arrays().items():
-    if k != "elapsed":
+    if k not in experiment.TIMING_FIELDS:
         np.testing.assert_allclose(getattr(b, k), v, rtol=1e-9, atol=1e-12, err_msg=k)
 print("OK")
 """
@@ -208,6 +221,7 @@ def cli(*args):
         (["--repetitions", "0"], "--repetitions must be >= 1"),
         (["--initial", "1"], "--initial must be >= 2"),
         (["--data-dir", "/nonexistent/db"], "not found"),
+        (["--backend", "hybrid", "--cpu-share", "1.5"], r"--cpu-share must lie in \[0, 1\]"),
     ],
 )
 def test_cli_rejects_bad_configuration_before_any_work(tmp_path, args, match):
@@ -241,6 +255,36 @@ def test_cli_tiny_pouring_run_writes_results_and_figures(tmp_path):
     assert versions["mujoco"] == mujoco.__version__ and versions["jax"] == jax.__version__
     with pytest.raises(SystemExit, match="--resume"):
         cli(*base, "--test-contexts", "1", "--out", str(out))
+
+
+def test_hybrid_backend_pours_whole_repetitions_with_mujoco_c(monkeypatch):
+    """--backend hybrid: the evaluation batch (strategy, repetition, test context) goes to
+    MuJoCo C exactly for the last round(cpu_share * R) repetitions, for every strategy and test
+    context, so strategies compared within a repetition share their physics."""
+    from benchmarks import active_learning as al
+    from envs import pouring
+
+    np.testing.assert_array_equal(al.cpu_repetitions("cpu", 4, 0.5), [0, 1, 2, 3])
+    assert al.cpu_repetitions("mjx", 4, 0.5).size == 0
+    np.testing.assert_array_equal(al.cpu_repetitions("hybrid", 20, 0.4), np.arange(12, 20))
+    np.testing.assert_array_equal(al.cpu_repetitions("hybrid", 4, 0.0), [])
+    seen = {}
+
+    def fake_rollout(self, contexts, trajectories, on_cpu=None):
+        seen["on_cpu"] = on_cpu
+        return pouring.RolloutResult(*[np.zeros(len(contexts), int)] * 6, None)
+
+    monkeypatch.setattr(pouring.PouringEnv, "rollout", fake_rollout)
+    a = al.parse_args(["--task", "2d", "--backend", "hybrid", "--repetitions", "4"])
+    a.cpu_share, a.test_contexts = 0.25, 2
+    task = al.build_task(a)
+    assert task.metadata["mujoco_c_repetitions"] == [3]
+    n_s, n_r, n_m = 3, 4, 4
+    contexts = np.tile(task.test_contexts, (n_s * n_r, 1))
+    task.evaluate(contexts, np.zeros((len(contexts), al.N_BASIS)))
+    expected = np.zeros((n_s, n_r, n_m), bool)
+    expected[:, 3] = True
+    np.testing.assert_array_equal(seen["on_cpu"], expected.ravel())
 
 
 def test_box_task_searches_the_box_and_asks_the_demonstrator(tmp_path, x64):

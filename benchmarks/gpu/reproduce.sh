@@ -5,8 +5,9 @@
 # (JAX_COMPILATION_CACHE_DIR) and is packed into $OUT/al_<task>.tar.gz after every slice (one
 # file: a device call returns at most 8), so what a slice finished comes back even when the call
 # runs out of time. BACKEND=cpu pours with MuJoCo C on the host's cores (the model side stays on
-# the GPU); PHYSICS picks the evaluation physics (default: faster); RUN_DIR and PYTHON override
-# the run folder and the interpreter.
+# the GPU), BACKEND=hybrid with MJX and the host's cores at once (--cpu-share); PHYSICS picks
+# the evaluation physics (default: faster); RUN_DIR and PYTHON override the run folder and the
+# interpreter.
 # Usage: bash benchmarks/gpu/reproduce.sh 2d --test-contexts 3     (same arguments every call)
 source benchmarks/gpu/setup.sh  # the carried MuJoCo/MJX wheels, where there are any
 task=${1:?usage: reproduce.sh TASK [active_learning.py arguments]}
