@@ -6,7 +6,10 @@ complete pours per second (a pour = ``envs.pouring.DURATION`` s = 3000 physics s
 * MuJoCo C, one thread (``mj_step`` loop);
 * ``mujoco.rollout`` with all threads (a batch of ``--cpu-batch`` environments);
 * MJX, ``jax.jit(jax.vmap(episode))`` at each ``--batch-sizes`` (compile time reported
-  apart, timing over ``--repeats`` runs after a warm-up run).
+  apart, timing over ``--repeats`` runs after a warm-up run);
+* with ``--hybrid-batch B``: ``PouringEnv(backend="hybrid")`` on a batch of B, the last
+  ``--cpu-share`` of it on MuJoCo C threads while MJX pours the rest, timed together and
+  each part alone (the overlap: sum of the parts / together; 2 = perfect).
 
 Every environment pours the same scripted tilt (0 -> ``--tilt`` deg over the episode)
 from a pitcher with ``--fill`` of ``--n-particles``. Runs offline (nothing downloaded).
@@ -16,6 +19,7 @@ Examples::
     python benchmarks/bench_sim.py --batch-sizes 1,32,256,1024,4096 --out results/sim.json
     python benchmarks/bench_sim.py --impl warp --solver CG   # mujoco-mjx[warp], GPU
     python benchmarks/bench_sim.py --tiny                    # CPU smoke test
+    python benchmarks/bench_sim.py --hybrid-batch 720 --batch-sizes 360   # GPU host
 """
 
 from __future__ import annotations
@@ -51,6 +55,8 @@ def _args(argv=None):
     ap.add_argument("--cpu-batch", type=int, default=None, help="default: 4 x threads")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--skip-mjx", action="store_true")
+    ap.add_argument("--hybrid-batch", type=int, default=None, help="also time backend=hybrid")
+    ap.add_argument("--cpu-share", type=float, default=0.5, help="hybrid: MuJoCo C's share")
     ap.add_argument("--tiny", action="store_true", help="small CPU smoke configuration")
     ap.add_argument("--out", default=None, help="JSON file (default: stdout only)")
     a = ap.parse_args(argv)
@@ -61,7 +67,7 @@ def _args(argv=None):
     return a
 
 
-def _env(a, backend):
+def _env(a, backend, **extra):
     from envs.pouring import PouringEnv
 
     kw = dict(
@@ -72,7 +78,7 @@ def _env(a, backend):
     if a.max_geom_pairs is not None:
         kw["max_geom_pairs"] = a.max_geom_pairs
     return PouringEnv(
-        "1d", backend, n_particles=a.n_particles, duration=a.duration, impl=a.impl, **kw
+        "1d", backend, n_particles=a.n_particles, duration=a.duration, impl=a.impl, **kw, **extra
     )
 
 
@@ -163,6 +169,37 @@ def bench_mjx(a) -> list[dict]:
     return out
 
 
+def bench_hybrid(a) -> dict:
+    """One hybrid batch (IK included, as in an evaluation): together and each part alone."""
+    env = _env(a, "hybrid", cpu_share=a.cpu_share)
+    b = a.hybrid_batch
+    t = (np.arange(env.n_steps) + 1) / env.n_steps
+    c = np.full((b, 1), a.fill)
+    x = np.tile((np.deg2rad(a.tilt) * t)[None, :, None], (b, 1, 1))
+    on_cpu = env.cpu_mask(b)
+    runs = {
+        "hybrid": lambda: env.rollout(c, x, on_cpu=on_cpu),
+        "mjx_part_alone": lambda: env.rollout(c[~on_cpu], x[~on_cpu], on_cpu=on_cpu[~on_cpu]),
+        "cpu_part_alone": lambda: env.rollout(c[on_cpu], x[on_cpu], on_cpu=on_cpu[on_cpu]),
+    }
+    best = {}
+    for name, fn in runs.items():
+        fn()  # compile (IK for this batch; the MJX part has the same batch alone) and warm up
+        times = []
+        for _ in range(a.repeats):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        best[name] = min(times)
+    steps = env.n_steps * env.n_substeps
+    out = {"batch": b, "cpu_share": a.cpu_share, "n_cpu": int(on_cpu.sum())}
+    out.update({f"{k}_s": v for k, v in best.items()})
+    out["steps_per_s"] = b * steps / best["hybrid"]
+    out["overlap"] = (best["mjx_part_alone"] + best["cpu_part_alone"]) / best["hybrid"]
+    print(f"hybrid batch {b}: {out['steps_per_s']:.3g} steps/s", file=sys.stderr)
+    return out
+
+
 def main(argv=None) -> dict:
     a = _args(argv)
     import jax
@@ -197,8 +234,14 @@ def main(argv=None) -> dict:
     report.update(bench_cpu(a))
     if not a.skip_mjx:
         report["mjx"] = bench_mjx(a)
+    if a.hybrid_batch:
+        report["hybrid"] = bench_hybrid(a)
     entries = [report["mujoco_c_single_thread"], report["mujoco_rollout_threads"]]
-    for entry in [*entries, *report.get("mjx", [])]:
+    for entry in [
+        *entries,
+        *report.get("mjx", []),
+        *([report["hybrid"]] if a.hybrid_batch else []),
+    ]:
         entry["pours_per_s"] = entry["steps_per_s"] / pour_steps
     base = report["mujoco_c_single_thread"]["steps_per_s"]
     for entry in report.get("mjx", []):

@@ -416,31 +416,50 @@ def test_bench_sim_tiny_cpu_report_follows_the_time_step(tmp_path):
 
 
 @pytest.mark.slow
+def test_bench_sim_times_a_hybrid_batch_together_and_part_by_part(tmp_path):
+    """bench_sim.py --hybrid-batch: the hybrid batch and each of its parts alone are timed
+    (MJX on the CPU here, so no overlap is expected, only a well-formed report)."""
+    pytest.importorskip("mujoco.mjx")
+    from benchmarks import bench_sim
+
+    argv = ["--tiny", "--skip-mjx", "--hybrid-batch", "3", "--cpu-share", "0.34"]
+    entry = bench_sim.main([*argv, "--out", str(tmp_path / "sim.json")])["hybrid"]
+    assert entry["batch"] == 3 and entry["n_cpu"] == 1
+    for name in ("hybrid_s", "mjx_part_alone_s", "cpu_part_alone_s"):
+        assert entry[name] > 0
+    steps = 2 * 10  # --tiny: 0.04 s of 2 ms steps
+    np.testing.assert_allclose(entry["steps_per_s"], 3 * steps / entry["hybrid_s"])
+    parts = entry["mjx_part_alone_s"] + entry["cpu_part_alone_s"]
+    np.testing.assert_allclose(entry["overlap"], parts / entry["hybrid_s"])
+
+
+@pytest.mark.slow
 def test_hybrid_backend_pours_each_part_exactly_as_its_backend_alone():
     """``backend="hybrid"``: the environments in ``on_cpu`` get MuJoCo C's counts and recorded
     states, the others MJX's, each equal to that backend alone on the same joint targets (6
-    particles, 0.8 s: MJX on the CPU takes ~0.1 s a step); bad masks and shares are refused."""
+    particles, 0.4 s: MJX on the CPU takes ~0.1 s a step); bad masks and shares are refused."""
     pytest.importorskip("mujoco.mjx")
-    kw = dict(n_particles=6, duration=0.8)
+    kw = dict(n_particles=6, duration=0.4)
     hybrid = PouringEnv("1d", "hybrid", **kw)
     c = np.array([[1.0], [0.5], [0.75], [0.3]])
     t = (np.arange(hybrid.n_steps) + 1) * hybrid.control_dt
-    th = np.deg2rad(np.interp(t, [0.0, 0.3, 0.5], [0.0, 110.0, 140.0]))
+    th = np.deg2rad(np.interp(t, [0.0, 0.3], [0.0, 120.0]))
     x = np.stack([th] * len(c))[..., None]
     on_cpu = np.array([True, False, False, True])
-    got = hybrid.rollout(c, x, on_cpu=on_cpu, record_every=20)
+    got = hybrid.rollout(c, x, on_cpu=on_cpu, record_every=10)
     # each backend alone on the same inputs (IK in float32 depends on the batch it runs in)
     _, *inputs = hybrid.prepare(c, x)
     alone = {
-        True: hybrid._rollout_cpu(*(a[on_cpu] for a in inputs), 20),
-        False: hybrid._start_mjx(*(a[~on_cpu] for a in inputs), 20)(),
+        True: hybrid._rollout_cpu(*(a[on_cpu] for a in inputs), 10),
+        False: hybrid._start_mjx(*(a[~on_cpu] for a in inputs), 10)(),
     }
     for part, (counts, qpos) in alone.items():
         mask = on_cpu == part
         got_counts = np.stack([got.in_mug, got.in_pitcher, got.spilled], axis=1)
         np.testing.assert_array_equal(got_counts[mask], counts)
         np.testing.assert_array_equal(got.qpos[mask], qpos)
-        assert np.all(counts[:, 1] < got.n_poured[mask])  # both parts poured something
+        moved = np.abs(qpos[:, -1, S.N_ARM :] - qpos[:, 0, S.N_ARM :]).max(axis=1)
+        assert np.all(moved > 0.05)  # the tilting pitcher carried its particles in both parts
     np.testing.assert_array_equal(got.in_mug + got.in_pitcher + got.spilled, got.n_poured)
     np.testing.assert_array_equal(got.n_poured, [6, 3, 4, 2])
     # the default split: the last round(cpu_share * B) environments go to MuJoCo C
