@@ -330,29 +330,38 @@ SHARDED_MJX = """
 import numpy as np, jax
 from envs.pouring import PouringEnv
 assert len(jax.devices()) == 2
-kw = dict(n_particles=6, duration=1.2)  # the pour of test_mjx_matches_mujoco_c_on_short_pour
-env = PouringEnv("1d", "mjx", **kw)
-c = np.array([[1.0], [0.5], [0.75]])  # 3 environments: one padding environment
+kw = dict(n_particles=6, duration=1.2)
+env = PouringEnv("1d", "hybrid", **kw)
+c = np.array([[0.3], [1.0], [0.5], [0.75]])
 t = (np.arange(env.n_steps) + 1) * env.control_dt
 th = np.deg2rad(np.interp(t, [0.0, 0.4, 0.8], [0.0, 100.0, 130.0]))
-x = np.stack([th] * 3)[..., None]
-sharded = env.rollout(c, x)
-ref = PouringEnv("1d", "cpu", **kw).rollout(c, x)  # MuJoCo C
-for name in ("in_mug", "in_pitcher", "spilled"):
-    a, b = getattr(sharded, name), getattr(ref, name)
-    assert np.abs(a - b).max() <= 1, (name, a, b)
-assert ref.in_pitcher.max() < 6 and ref.in_mug.sum() > 0  # something was poured
-np.testing.assert_array_equal(sharded.in_mug + sharded.in_pitcher + sharded.spilled,
-                              sharded.n_poured)
+x = np.stack([th] * len(c))[..., None]
+on_cpu = np.array([True, False, False, False])  # MJX: 3 environments, one padding
+got = env.rollout(c, x, on_cpu=on_cpu, record_every=20)
+_, *inputs = env.prepare(c, x)  # each part alone on the same joint targets
+mjx_counts, mjx_qpos = env._start_mjx(*(a[~on_cpu] for a in inputs), 20)()
+cpu_counts, cpu_qpos = env._rollout_cpu(*(a[on_cpu] for a in inputs), 20)
+counts = np.stack([got.in_mug, got.in_pitcher, got.spilled], axis=1)
+for mask, part_counts, part_qpos in ((~on_cpu, mjx_counts, mjx_qpos),
+                                     (on_cpu, cpu_counts, cpu_qpos)):
+    np.testing.assert_array_equal(counts[mask], part_counts)
+    np.testing.assert_array_equal(got.qpos[mask], part_qpos)
+np.testing.assert_array_equal(counts.sum(axis=1), got.n_poured)
+# MJX (sharded) and MuJoCo C on the MJX part's environments agree within a ball
+ref, _ = env._rollout_cpu(*(a[~on_cpu] for a in inputs), None)
+assert np.abs(mjx_counts - ref).max() <= 1, (mjx_counts, ref)
+assert ref[:, 1].max() < 6 and ref[:, 0].sum() > 0  # something was poured
 print("OK")
 """
 
 
 @pytest.mark.slow
-def test_mjx_matches_mujoco_c_on_short_pour_sharded_over_two_devices():
-    """6 particles, 1.2 s: tilt to 100 deg in 0.4 s, on to 130 deg by 0.8 s, hold. MJX
-    (float32, default MJX numerics and caps), its batch of 3 split across 2 forced host devices
-    (one padding environment), and MuJoCo C agree on every count within 1 ball."""
+def test_mjx_matches_mujoco_c_and_hybrid_pours_each_part_as_its_backend_alone():
+    """6 particles, 1.2 s: tilt to 100 deg in 0.4 s, on to 130 deg by 0.8 s, hold, on 2 forced
+    host devices. ``backend="hybrid"`` pours one environment with MuJoCo C and three with MJX
+    (float32, default caps; split across the 2 devices with one padding environment): each
+    part's counts and recorded states equal that backend alone on the same joint targets, and
+    MJX agrees with MuJoCo C on every count of its environments within 1 ball."""
     import os
     import subprocess
     import sys
@@ -433,41 +442,23 @@ def test_bench_sim_times_a_hybrid_batch_together_and_part_by_part(tmp_path):
     np.testing.assert_allclose(entry["overlap"], parts / entry["hybrid_s"])
 
 
-@pytest.mark.slow
-def test_hybrid_backend_pours_each_part_exactly_as_its_backend_alone():
-    """``backend="hybrid"``: the environments in ``on_cpu`` get MuJoCo C's counts and recorded
-    states, the others MJX's, each equal to that backend alone on the same joint targets (6
-    particles, 0.4 s: MJX on the CPU takes ~0.1 s a step); bad masks and shares are refused."""
-    pytest.importorskip("mujoco.mjx")
-    kw = dict(n_particles=6, duration=0.4)
+def test_hybrid_split_defaults_and_bad_masks():
+    """The default split sends the last round(cpu_share * B) environments to MuJoCo C; a mask
+    of the wrong shape, a mask for another backend and a share outside [0, 1] are refused."""
+    kw = dict(n_particles=6, duration=0.1)
     hybrid = PouringEnv("1d", "hybrid", **kw)
-    c = np.array([[1.0], [0.5], [0.75], [0.3]])
-    t = (np.arange(hybrid.n_steps) + 1) * hybrid.control_dt
-    th = np.deg2rad(np.interp(t, [0.0, 0.3], [0.0, 120.0]))
-    x = np.stack([th] * len(c))[..., None]
-    on_cpu = np.array([True, False, False, True])
-    got = hybrid.rollout(c, x, on_cpu=on_cpu, record_every=10)
-    # each backend alone on the same inputs (IK in float32 depends on the batch it runs in)
-    _, *inputs = hybrid.prepare(c, x)
-    alone = {
-        True: hybrid._rollout_cpu(*(a[on_cpu] for a in inputs), 10),
-        False: hybrid._start_mjx(*(a[~on_cpu] for a in inputs), 10)(),
-    }
-    for part, (counts, qpos) in alone.items():
-        mask = on_cpu == part
-        got_counts = np.stack([got.in_mug, got.in_pitcher, got.spilled], axis=1)
-        np.testing.assert_array_equal(got_counts[mask], counts)
-        np.testing.assert_array_equal(got.qpos[mask], qpos)
-        moved = np.abs(qpos[:, -1, S.N_ARM :] - qpos[:, 0, S.N_ARM :]).max(axis=1)
-        assert np.all(moved > 0.05)  # the tilting pitcher carried its particles in both parts
-    np.testing.assert_array_equal(got.in_mug + got.in_pitcher + got.spilled, got.n_poured)
-    np.testing.assert_array_equal(got.n_poured, [6, 3, 4, 2])
-    # the default split: the last round(cpu_share * B) environments go to MuJoCo C
     np.testing.assert_array_equal(hybrid.cpu_mask(4), [False, False, True, True])
     np.testing.assert_array_equal(hybrid.cpu_mask(6), [False] * 3 + [True] * 3)
+    np.testing.assert_array_equal(
+        PouringEnv("1d", "hybrid", cpu_share=0.0, **kw).cpu_mask(3), [False] * 3
+    )
+    c = np.array([[1.0], [0.5]])
+    x = np.zeros((2, hybrid.n_steps, 1))
     with pytest.raises(ValueError, match="on_cpu must be a bool array of shape"):
-        hybrid.rollout(c, x, on_cpu=on_cpu[:3])
+        hybrid.rollout(c, x, on_cpu=np.array([True]))
+    with pytest.raises(ValueError, match="on_cpu must be a bool array of shape"):
+        hybrid.rollout(c, x, on_cpu=np.array([1, 0]))
     with pytest.raises(ValueError, match="on_cpu needs backend='hybrid'"):
-        PouringEnv("1d", "cpu", **kw).rollout(c, x, on_cpu=on_cpu)
+        PouringEnv("1d", "cpu", **kw).rollout(c, x, on_cpu=np.array([True, False]))
     with pytest.raises(ValueError, match=r"cpu_share must lie in \[0, 1\]"):
         PouringEnv("1d", "hybrid", cpu_share=1.5, **kw)
