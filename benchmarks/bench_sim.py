@@ -82,12 +82,15 @@ def _env(a, backend, **extra):
     )
 
 
-def _inputs(env, a, batch):
+def _commands(env, a, batch):
+    """(contexts (batch, 1), trajectories (batch, T, 1)): the scripted tilt of every pour."""
     t = (np.arange(env.n_steps) + 1) / env.n_steps
     th = np.deg2rad(a.tilt) * t
-    c = np.full((batch, 1), a.fill)
-    x = np.tile(th[None, :, None], (batch, 1, 1))
-    return env.prepare(c, x)  # contexts, n_active, h, q_init, targets, qpos0
+    return np.full((batch, 1), a.fill), np.tile(th[None, :, None], (batch, 1, 1))
+
+
+def _inputs(env, a, batch):
+    return env.prepare(*_commands(env, a, batch))  # contexts, n_active, h, q_init, targets, qpos0
 
 
 def bench_cpu(a) -> dict:
@@ -173,9 +176,7 @@ def bench_hybrid(a) -> dict:
     """One hybrid batch (IK included, as in an evaluation): together and each part alone."""
     env = _env(a, "hybrid", cpu_share=a.cpu_share)
     b = a.hybrid_batch
-    t = (np.arange(env.n_steps) + 1) / env.n_steps
-    c = np.full((b, 1), a.fill)
-    x = np.tile((np.deg2rad(a.tilt) * t)[None, :, None], (b, 1, 1))
+    c, x = _commands(env, a, b)
     on_cpu = env.cpu_mask(b)
     runs = {
         "hybrid": lambda: env.rollout(c, x, on_cpu=on_cpu),
@@ -236,12 +237,8 @@ def main(argv=None) -> dict:
         report["mjx"] = bench_mjx(a)
     if a.hybrid_batch:
         report["hybrid"] = bench_hybrid(a)
-    entries = [report["mujoco_c_single_thread"], report["mujoco_rollout_threads"]]
-    for entry in [
-        *entries,
-        *report.get("mjx", []),
-        *([report["hybrid"]] if a.hybrid_batch else []),
-    ]:
+    single = ("mujoco_c_single_thread", "mujoco_rollout_threads", "hybrid")
+    for entry in [report[k] for k in single if k in report] + report.get("mjx", []):
         entry["pours_per_s"] = entry["steps_per_s"] / pour_steps
     base = report["mujoco_c_single_thread"]["steps_per_s"]
     for entry in report.get("mjx", []):

@@ -45,9 +45,10 @@ Backends
     drop the cap). ``impl="warp"`` needs warp-lang (``mujoco-mjx[warp]``) and a CUDA GPU
     visible to JAX; the constructor says which is missing.
     ``"hybrid"``: both at once. A batch is split (``cpu_share``, or the caller's ``on_cpu``
-    mask): the MJX part is dispatched first and runs asynchronously on the accelerator
-    while MuJoCo C pours the rest on the host's threads, so a GPU host pours at the sum of
-    the two rates (on one H200: ~21.6 + ~20 pours/s). Each environment's counts are
+    mask): the MJX part is dispatched first (JAX dispatch is asynchronous) and MuJoCo C
+    pours the rest on the host's threads meanwhile, so a GPU host can pour at up to the sum
+    of the two rates (one H200 host: 21.6 + 20.0 pours/s, measured apart; the overlap on a
+    GPU is not measured yet). Each environment's counts are
     exactly those of its backend (MJX float32 with caps, or MuJoCo C); the caps are
     custom numerics, which MuJoCo C ignores.
 """
@@ -601,21 +602,21 @@ class PouringEnv:
 
     def _rollout_hybrid(self, n_active, h, q_init, targets, qpos0, record_every, on_cpu):
         arrays = (n_active, h, q_init, targets, qpos0)
+        on_mjx = ~on_cpu
+        parts = []
+        if on_mjx.any():  # dispatched first: MJX runs while MuJoCo C pours its part below
+            finish = self._start_mjx(*(a[on_mjx] for a in arrays), record_every)
+        if on_cpu.any():
+            parts.append((on_cpu, self._rollout_cpu(*(a[on_cpu] for a in arrays), record_every)))
+        if on_mjx.any():
+            parts.append((on_mjx, finish()))
         counts = np.empty((len(qpos0), 3), dtype=int)
         rec = None
-        parts = []
-        if not on_cpu.all():  # dispatched first: MJX runs while MuJoCo C pours below
-            finish = self._start_mjx(*(a[~on_cpu] for a in arrays), record_every)
-            parts.append((~on_cpu, finish))
-        if on_cpu.any():
-            out = self._rollout_cpu(*(a[on_cpu] for a in arrays), record_every)
-            parts.append((on_cpu, lambda out=out: out))
-        for mask, result in parts:
-            c, r = result()
-            counts[mask] = c
-            if r is not None:
-                rec = np.empty((len(qpos0), *r.shape[1:])) if rec is None else rec
-                rec[mask] = r
+        for mask, (part_counts, part_rec) in parts:
+            counts[mask] = part_counts
+            if part_rec is not None:
+                rec = np.empty((len(qpos0), *part_rec.shape[1:])) if rec is None else rec
+                rec[mask] = part_rec
         return counts, rec
 
 
