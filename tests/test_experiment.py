@@ -257,7 +257,7 @@ def test_cli_tiny_pouring_run_writes_results_and_figures(tmp_path):
         cli(*base, "--test-contexts", "1", "--out", str(out))
 
 
-def test_hybrid_backend_pours_whole_repetitions_with_mujoco_c(monkeypatch):
+def test_hybrid_backend_pours_whole_repetitions_with_mujoco_c(monkeypatch, x64):
     """--backend hybrid: the evaluation batch (strategy, repetition, test context) goes to
     MuJoCo C exactly for the last round(cpu_share * R) repetitions, for every strategy and test
     context, so strategies compared within a repetition share their physics."""
