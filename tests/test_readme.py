@@ -40,3 +40,25 @@ def test_api_guide_vmapped_strategy_step_runs():
     seen = np.asarray(namespace["X"])[:, : namespace["n_demos"], 0]
     gap = np.min(np.abs(seen - grid[index, 0][:, None]), axis=1)
     assert np.all(gap > 0.05), gap
+
+
+def test_docs_cite_tests_that_exist():
+    """Every ``tests/<file>.py::<name>`` the documentation cites as evidence names a test that
+    is defined in that file (renamed tests leave no dangling references)."""
+    root = README.parent
+    pages = [
+        README,
+        *root.glob("docs/*.md"),
+        *root.glob("envs/*.md"),
+        *root.glob("benchmarks/*.md"),
+    ]
+    cited = {
+        m for page in pages for m in re.findall(r"tests/(test_\w+\.py)::(\w+)", page.read_text())
+    }
+    assert len(cited) > 3  # the pattern finds the citations
+    missing = [
+        f"{f}::{name}"
+        for f, name in sorted(cited)
+        if not re.search(rf"^def {name}\b", (root / "tests" / f).read_text(), re.M)
+    ]
+    assert not missing, missing
