@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -352,6 +351,7 @@ def main(argv=None) -> dict:
 
         configure_cpu_runtime()  # the batched-LAPACK deadlock (bpromp_jax/runtime.py)
 
+    from benchmarks import provenance
     from bpromp_jax import experiment, io
 
     config = experiment.ExperimentConfig(
@@ -388,30 +388,12 @@ def main(argv=None) -> dict:
         "devices": [str(d) for d in jax.devices()],
         "command": " ".join(sys.argv),
         "cpu_count": os.cpu_count(),
-        "versions": _versions(),
+        "versions": provenance.versions(),
     }
     io.save_json(out / "summary.json", info)
     print(json.dumps({k: v for k, v in info.items() if k != "_run"}, indent=1)[:4000])
     print(f"results and figures in {out.resolve()}: {', '.join(p.name for p in paths)}")
     return info
-
-
-def _versions() -> dict:
-    """The releases a run's numbers depend on (pours are chaotic in the MuJoCo release)."""
-    from importlib import metadata
-
-    import jax
-    import mujoco
-
-    import bpromp_jax
-
-    return {
-        "bpromp_jax": bpromp_jax.__version__,
-        "jax": jax.__version__,
-        "mujoco": mujoco.__version__,
-        "mujoco_mjx": metadata.version("mujoco-mjx"),
-        "python": platform.python_version(),
-    }
 
 
 if __name__ == "__main__":

@@ -19,12 +19,14 @@ It reports the best H_lower found and the time (compile separately). Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from benchmarks import provenance
+from bpromp_jax.io import save_json
 
 
 def fitted_model(n: int, dw: int, seed: int):
@@ -132,10 +134,14 @@ def main(argv=None) -> None:
                     f"{name}: H={r[name]['value']:9.3f} in {r[name]['seconds'] * 1e3:8.1f} ms"
                 )
         print(" | ".join(parts))
-    out = dict(device=str(jax.devices()[0].device_kind), dtype=str(jnp.dtype(dtype)), rows=rows)
+    out = dict(
+        device=str(jax.devices()[0].device_kind),
+        versions=provenance.versions(),
+        dtype=str(jnp.dtype(dtype)),
+        rows=rows,
+    )
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
+        save_json(args.json, out)
 
 
 if __name__ == "__main__":

@@ -17,9 +17,6 @@ Float64 by default (``jax_enable_x64`` is switched on by this script, not by the
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import statistics
 import time
 
@@ -29,7 +26,9 @@ import numpy as np
 from sklearn.cluster import KMeans
 from sklearn.mixture import BayesianGaussianMixture as SklearnBGMM
 
+from benchmarks import provenance
 from bpromp_jax import bgmm
+from bpromp_jax.io import save_json
 
 CASES = [(20, 1, 20), (100, 2, 20), (400, 2, 20), (100, 3, 120), (400, 3, 120)]
 N_COMPONENTS = 5
@@ -160,10 +159,9 @@ def run(args) -> dict:
     return dict(
         device=str(device.device_kind),
         platform=device.platform,
-        cpu=platform.processor() or platform.machine(),
-        cpu_count=os.cpu_count(),
+        host=provenance.device(),
+        versions=provenance.versions(),
         dtype=str(jnp.dtype(dtype)),
-        jax=jax.__version__,
         rows=rows,
     )
 
@@ -180,8 +178,7 @@ def main(argv=None) -> None:
         result = run(args)
     print(f"device: {result['device']} ({result['platform']}), dtype {result['dtype']}")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2)
+        save_json(args.json, result)
 
 
 if __name__ == "__main__":

@@ -39,7 +39,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
-import json
 import os
 import platform
 import statistics
@@ -55,8 +54,10 @@ from threadpoolctl import threadpool_info, threadpool_limits
 if __package__ in (None, ""):  # run as a script: make the repository root importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from benchmarks import provenance
 from benchmarks import reference_entropy as ref
 from bpromp_jax import BayesianGaussianMixture, entropy, predictive
+from bpromp_jax.io import save_json
 
 N_COMPONENTS = 5
 GRID_POINTS = {1: 100, 2: 20, 3: 20}  # per axis: 100, 20 x 20, 20^3 contexts
@@ -255,9 +256,7 @@ def _run(args) -> int:
     meta = {
         "blas_threads": blas,
         "device": device_name(),
-        "jax": jax.__version__,
-        "numpy": np.__version__,
-        "python": platform.python_version(),
+        "versions": provenance.versions(),
         "dtype_jax": dtype,
         "dtype_reference": "float64",
         "repeats": args.repeats,
@@ -267,8 +266,8 @@ def _run(args) -> int:
         "call": "jax.jit(lambda m, c: entropy.epistemic_entropy(m, c)) (alpha 0.5, lower bound)",
     }
     print(
-        f"device: {meta['device']}; JAX {meta['jax']}; JAX dtype {dtype}; reference float64; "
-        f"BLAS threads: {blas}"
+        f"device: {meta['device']}; JAX {meta['versions']['jax']}; JAX dtype {dtype}; "
+        f"reference float64; BLAS threads: {blas}"
     )
     print(
         "cols: D_c D_w contexts | components used (N_k >= 1) | JAX compile | JAX run (median of "
@@ -304,9 +303,7 @@ def _run(args) -> int:
             f"(budget {args.ref_budget:g} s per case) and scaled linearly to the whole grid."
         )
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump({"meta": meta, "cases": rows}, f, indent=2)
+        save_json(args.json, {"meta": meta, "cases": rows})
         print(f"wrote {args.json}")
     return 0
 

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -203,9 +202,8 @@ def bench_hybrid(a) -> dict:
 
 def main(argv=None) -> dict:
     a = _args(argv)
-    import jax
-    import mujoco
-
+    from benchmarks import provenance
+    from bpromp_jax.io import save_json
     from envs.pouring import DURATION
 
     env = _env(a, "cpu")
@@ -220,17 +218,8 @@ def main(argv=None) -> dict:
             "n_active": int(env.n_active(np.array([[a.fill]]))[0]),
             "nq": env.nq,
         },
-        "versions": {
-            "mujoco": mujoco.__version__,
-            "jax": jax.__version__,
-            "python": platform.python_version(),
-        },
-        "device": {
-            "jax_devices": [str(d) for d in jax.devices()],
-            "device_kind": jax.devices()[0].device_kind,
-            "cpu": platform.processor() or platform.machine(),
-            "cpu_count": os.cpu_count(),
-        },
+        "versions": provenance.versions(),
+        "device": provenance.device(),
     }
     report.update(bench_cpu(a))
     if not a.skip_mjx:
@@ -243,11 +232,9 @@ def main(argv=None) -> dict:
     base = report["mujoco_c_single_thread"]["steps_per_s"]
     for entry in report.get("mjx", []):
         entry["speedup_vs_c_single"] = entry["steps_per_s"] / base
-    text = json.dumps(report, indent=2)
-    print(text)
+    print(json.dumps(report, indent=2))
     if a.out:
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).write_text(text + "\n")
+        save_json(a.out, report)
     return report
 
 

@@ -25,9 +25,6 @@ Float64 by default (switched on here, never by the library).
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -190,13 +187,6 @@ def plot(model, X: np.ndarray, path: Path) -> None:
     plt.close(fig)
 
 
-def write_json_atomic(obj, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2)
-    os.replace(tmp, path)
-
-
 def main(argv=None) -> Path:
     parser = argparse.ArgumentParser(description="Demonstrate the JAX BGMM on ProMP data.")
     parser.add_argument("--out", default="outputs/demo_bgmm", help="output folder")
@@ -219,6 +209,9 @@ def main(argv=None) -> Path:
 
 
 def run(args, out: Path) -> Path:
+    from benchmarks import provenance
+    from bpromp_jax.io import save_json
+
     X = joint_vectors(*make_demonstrations(args.n_demos, args.seed))
     parity = parity_with_sklearn(X, k=5)
     model = parity.pop("model")
@@ -235,12 +228,13 @@ def run(args, out: Path) -> Path:
     results = dict(
         dtype="float32" if args.float32 else "float64",
         device=str(jax.devices()[0].device_kind),
+        versions=provenance.versions(),
         n_demos=args.n_demos,
         parity=parity,
         batched=batch,
         weights=model.weights_.tolist(),
     )
-    write_json_atomic(results, out / "results.json")
+    save_json(out / "results.json", results)
     print(f"[4] wrote {out / 'results.json'}, {out / 'bgmm.png'} and {out / 'bgmm.pdf'}")
     return out
 

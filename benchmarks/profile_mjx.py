@@ -37,6 +37,8 @@ def main(argv=None) -> dict:
     import mujoco
     from mujoco import mjx
 
+    from benchmarks import provenance
+    from bpromp_jax.io import save_json
     from envs.pouring import PouringEnv
 
     env = PouringEnv(
@@ -76,7 +78,12 @@ def main(argv=None) -> dict:
         "forward (+solve)": mjx.forward,
         "step": mjx.step,
     }
-    report = {"settings": vars(a), "device": jax.devices()[0].device_kind, "stages": {}}
+    report = {
+        "settings": vars(a),
+        "versions": provenance.versions(),
+        "device": provenance.device(),
+        "stages": {},
+    }
     for name, f in stages.items():
         fn = jax.jit(jax.vmap(lambda d, f=f: f(m, d)))
         t0 = time.perf_counter()
@@ -97,10 +104,9 @@ def main(argv=None) -> dict:
     collided = jax.jit(lambda d: with_collision(m, d))(d)
     ncon = int(np.asarray(getattr(collided, "_impl", collided).ncon))
     report["contacts_in_mjx_data"] = ncon
-    text = json.dumps(report, indent=2)
-    print(text)
+    print(json.dumps(report, indent=2))
     if a.out:
-        Path(a.out).write_text(text + "\n")
+        save_json(a.out, report)
     return report
 
 

@@ -416,6 +416,7 @@ def test_bench_sim_tiny_cpu_report_follows_the_time_step(tmp_path):
         out = tmp_path / f"sim_{dt}.json"
         report = bench_sim.main(["--tiny", "--skip-mjx", "--timestep", str(dt), "--out", str(out)])
         assert json.loads(out.read_text())["physics"] == report["physics"]
+        assert report["versions"]["mujoco"] == mujoco.__version__  # benchmarks/provenance.py
         assert report["physics"]["pour_physics_steps"] == pour_steps
         assert report["physics"]["substeps_per_control"] == round(0.02 / dt)
         for name in ("mujoco_c_single_thread", "mujoco_rollout_threads"):

@@ -1,0 +1,55 @@
+"""What a benchmark's numbers depend on: the package releases and the device, one dict each.
+
+Benchmark scripts record both in their JSON reports (pours are chaotic in the MuJoCo
+release; timings belong to a device), and writes the report with
+:func:`bpromp_jax.io.save_json` (atomically).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+from importlib import metadata
+
+# distributions whose release can change a benchmark's numbers (absent ones are left out)
+DISTRIBUTIONS = (
+    "jax",
+    "jaxlib",
+    "numpy",
+    "scipy",
+    "scikit-learn",
+    "mujoco",
+    "mujoco-mjx",
+    "warp-lang",
+)
+
+
+def versions() -> dict[str, str]:
+    """Releases of Python, bpromp-jax and the installed :data:`DISTRIBUTIONS`.
+
+    Keys use underscores (``mujoco_mjx``). bpromp-jax is read from the imported package, so a
+    copy on ``PYTHONPATH`` (the GPU scripts) reports its own version too.
+    """
+    import bpromp_jax  # imported here: callers may still have XLA flags to set
+
+    out = {"python": platform.python_version(), "bpromp_jax": bpromp_jax.__version__}
+    for name in DISTRIBUTIONS:
+        try:
+            out[name.replace("-", "_")] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def device() -> dict:
+    """JAX's default device (platform, kind, count) and the host's CPU."""
+    import jax
+
+    first = jax.devices()[0]
+    return {
+        "platform": first.platform,
+        "device_kind": first.device_kind,
+        "jax_devices": [str(d) for d in jax.devices()],
+        "cpu": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+    }
