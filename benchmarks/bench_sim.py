@@ -25,7 +25,6 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -203,7 +202,6 @@ def bench_hybrid(a) -> dict:
 def main(argv=None) -> dict:
     a = _args(argv)
     from benchmarks import provenance
-    from bpromp_jax.io import save_json
     from envs.pouring import DURATION
 
     env = _env(a, "cpu")
@@ -232,9 +230,7 @@ def main(argv=None) -> dict:
     base = report["mujoco_c_single_thread"]["steps_per_s"]
     for entry in report.get("mjx", []):
         entry["speedup_vs_c_single"] = entry["steps_per_s"] / base
-    print(json.dumps(report, indent=2))
-    if a.out:
-        save_json(a.out, report)
+    provenance.emit(report, a.out)
     return report
 
 

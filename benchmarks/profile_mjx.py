@@ -12,7 +12,6 @@ The difference between consecutive rows is the cost of a stage. Settings as
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -38,7 +37,6 @@ def main(argv=None) -> dict:
     from mujoco import mjx
 
     from benchmarks import provenance
-    from bpromp_jax.io import save_json
     from envs.pouring import PouringEnv
 
     env = PouringEnv(
@@ -104,9 +102,7 @@ def main(argv=None) -> dict:
     collided = jax.jit(lambda d: with_collision(m, d))(d)
     ncon = int(np.asarray(getattr(collided, "_impl", collided).ncon))
     report["contacts_in_mjx_data"] = ncon
-    print(json.dumps(report, indent=2))
-    if a.out:
-        save_json(a.out, report)
+    provenance.emit(report, a.out)
     return report
 
 

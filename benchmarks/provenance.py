@@ -53,3 +53,14 @@ def device() -> dict:
         "cpu": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
     }
+
+
+def emit(report: dict, out: str | os.PathLike | None) -> None:
+    """Print ``report`` as JSON and, given ``out``, write it there atomically."""
+    import json
+
+    from bpromp_jax.io import save_json
+
+    print(json.dumps(report, indent=2))
+    if out:
+        save_json(out, report)
