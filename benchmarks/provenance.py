@@ -1,7 +1,7 @@
 """What a benchmark's numbers depend on: the package releases and the device, one dict each.
 
 Benchmark scripts record both in their JSON reports (pours are chaotic in the MuJoCo
-release; timings belong to a device), and writes the report with
+release; timings belong to a device) and write them with
 :func:`bpromp_jax.io.save_json` (atomically).
 """
 
