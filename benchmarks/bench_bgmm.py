@@ -143,7 +143,6 @@ def bench_case(n: int, dc: int, dw: int, args, dtype) -> dict:
 
 def run(args) -> dict:
     dtype = jnp.float32 if args.float32 else jnp.float64
-    device = jax.devices()[0]
     rows = []
     for n, dc, dw in CASES:
         row = bench_case(n, dc, dw, args, dtype)
@@ -157,9 +156,7 @@ def run(args) -> dict:
             flush=True,
         )
     return dict(
-        device=str(device.device_kind),
-        platform=device.platform,
-        host=provenance.device(),
+        device=provenance.device(),
         versions=provenance.versions(),
         dtype=str(jnp.dtype(dtype)),
         rows=rows,
@@ -176,7 +173,8 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     with jax.enable_x64(not args.float32):
         result = run(args)
-    print(f"device: {result['device']} ({result['platform']}), dtype {result['dtype']}")
+    device = result["device"]
+    print(f"device: {device['device_kind']} ({device['platform']}), dtype {result['dtype']}")
     if args.json:
         save_json(args.json, result)
 

@@ -39,8 +39,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
-import os
-import platform
 import statistics
 import sys
 import time
@@ -113,11 +111,10 @@ def to_float32(state):
 
 
 def device_name() -> str:
-    dev = jax.devices()[0]
-    kind = getattr(dev, "device_kind", str(dev))
-    if dev.platform == "cpu":
-        return f"cpu ({kind}; {platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
-    return f"{dev.platform} ({kind}) x{jax.device_count()}"
+    d = provenance.device()
+    if d["platform"] == "cpu":
+        return f"cpu ({d['device_kind']}; {d['cpu']}, {d['cpu_count']} cores)"
+    return f"{d['platform']} ({d['device_kind']}) x{len(d['jax_devices'])}"
 
 
 def time_jax(model, contexts, repeats: int):
