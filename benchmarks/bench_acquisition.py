@@ -135,7 +135,7 @@ def main(argv=None) -> None:
                 )
         print(" | ".join(parts))
     out = dict(
-        device=str(jax.devices()[0].device_kind),
+        device=provenance.device(),
         versions=provenance.versions(),
         dtype=str(jnp.dtype(dtype)),
         rows=rows,

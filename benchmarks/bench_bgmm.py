@@ -2,7 +2,9 @@
 
 Both sides do the same work: the same data, the same one-hot k-means initial responsibilities,
 and a fixed number of VB iterations (``tol = 0``, ``--iters``), so a ratio compares equal
-arithmetic. Cases: single fits at the paper's sizes (N = 20, 100, 400; d = 21, 22, 123; K = 5,
+arithmetic; each batch row records the largest relative difference of the 20 fits' lower
+bounds between the two sides (``lower_bound_max_rel_diff``), the evidence that the work was
+equal. Cases: single fits at the paper's sizes (N = 20, 100, 400; d = 21, 22, 123; K = 5,
 full covariances, the paper's covariance prior) and a batch of 20 fits (20 repetitions of an
 experiment: vmapped JAX against 20 scikit-learn fits in a loop). Compile time is reported
 separately from the steady-state time (median of ``--repeats`` runs).
@@ -119,12 +121,15 @@ def bench_case(n: int, dc: int, dw: int, args, dtype) -> dict:
     jax_batch()
     compile_batch = time.perf_counter() - t
     t_single, _ = timed(jax_single, args.repeats)
-    t_batch, _ = timed(jax_batch, args.repeats)
+    t_batch, jax_bounds = timed(jax_batch, args.repeats)
     if args.no_sklearn:  # e.g. on a GPU host: compare with scikit-learn timed elsewhere
-        t_sk_single = t_sk_batch = float("nan")
+        t_sk_single = t_sk_batch = gap = float("nan")
     else:
         t_sk_single, _ = timed(sk_single, args.repeats)
-        t_sk_batch, _ = timed(sk_batch, max(1, args.repeats // 2))
+        t_sk_batch, sk_models = timed(sk_batch, max(1, args.repeats // 2))
+        # Equal work is only a fair ratio if both sides reach the same fit.
+        sk_bounds = np.array([m.lower_bound_ for m in sk_models])
+        gap = float(np.max(np.abs(np.asarray(jax_bounds) - sk_bounds) / np.abs(sk_bounds)))
     return dict(
         n=n,
         d=dc + dw,
@@ -138,6 +143,7 @@ def bench_case(n: int, dc: int, dw: int, args, dtype) -> dict:
         ratio_batch20=t_sk_batch / t_batch,
         compile_single_s=compile_single,
         compile_batch20_s=compile_batch,
+        lower_bound_max_rel_diff=gap,
     )
 
 
@@ -152,7 +158,8 @@ def run(args) -> dict:
             f"{row['sklearn_single_s'] * 1e3:8.2f} ms  x{row['ratio_single']:6.1f} | batch of "
             f"{BATCH}: jax {row['jax_batch20_s'] * 1e3:8.2f} ms  sklearn "
             f"{row['sklearn_batch20_s'] * 1e3:9.2f} ms  x{row['ratio_batch20']:6.1f} | compile "
-            f"{row['compile_single_s']:.1f} s / {row['compile_batch20_s']:.1f} s",
+            f"{row['compile_single_s']:.1f} s / {row['compile_batch20_s']:.1f} s | lower bound "
+            f"rel. diff {row['lower_bound_max_rel_diff']:.1e}",
             flush=True,
         )
     return dict(
