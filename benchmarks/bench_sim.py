@@ -140,10 +140,10 @@ def bench_mjx(a) -> list[dict]:
     import jax
 
     env = _env(a, "mjx")
-    fn = env.mjx_episode_fn(record=False)
     steps = env.n_steps * env.n_substeps
     out = []
     for batch in [int(b) for b in a.batch_sizes.split(",") if b]:
+        fn = env.mjx_episode_fn(record=False, batch=batch)  # Warp: one program per batch size
         _, n_active, h, q_init, targets, qpos0 = _inputs(env, a, batch)
         args = env.mjx_inputs(n_active, h, q_init, targets, qpos0)
         t0 = time.perf_counter()

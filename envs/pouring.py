@@ -42,8 +42,8 @@ Backends
     The MJX backend caps the collision work by default (``scene.mjx_numerics``:
     ``max_geom_pairs`` 1000, ``max_contact_points`` 500 for 100 particles, chosen from the
     contacts MuJoCo C sees in full pours; pass either as a keyword to override, None to
-    drop the cap). ``impl="warp"`` needs warp-lang (``mujoco-mjx[warp]``) and a CUDA GPU
-    visible to JAX; the constructor says which is missing.
+    drop the cap). ``impl="warp"`` needs warp-lang (``mujoco-mjx[warp]``) and runs on a CUDA
+    GPU, else on the CPU; the constructor says what is missing.
     ``"hybrid"``: both at once. A batch is split (``cpu_share``, or the caller's ``on_cpu``
     mask): the MJX part is dispatched first (JAX dispatch is asynchronous) and MuJoCo C
     pours the rest on the host's threads meanwhile, so a GPU host can pour at up to the sum
@@ -157,8 +157,8 @@ class PouringEnv:
       duration, control_dt: episode length and control period (s); T = duration / control_dt.
       nthread: MuJoCo C threads (default: all cores).
       impl: MJX implementation for ``mjx.put_model`` (None: default, "jax", "warp"); only
-        the ``"mjx"`` and ``"hybrid"`` backends use it. "warp" raises RuntimeError here if
-        warp-lang or a CUDA GPU is missing.
+        the ``"mjx"`` and ``"hybrid"`` backends use it. "warp" (a CUDA GPU, else the CPU)
+        raises RuntimeError here if warp-lang is missing.
       cpu_share: ``"hybrid"``: the fraction of a batch MuJoCo C pours (the last
         round(cpu_share * B) environments, unless ``rollout`` gets ``on_cpu``).
       ik_iterations: damped-least-squares iterations per control step.
@@ -622,32 +622,24 @@ class PouringEnv:
 
 def check_warp_available() -> None:
     """Raise RuntimeError naming what MJX's Warp implementation lacks on this machine:
-    warp-lang (``pip install 'mujoco-mjx[warp]'``), MJX's MuJoCo Warp bindings, or a CUDA
-    GPU visible to JAX (``jax[cuda12]`` and a driver). Returns None when all are there."""
-    missing = []
+    warp-lang (``pip install 'bpromp-jax[warp]'``, i.e. ``mujoco-mjx[warp]``) or MJX's MuJoCo
+    Warp bindings. Warp runs on a CUDA GPU, or on the CPU where JAX sees no GPU (MJX picks the
+    device; warp-lang's CPU compiler builds the kernels once, cached in ~/.cache/warp).
+    Returns None when all is there."""
     try:
         from mujoco.mjx import warp as mjxw  # prints "Failed to import warp" if absent
     except ImportError as e:  # pragma: no cover - mujoco-mjx is a dependency
         raise RuntimeError(f"impl='warp' needs mujoco-mjx, which does not import: {e}") from e
     if not mjxw.WARP_INSTALLED:
-        missing.append("warp-lang (pip install 'mujoco-mjx[warp]')")
+        missing = "warp-lang (pip install 'mujoco-mjx[warp]')"
     elif mjxw.mujoco_warp is None:
-        missing.append("MJX's MuJoCo Warp bindings (mujoco.mjx.third_party.mujoco_warp)")
-    try:
-        gpus = jax.devices("cuda")
-    except RuntimeError:  # no CUDA backend in this JAX
-        gpus = []
-    if not gpus:
-        missing.append(
-            "a CUDA GPU visible to JAX (jax[cuda12] or jax[cuda13] and an NVIDIA driver; "
-            f"JAX sees {[str(d) for d in jax.devices()]})"
-        )
-    if missing:
-        raise RuntimeError(
-            "PouringEnv(backend='mjx', impl='warp') needs MuJoCo Warp on a CUDA GPU; missing: "
-            + "; ".join(missing)
-            + ". Use impl='jax' (or None) to run MJX's JAX implementation instead."
-        )
+        missing = "MJX's MuJoCo Warp bindings (mujoco.mjx.third_party.mujoco_warp)"
+    else:
+        return
+    raise RuntimeError(
+        f"PouringEnv(backend='mjx', impl='warp') needs MuJoCo Warp; missing: {missing}. "
+        "Use impl='jax' (or None) to run MJX's JAX implementation instead."
+    )
 
 
 class CpuStepper:

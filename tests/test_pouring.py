@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -297,33 +296,50 @@ def test_mjx_contact_caps_drop_no_penetrating_contact(full_pour_states):
 
 
 # --- MJX Warp implementation -----------------------------------------------------------
-def _has_cuda_gpu() -> bool:
-    import jax
+def test_warp_impl_without_warp_lang_fails_clearly_at_construction(monkeypatch):
+    """``impl="warp"`` where warp-lang (or MJX's bindings to it) is missing raises
+    RuntimeError in the constructor, naming what is missing and what works instead."""
+    from mujoco.mjx import warp as mjxw
 
-    try:
-        return len(jax.devices("cuda")) > 0
-    except RuntimeError:  # no CUDA backend in this JAX
-        return False
-
-
-def test_warp_impl_fails_clearly_at_construction():
-    """``impl="warp"`` without warp-lang or a CUDA GPU raises RuntimeError in the
-    constructor, naming exactly what is missing (checked with importlib and
-    ``jax.devices``); skipped where both are present."""
-    no_warp = importlib.util.find_spec("warp") is None
-    no_gpu = not _has_cuda_gpu()
-    if not (no_warp or no_gpu):
-        pytest.skip("warp-lang and a CUDA GPU are present")
     kw = dict(n_particles=2, duration=0.1)
-    with pytest.raises(RuntimeError, match="impl='warp'") as err:
+    monkeypatch.setattr(mjxw, "WARP_INSTALLED", False)
+    with pytest.raises(RuntimeError, match=r"impl='warp'.*missing: warp-lang.*impl='jax'"):
         PouringEnv("1d", "mjx", impl="warp", **kw)
-    missing = str(err.value).split("missing:", 1)[1]
-    assert ("warp-lang" in missing) == no_warp, missing
-    assert ("CUDA GPU" in missing) == no_gpu, missing
-    assert "impl='jax'" in str(err.value)  # says what works instead
+    monkeypatch.setattr(mjxw, "WARP_INSTALLED", True)
+    monkeypatch.setattr(mjxw, "mujoco_warp", None)
+    with pytest.raises(RuntimeError, match="missing: MJX's MuJoCo Warp bindings"):
+        PouringEnv("1d", "hybrid", impl="warp", **kw)
     PouringEnv("1d", "cpu", impl="warp", **kw)  # MuJoCo C ignores impl
     with pytest.raises(ValueError, match="impl must be one of"):
         PouringEnv("1d", "mjx", impl="cuda", **kw)
+
+
+def _short_pour(env):
+    """4 contexts; tilt to 100 deg in 0.4 s, on to 130 deg by 0.8 s, hold."""
+    c = np.array([[0.3], [1.0], [0.5], [0.75]])
+    t = (np.arange(env.n_steps) + 1) * env.control_dt
+    th = np.deg2rad(np.interp(t, [0.0, 0.4, 0.8], [0.0, 100.0, 130.0]))
+    return c, np.stack([th] * len(c))[..., None]
+
+
+@pytest.mark.slow
+def test_warp_impl_matches_mujoco_c_on_a_short_pour():
+    """MJX's Warp implementation (``impl="warp"``; on the CPU here, warp-lang's CPU kernels)
+    pours the 6-particle short pour as MuJoCo C does: every count within 1 ball, every ball
+    accounted for, and the arm's recorded joint angles within 1e-4 rad (float32 Warp against
+    float64 C; measured 5e-7)."""
+    pytest.importorskip("warp")
+    kw = dict(n_particles=6, duration=1.2)
+    env = PouringEnv("1d", "mjx", impl="warp", **kw)
+    c, x = _short_pour(env)
+    got = env.rollout(c, x, record_every=30)
+    ref = PouringEnv("1d", "cpu", **kw).rollout(c, x, record_every=30)
+    for name in ("in_mug", "in_pitcher", "spilled"):
+        assert np.abs(getattr(got, name) - getattr(ref, name)).max() <= 1, name
+    np.testing.assert_array_equal(got.in_mug + got.in_pitcher + got.spilled, got.n_poured)
+    assert ref.in_mug.sum() > 0  # something was poured
+    np.testing.assert_array_equal(got.record_times, ref.record_times)
+    np.testing.assert_allclose(got.qpos[..., :7], ref.qpos[..., :7], atol=1e-4)  # the arm
 
 
 SHARDED_MJX = """
