@@ -17,7 +17,7 @@ from a pitcher with ``--fill`` of ``--n-particles``. Runs offline (nothing downl
 Examples::
 
     python benchmarks/bench_sim.py --batch-sizes 1,32,256,1024,4096 --out results/sim.json
-    python benchmarks/bench_sim.py --impl warp --solver CG   # mujoco-mjx[warp], GPU
+    python benchmarks/bench_sim.py --impl warp --solver CG   # .[warp]: GPU, else CPU
     python benchmarks/bench_sim.py --tiny                    # CPU smoke test
     python benchmarks/bench_sim.py --hybrid-batch 720 --batch-sizes 360   # GPU host
 """
