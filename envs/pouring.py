@@ -622,7 +622,7 @@ class PouringEnv:
 
 def check_warp_available() -> None:
     """Raise RuntimeError naming what MJX's Warp implementation lacks on this machine:
-    warp-lang (``pip install 'bpromp-jax[warp]'``, i.e. ``mujoco-mjx[warp]``) or MJX's MuJoCo
+    warp-lang (``pip install 'mujoco-mjx[warp]'``; bpromp-jax's ``warp`` extra) or MJX's MuJoCo
     Warp bindings. Warp runs on a CUDA GPU, or on the CPU where JAX sees no GPU (MJX picks the
     device; warp-lang's CPU compiler builds the kernels once, cached in ~/.cache/warp).
     Returns None when all is there."""

@@ -345,13 +345,11 @@ def test_warp_impl_matches_mujoco_c_on_a_short_pour():
 SHARDED_MJX = """
 import numpy as np, jax
 from envs.pouring import PouringEnv
+from tests.test_pouring import _short_pour
 assert len(jax.devices()) == 2
 kw = dict(n_particles=6, duration=1.2)
 env = PouringEnv("1d", "hybrid", **kw)
-c = np.array([[0.3], [1.0], [0.5], [0.75]])
-t = (np.arange(env.n_steps) + 1) * env.control_dt
-th = np.deg2rad(np.interp(t, [0.0, 0.4, 0.8], [0.0, 100.0, 130.0]))
-x = np.stack([th] * len(c))[..., None]
+c, x = _short_pour(env)
 on_cpu = np.array([True, False, False, False])  # MJX: 3 environments, one padding
 got = env.rollout(c, x, on_cpu=on_cpu, record_every=20)
 _, *inputs = env.prepare(c, x)  # each part alone on the same joint targets
@@ -373,9 +371,9 @@ print("OK")
 
 @pytest.mark.slow
 def test_mjx_matches_mujoco_c_and_hybrid_pours_each_part_as_its_backend_alone():
-    """6 particles, 1.2 s: tilt to 100 deg in 0.4 s, on to 130 deg by 0.8 s, hold, on 2 forced
-    host devices. ``backend="hybrid"`` pours one environment with MuJoCo C and three with MJX
-    (float32, default caps; split across the 2 devices with one padding environment): each
+    """The short pour (``_short_pour``; 6 particles, 1.2 s) on 2 forced host devices.
+    ``backend="hybrid"`` pours one environment with MuJoCo C and three with MJX (float32,
+    default caps; split across the 2 devices with one padding environment): each
     part's counts and recorded states equal that backend alone on the same joint targets, and
     MJX agrees with MuJoCo C on every count of its environments within 1 ball."""
     import os
