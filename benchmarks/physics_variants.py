@@ -87,6 +87,7 @@ def replay(task, backend, contexts, trajectories, kwargs):
 
 def main(argv=None) -> dict:
     a = _args(argv)
+    from benchmarks import provenance
     from envs import datasets
 
     data = datasets.load_file(datasets.path_for(a.task, a.data_dir))
@@ -133,6 +134,7 @@ def main(argv=None) -> dict:
         "database_indices": idx.tolist(),
         "host": platform.node(),
         "processor": platform.processor() or platform.machine(),
+        "cpu": provenance.cpu(),
         "variants": rows,
     }
     if a.out:

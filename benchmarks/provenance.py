@@ -41,8 +41,27 @@ def versions() -> dict[str, str]:
     return out
 
 
+# vector extensions that change XLA:CPU's float32 round-off, hence chaotic pours (envs/SCENE.md)
+ISA_FLAGS = ("avx", "avx2", "fma", "avx512f")
+
+
+def cpu(cpuinfo: str | os.PathLike = "/proc/cpuinfo") -> dict:
+    """The host CPU's model name and which of :data:`ISA_FLAGS` it has.
+
+    Read from ``cpuinfo`` (Linux); elsewhere the model is ``platform.processor()`` and
+    ``isa`` is None (unknown)."""
+    try:
+        with open(cpuinfo) as f:
+            fields = {k.strip(): v.strip() for k, _, v in (ln.partition(":") for ln in f) if v}
+    except OSError:
+        return {"model": platform.processor() or platform.machine(), "isa": None}
+    flags = set(fields.get("flags", "").split())
+    model = fields.get("model name") or platform.processor() or platform.machine()
+    return {"model": model, "isa": [f for f in ISA_FLAGS if f in flags]}
+
+
 def device() -> dict:
-    """JAX's default device (platform, kind, count) and the host's CPU."""
+    """JAX's default device (platform, kind, count) and the host's CPU (:func:`cpu`)."""
     import jax
 
     first = jax.devices()[0]
@@ -51,6 +70,7 @@ def device() -> dict:
         "device_kind": first.device_kind,
         "jax_devices": [str(d) for d in jax.devices()],
         "cpu": platform.processor() or platform.machine(),
+        "cpu_model": cpu(),
         "cpu_count": os.cpu_count(),
     }
 

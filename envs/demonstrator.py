@@ -25,7 +25,9 @@ context differ in speed and timing.
 The demonstrator steps the same ``CpuStepper`` and the same IK as
 ``PouringEnv.rollout`` and records each command as sent (for the 3-D task the 6-D TCP pose
 of ``env.tilt_to_command``); replaying a recorded trajectory reproduces the demonstration
-up to float32 round-off in the IK (a chaotic pour may then differ by a particle).
+up to float32 round-off in the IK, which XLA:CPU makes depend on the CPU and the batch size:
+on the same CPU and batch exactly, otherwise a chaotic (nearly full) pour may end a few
+balls apart (``envs/SCENE.md``, "Reproducibility").
 """
 
 from __future__ import annotations

@@ -39,7 +39,13 @@ def test_regenerating_entries_reproduces_shipped_file():
     shipped = D.load_file(D.path_for("1d"))
     meta = D.metadata("1d", shipped["metadata"]["seed"])
     assert meta == shipped["metadata"]  # same scene hash, settings, seed, format
-    idx = [1, 2]  # one batch of D.BATCH demonstrations is simulated
+    # one batch of D.BATCH demonstrations is simulated: the first, nearly empty pitchers
+    # (fill 0.05-0.08), whose demonstrations are not chaotic. At high fill the closed-loop
+    # demonstrator is: 3e-7 rad of noise on its IK (the float32 round-off, which differs
+    # between CPUs) changed entries 97 and 98's tilt by 9 and 16 deg RMS (seed 1 instead of 0
+    # changes entries 1 and 2 by 3.5 and 16) and left entries 1 and 2 bit for bit the same,
+    # so this exact comparison holds on any CPU.
+    idx = [1, 2]
     regen = D.generate("1d", shipped["metadata"]["seed"], indices=idx, progress=False)
     np.testing.assert_array_equal(regen["trajectories"], shipped["trajectories"][idx])
     np.testing.assert_array_equal(regen["in_mug"], shipped["in_mug"][idx])

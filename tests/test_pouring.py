@@ -9,6 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from envs import datasets
 from envs import kinematics as K
 from envs import scene as S
 from envs.pouring import PouringEnv, count_masked
@@ -395,9 +396,17 @@ def test_mjx_matches_mujoco_c_and_hybrid_pours_each_part_as_its_backend_alone():
 
 
 def test_physics_presets_replay_database_pours_near_the_default(tmp_path):
-    """benchmarks/physics_variants.py: the default physics replays the database's counts
-    exactly; the ``faster`` preset (CG 4, 4 ms) halves the steps and moves the counts by a few
-    balls at most; every ball is accounted for; the report is written as JSON."""
+    """benchmarks/physics_variants.py on database entries 0 (fill 0.05) and 99 (fill 1.0): the
+    default physics replays the nearly empty pitcher's count exactly and the full one's within
+    the chaos floor; the ``faster`` preset (CG 4, 4 ms) halves the steps and moves the counts by
+    a few balls at most; every ball is accounted for; the report is written as JSON.
+
+    Why not exactly for both: a full pitcher's pour is chaotic, and the float32 round-off of
+    the JAX IK (~5e-7 rad) depends on the CPU and on the batch size under XLA:CPU. Replaying
+    the 1-D database on an AMD EPYC (AVX2) in its recording batches moved 44 of its 100 counts,
+    by 0.74 balls on average and 4 at most (5 poured as one batch); on the CPU it was recorded
+    on, none. Entry 0's five balls all reach the mug
+    even with 1e-4 rad of noise on the commands, so its exact replay holds on any CPU."""
     import json
 
     from benchmarks import physics_variants
@@ -411,7 +420,12 @@ def test_physics_presets_replay_database_pours_near_the_default(tmp_path):
     assert json.loads(out.read_text()) == json.loads(json.dumps(report))
     assert [r["variant"] for r in report["variants"]] == ["default", "faster"]  # reference first
     rows = {r["variant"]: r for r in report["variants"]}
-    assert rows["default"]["mean_abs_d_in_mug_vs_database"] == 0.0  # deterministic replay
+    assert report["database_indices"] == [0, 99]
+    database = datasets.load_file(datasets.path_for("1d"))["in_mug"][[0, 99]]
+    replayed = rows["default"]["in_mug"]
+    assert replayed[0] == database[0]  # not chaotic: exact on every CPU
+    assert abs(replayed[1] - database[1]) <= 5  # chaotic: within the floor measured above
+    assert rows["default"]["mean_abs_d_in_mug_vs_database"] == abs(replayed[1] - database[1]) / 2
     assert rows["default"]["steps_per_pour"] == 3000 and rows["faster"]["steps_per_pour"] == 1500
     assert rows["faster"]["max_abs_d_in_mug"] <= 8
     assert all(r["balls_conserved"] for r in rows.values())

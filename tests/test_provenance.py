@@ -27,3 +27,15 @@ def test_emit_prints_and_writes_the_same_report(tmp_path, capsys):
     provenance.emit(report, out)
     assert json.loads(out.read_text()) == report == json.loads(capsys.readouterr().out)
     assert not list(out.parent.glob(".*tmp"))  # the atomic write left no temporary file
+
+
+def test_cpu_reads_the_model_and_vector_extensions(tmp_path):
+    info = tmp_path / "cpuinfo"
+    info.write_text(
+        "processor\t: 0\nmodel name\t: AMD EPYC 9B14\nflags\t\t: fpu sse avx fma avx2 sha_ni\n\n"
+        "processor\t: 1\nmodel name\t: AMD EPYC 9B14\nflags\t\t: fpu sse avx fma avx2 sha_ni\n"
+    )
+    assert provenance.cpu(info) == {"model": "AMD EPYC 9B14", "isa": ["avx", "avx2", "fma"]}
+    unknown = provenance.cpu(tmp_path / "missing")
+    assert unknown["isa"] is None and isinstance(unknown["model"], str)
+    assert provenance.device()["cpu_model"] == provenance.cpu()
