@@ -387,7 +387,7 @@ def main(argv=None) -> dict:
         "wall_s_simulator": round(float(np.nansum(state.seconds[:, 1])), 1),
         "devices": [str(d) for d in jax.devices()],
         "command": " ".join(sys.argv),
-        "cpu": provenance.cpu(),
+        "host_cpu": provenance.cpu(),
         "cpu_count": os.cpu_count(),
         "versions": provenance.versions(),
     }

@@ -134,7 +134,7 @@ def main(argv=None) -> dict:
         "database_indices": idx.tolist(),
         "host": platform.node(),
         "processor": platform.processor() or platform.machine(),
-        "cpu": provenance.cpu(),
+        "host_cpu": provenance.cpu(),
         "variants": rows,
     }
     if a.out:

@@ -70,7 +70,7 @@ def device() -> dict:
         "device_kind": first.device_kind,
         "jax_devices": [str(d) for d in jax.devices()],
         "cpu": platform.processor() or platform.machine(),
-        "cpu_model": cpu(),
+        "host_cpu": cpu(),
         "cpu_count": os.cpu_count(),
     }
 

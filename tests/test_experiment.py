@@ -251,8 +251,10 @@ def test_cli_tiny_pouring_run_writes_results_and_figures(tmp_path):
     assert set(info) >= {"ours", "gp"}
     import mujoco
 
-    versions = json.loads((out / "summary.json").read_text())["_run"]["versions"]
+    run = json.loads((out / "summary.json").read_text())["_run"]
+    versions = run["versions"]
     assert versions["mujoco"] == mujoco.__version__ and versions["jax"] == jax.__version__
+    assert run["host_cpu"]["model"]  # the CPU, which chaotic pours depend on (envs/SCENE.md)
     with pytest.raises(SystemExit, match="--resume"):
         cli(*base, "--test-contexts", "1", "--out", str(out))
 

@@ -38,4 +38,4 @@ def test_cpu_reads_the_model_and_vector_extensions(tmp_path):
     assert provenance.cpu(info) == {"model": "AMD EPYC 9B14", "isa": ["avx", "avx2", "fma"]}
     unknown = provenance.cpu(tmp_path / "missing")
     assert unknown["isa"] is None and isinstance(unknown["model"], str)
-    assert provenance.device()["cpu_model"] == provenance.cpu()
+    assert provenance.device()["host_cpu"] == provenance.cpu()
