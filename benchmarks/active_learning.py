@@ -43,8 +43,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from envs.pouring import PHYSICS_PRESETS
 
 STRATEGIES = ("ours", "random", "gp", "conkey19")
+PREDICTIONS = ("mixture_mean", "top_component")
 N_BASIS = 20
-QUICK = dict(task="1d", repetitions=2, iterations=4, test_contexts=4)
+#: held-out test contexts per task (scrambled Halton points in the interior of the box)
+HELDOUT_COUNT = {"1d": 10, "2d": 16, "3d": 27}
+HELDOUT_MARGIN = 0.1
+#: evenly spaced grid values per axis (--test-set grid)
+GRID_COUNT = {"1d": 5, "2d": 3, "3d": 2}
+QUICK = dict(task="1d", repetitions=2, iterations=4, test_contexts=4, physics="faster")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -55,7 +61,40 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--initial", type=int, default=2, help="random initial demonstrations")
     ap.add_argument("--iterations", type=int, default=20, help="requested demonstrations")
     ap.add_argument(
-        "--test-contexts", type=int, default=10, help="test contexts per axis of the box"
+        "--test-set",
+        choices=("heldout", "grid"),
+        default="heldout",
+        help="heldout: scrambled Halton contexts in the interior of the box, off the database "
+        "grid; grid: evenly spaced values per axis, corners included",
+    )
+    ap.add_argument(
+        "--test-contexts",
+        type=int,
+        default=None,
+        help="heldout: how many (default 10 / 16 / 27 for 1d / 2d / 3d); grid: values per axis "
+        "(default 5 / 3 / 2)",
+    )
+    ap.add_argument(
+        "--test-seed", type=int, default=0, help="seed of the held-out set and its demonstrations"
+    )
+    ap.add_argument(
+        "--prediction",
+        default=",".join(PREDICTIONS),
+        help="comma-separated prediction rules of the BGMM strategies, each evaluated on the "
+        "same demonstrations: mixture_mean (sum_k pi_k(c) mu_k(c)) and/or top_component (mu_k(c) "
+        "of the most likely component)",
+    )
+    ap.add_argument(
+        "--eval-at",
+        default=None,
+        help="comma-separated numbers of demonstrations at which the test contexts are poured "
+        "(default: every one; the entropy and the trajectory error are measured at every one)",
+    )
+    ap.add_argument(
+        "--mean-precision-prior",
+        type=float,
+        default=None,
+        help="beta_0 of every BGMM (default: scikit-learn's 1, the paper's setting)",
     )
     ap.add_argument(
         "--backend",
@@ -103,9 +142,29 @@ def parse_args(argv=None) -> argparse.Namespace:
     if a.quick:
         for k, v in QUICK.items():
             setattr(a, k, v)
-    a.strategies = tuple(s.strip() for s in a.strategies.split(",") if s.strip())
+    a.strategies = _names(a.strategies)
+    a.prediction = _names(a.prediction)
+    if a.test_contexts is None:
+        a.test_contexts = (HELDOUT_COUNT if a.test_set == "heldout" else GRID_COUNT)[a.task]
     a.out = a.out or f"outputs/al_{a.task}"
     return a
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(s.strip() for s in text.split(",") if s.strip())
+
+
+def _eval_at(a: argparse.Namespace) -> tuple[int, ...] | None:
+    """--eval-at as a tuple of ints (None: every stage); SystemExit naming a bad entry."""
+    if a.eval_at is None:
+        return None
+    stages = []
+    for item in _names(a.eval_at):
+        try:
+            stages.append(int(item))
+        except ValueError:
+            raise SystemExit(f"error: --eval-at entry {item!r} is not an integer") from None
+    return tuple(stages)
 
 
 def check_args(a: argparse.Namespace) -> None:
@@ -113,6 +172,23 @@ def check_args(a: argparse.Namespace) -> None:
     unknown = [s for s in a.strategies if s not in STRATEGIES]
     if unknown or not a.strategies:
         raise SystemExit(f"error: unknown strategy {unknown or a.strategies}; choose {STRATEGIES}")
+    unknown = [s for s in a.prediction if s not in PREDICTIONS]
+    if unknown or not a.prediction:
+        raise SystemExit(
+            f"error: unknown --prediction {unknown or a.prediction}; choose from {PREDICTIONS}"
+        )
+    if len(set(a.prediction)) != len(a.prediction):
+        raise SystemExit(f"error: --prediction repeats a rule: {','.join(a.prediction)}")
+    stages = _eval_at(a)
+    if stages is not None:
+        from bpromp_jax.experiment import check_eval_at
+
+        try:
+            check_eval_at(stages, a.initial, a.initial + a.iterations)
+        except ValueError as e:
+            raise SystemExit(f"error: --eval-at: {e}") from None
+    if a.mean_precision_prior is not None and not a.mean_precision_prior > 0:
+        raise SystemExit("error: --mean-precision-prior must be > 0")
     for name in ("repetitions", "test_contexts"):
         if getattr(a, name) < 1:
             raise SystemExit(f"error: --{name.replace('_', '-')} must be >= 1")
@@ -154,6 +230,55 @@ def cpu_repetitions(backend: str, n_repetitions: int, cpu_share: float) -> np.nd
     return np.arange(n_repetitions - n_cpu, n_repetitions)
 
 
+def test_contexts_for(a: argparse.Namespace, env) -> np.ndarray:
+    """The test contexts of ``a.test_set``: held-out interior contexts (off the database grid
+    of the 1-D / 2-D tasks) or the evenly spaced grid."""
+    if a.test_set == "grid":
+        return context_grid(env.context_bounds, a.test_contexts)
+    from bpromp_jax.experiment import heldout_contexts
+
+    grid_axes = None
+    if a.task != "3d":
+        from envs import datasets
+
+        db = datasets.database_contexts(a.task)
+        grid_axes = [np.unique(db[:, j]) for j in range(db.shape[1])]
+    return heldout_contexts(
+        env.context_bounds,
+        a.test_contexts,
+        seed=a.test_seed,
+        margin=HELDOUT_MARGIN,
+        grid_axes=grid_axes,
+    )
+
+
+REFERENCE = "reference.npz"
+
+
+def demonstrator_reference(a: argparse.Namespace, env, demo_env, contexts: np.ndarray) -> dict:
+    """The demonstrator at the test contexts, once per run: its trajectories (M, T, D) and the
+    cost (M,) of pouring them with the evaluation physics. Kept in ``--out``/reference.npz, so
+    that a resumed run compares with the same demonstrations."""
+    import jax
+
+    from bpromp_jax import io
+    from envs.demonstrator import demonstrate
+
+    path = Path(a.out) / REFERENCE
+    if path.exists():
+        ref = io.load_npz(path)
+        if ref["contexts"].shape == contexts.shape and np.array_equal(ref["contexts"], contexts):
+            return ref
+        raise SystemExit(f"error: {path} holds other test contexts; use another --out")
+    with jax.enable_x64(False):  # the environment's IK and MJX run in float32
+        seed = 1_000_003 * a.test_seed + 7  # apart from the databases' seeds
+        trajectories = demonstrate(demo_env, contexts, seed=seed).trajectories
+        cost = env.rollout(contexts, trajectories).cost
+    ref = {"contexts": contexts, "trajectories": np.asarray(trajectories, float), "cost": cost}
+    io.save_npz(path, ref)
+    return ref
+
+
 def build_task(a: argparse.Namespace):
     """The :class:`bpromp_jax.experiment.Task` of ``a.task`` on the pouring environment."""
     import jax
@@ -165,10 +290,13 @@ def build_task(a: argparse.Namespace):
     from envs.pouring import PouringEnv
 
     env = PouringEnv(a.task, a.backend, cpu_share=a.cpu_share, **PHYSICS_PRESETS[a.physics])
-    test_contexts = context_grid(env.context_bounds, a.test_contexts)
+    test_contexts = test_contexts_for(a, env)
     cpu_reps = cpu_repetitions(a.backend, a.repetitions, a.cpu_share)
     basis = promp.rbf_basis(env.n_steps, N_BASIS, env.control_dim, dtype=np.float64)
     n_weights = N_BASIS * env.control_dim
+    same = a.backend == "cpu" and a.physics == "default"
+    demo_env = env if same else PouringEnv(a.task, "cpu")  # demos: MuJoCo C, default physics
+    reference = demonstrator_reference(a, env, demo_env, test_contexts)
 
     def to_weights(trajectories):
         return np.asarray(promp.fit_weights(basis, np.asarray(trajectories, float)), float)
@@ -176,12 +304,19 @@ def build_task(a: argparse.Namespace):
     def evaluate(contexts, weights):
         trajectories = np.asarray(promp.reconstruct(basis, weights), float)
         kw = {}
-        if a.backend == "hybrid":  # batch order (strategy, repetition, test context)
+        if a.backend == "hybrid":  # batch order (arm, repetition, test context)
             rep = np.arange(len(contexts)) // len(test_contexts) % a.repetitions
             kw["on_cpu"] = np.isin(rep, cpu_reps)
         with jax.enable_x64(False):  # the environment's IK and MJX run in float32
             return env.rollout(contexts, trajectories, **kw).cost
 
+    def trajectory_error(test_index, weights):
+        """RMS over steps and dimensions of executed minus demonstrated commands; (B,)."""
+        executed = np.asarray(promp.reconstruct(basis, weights), float)
+        diff = executed - reference["trajectories"][test_index]
+        return np.sqrt(np.mean(diff**2, axis=(1, 2)))
+
+    unavoidable = np.maximum(env.desired(test_contexts) - env.n_active(test_contexts), 0)
     meta = {
         "task": a.task,
         "backend": a.backend,
@@ -190,7 +325,10 @@ def build_task(a: argparse.Namespace):
         "n_basis": N_BASIS,
         "n_steps": env.n_steps,
         "control_dim": env.control_dim,
-        "test_contexts_per_axis": a.test_contexts,
+        "test_set": a.test_set,
+        "test_contexts": a.test_contexts,
+        "test_seed": a.test_seed,
+        "heldout_margin": HELDOUT_MARGIN if a.test_set == "heldout" else None,
         "scene_sha256": datasets.scene_hash(env),
     }
     kw = dict(
@@ -198,13 +336,13 @@ def build_task(a: argparse.Namespace):
         covariance_prior=paper_covariance_prior(env.context_dim, n_weights),
         test_contexts=test_contexts,
         evaluate=evaluate,
+        reference_cost=np.asarray(reference["cost"], float),
+        unavoidable_cost=unavoidable.astype(float),
+        trajectory_error=trajectory_error,
         metadata=meta,
     )
     if a.task == "3d":
         from envs.demonstrator import demonstrate
-
-        same = a.backend == "cpu" and a.physics == "default"
-        demo_env = env if same else PouringEnv(a.task, "cpu")  # demos: MuJoCo C, default
 
         def demo(contexts, seed):
             with jax.enable_x64(False):
@@ -240,6 +378,9 @@ def make_figures(results: dict, out: Path, n_panels: int = 3) -> list[Path]:
         results["cost"],
         strategies,
         title=f"{task} pouring",
+        predictions=[str(p) for p in results["predictions"]],
+        trajectory_error=results["trajectory_error"],
+        reference_cost=results.get("reference_cost"),
     )
     paths = plotting.save_figure(fig, out / "curves")
     plt.close(fig)
@@ -277,18 +418,99 @@ def make_figures(results: dict, out: Path, n_panels: int = 3) -> list[Path]:
     return paths
 
 
-def summary(results: dict) -> dict:
-    """Mean (std) over repetitions of the entropy and the cost at every n_demos."""
-    out = {}
-    for s, name in enumerate(results["strategies"]):
-        cost = np.nanmean(results["cost"][s], axis=-1)  # (R, I)
-        out[str(name)] = {
-            "n_demos": results["n_demos"].tolist(),
-            "mean_entropy": np.nanmean(results["mean_entropy"][s], 0).round(4).tolist(),
-            "cost_mean": np.nanmean(cost, 0).round(3).tolist(),
-            "cost_std": np.nanstd(cost, 0).round(3).tolist(),
-        }
+def arms(results: dict) -> list[tuple[str, int, int]]:
+    """(label, strategy index, rule index) of every evaluated (strategy, prediction) pair: one
+    per rule for the BGMM strategies ("ours/top_component"), one for the others ("gp")."""
+    from bpromp_jax.experiment import uses_predictions
+    from bpromp_jax.strategies import make_strategy
+
+    rules = [str(p) for p in results["predictions"]]
+    dc = results["test_contexts"].shape[1]
+    out = []
+    for s, name in enumerate(str(n) for n in results["strategies"]):
+        if uses_predictions(make_strategy(name, dc)):
+            out += [(f"{name}/{rule}", s, p) for p, rule in enumerate(rules)]
+        else:
+            out.append((name, s, 0))
     return out
+
+
+def _curve(values: np.ndarray, digits: int = 3) -> list:
+    """Mean over repetitions (axis 0) per stage, None where nothing was measured."""
+    done = np.any(np.isfinite(values), axis=0)
+    mean = np.full(values.shape[1], np.nan)
+    mean[done] = np.nanmean(values[:, done], axis=0)
+    return [None if not np.isfinite(v) else round(float(v), digits) for v in mean]
+
+
+def summary(results: dict) -> dict:
+    """Per (strategy, prediction rule) and n_demos, means over repetitions of: the entropy, the
+    task cost (over all test contexts; minus the demonstrator's; over the feasible and the
+    infeasible ones apart), its standard deviation, and the trajectory error."""
+    m = results["cost"].shape[-1]
+    ref = results.get("reference_cost")
+    unavoidable = results.get("unavoidable_cost", np.zeros(m))
+    feasible = unavoidable == 0
+    out = {
+        "n_demos": results["n_demos"].tolist(),
+        "eval_at": np.asarray(results["eval_at"]).tolist(),
+        "test_contexts": np.asarray(results["test_contexts"]).round(4).tolist(),
+        "feasible": feasible.tolist(),
+    }
+    if ref is not None:
+        out["demonstrator_cost"] = {
+            "all": round(float(np.mean(ref)), 3),
+            "feasible": round(float(np.mean(ref[feasible])), 3) if feasible.any() else None,
+            "infeasible": round(float(np.mean(ref[~feasible])), 3) if (~feasible).any() else None,
+        }
+    for label, s, p in arms(results):
+        cost = results["cost"][s, :, :, p]  # (R, I, M)
+        per_rep = np.mean(cost, axis=-1)  # NaN at stages without pours
+        entry = {
+            "mean_entropy": _curve(results["mean_entropy"][s], 4),
+            "cost_mean": _curve(per_rep),
+            "cost_std": [None if v is None else round(float(v), 3) for v in _curve_std(per_rep)],
+            "trajectory_error": _curve(np.mean(results["trajectory_error"][s, :, :, p], -1), 5),
+        }
+        if ref is not None:
+            entry["cost_minus_demonstrator"] = _curve(np.mean(cost - ref, axis=-1))
+        if feasible.any() and not feasible.all():
+            entry["cost_feasible"] = _curve(np.mean(cost[..., feasible], axis=-1))
+            entry["cost_infeasible"] = _curve(np.mean(cost[..., ~feasible], axis=-1))
+        out[label] = entry
+    return out
+
+
+def _curve_std(values: np.ndarray) -> list:
+    done = np.any(np.isfinite(values), axis=0)
+    std = np.full(values.shape[1], np.nan)
+    std[done] = np.nanstd(values[:, done], axis=0)
+    return [None if not np.isfinite(v) else float(v) for v in std]
+
+
+def format_table(info: dict, max_columns: int = 8) -> str:
+    """The summary as a text table: (strategy, rule) x n_demos, 'task cost / mean entropy'."""
+    stages = [n for n in info["eval_at"]]
+    if len(stages) > max_columns:  # keep the first, the last and evenly spaced ones
+        keep = np.unique(np.linspace(0, len(stages) - 1, max_columns).round().astype(int))
+        stages = [stages[i] for i in keep]
+    index = [info["n_demos"].index(n) for n in stages]
+    rows = [k for k in info if isinstance(info[k], dict) and "cost_mean" in info[k]]
+    width = max(len(r) for r in rows) + 2
+    lines = ["task cost (balls) / mean epistemic entropy, by number of demonstrations"]
+    lines.append(" " * width + "".join(f"{n:>14d}" for n in stages))
+    for r in rows:
+        e = info[r]
+        cells = [
+            f"{e['cost_mean'][i]:.2f} / {e['mean_entropy'][i]:.1f}".rjust(14)
+            if e["cost_mean"][i] is not None
+            else "-".rjust(14)
+            for i in index
+        ]
+        lines.append(r.ljust(width) + "".join(cells))
+    if "demonstrator_cost" in info:
+        lines.append(f"demonstrator: {info['demonstrator_cost']['all']:.2f} balls")
+    return "\n".join(lines)
 
 
 def _mtime(path: Path) -> float | None:
@@ -361,6 +583,9 @@ def main(argv=None) -> dict:
         n_iterations=a.iterations,
         seed=a.seed,
         dtype=a.precision,
+        predictions=a.prediction,
+        eval_at=_eval_at(a),
+        mean_precision_prior=a.mean_precision_prior,
     )
     out = Path(a.out)
     t0 = time.perf_counter()
@@ -392,7 +617,7 @@ def main(argv=None) -> dict:
         "versions": provenance.versions(),
     }
     io.save_json(out / "summary.json", info)
-    print(json.dumps({k: v for k, v in info.items() if k != "_run"}, indent=1)[:4000])
+    print(format_table(info))
     print(f"results and figures in {out.resolve()}: {', '.join(p.name for p in paths)}")
     return info
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -34,9 +35,10 @@ class AcquisitionConfig:
 
     Attributes:
         n_context: D_c, the number of leading context dimensions of the joint vectors.
-        max_components: K_max; K = min(K_max, N - 1) (paper-notes item 6).
+        max_components: K_max; K = min(K_max, N - 1) (docs/method.md, Sec. 2).
         bgmm: the BGMM's static settings (full covariances are required for conditioning).
         alpha, bound, dof_margin: of the entropy (see :mod:`bpromp_jax.entropy`).
+        mean_precision_prior: beta_0 of the BGMM (None: scikit-learn's default, 1).
     """
 
     n_context: int
@@ -45,12 +47,16 @@ class AcquisitionConfig:
     alpha: float = 0.5
     bound: str = "lower"
     dof_margin: float = DOF_MARGIN
+    mean_precision_prior: float | None = None
 
     def __post_init__(self):
         if self.bgmm.covariance_type != "full":
             raise ValueError("conditioning on contexts needs covariance_type='full'")
         if self.n_context < 1 or self.max_components < 1:
             raise ValueError("n_context and max_components must be >= 1")
+        beta0 = self.mean_precision_prior
+        if beta0 is not None and not (math.isfinite(beta0) and beta0 > 0):
+            raise ValueError(f"mean_precision_prior must be finite and > 0, got {beta0!r}")
 
 
 class AcquisitionResult(NamedTuple):
@@ -177,7 +183,12 @@ def fit_model(
     n_comp = jnp.clip(n_demos - 1, 1, config.max_components)
     component_mask = jnp.arange(config.max_components) < n_comp
     priors = bgmm.default_priors(
-        X, sample_mask, component_mask, "full", covariance_prior=covariance_prior
+        X,
+        sample_mask,
+        component_mask,
+        "full",
+        covariance_prior=covariance_prior,
+        mean_precision_prior=config.mean_precision_prior,
     )
     result = bgmm.fit(key, X, priors, sample_mask, component_mask, config.bgmm)
     model = predictive.conditional_model(result.state, config.bgmm, config.n_context)

@@ -9,6 +9,7 @@ prior standard deviations 0.1 on contexts and 1 on weights, scikit-learn's other
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -61,7 +62,7 @@ class ConditionedProMP(NamedTuple):
 def paper_covariance_prior(
     n_context: int, n_weights: int, context_std: float = 0.1, weight_std: float = 1.0
 ) -> np.ndarray:
-    """The paper's diagonal covariance prior over ``[c, w]`` (paper-notes item 7); (d, d)."""
+    """The paper's diagonal covariance prior over ``[c, w]`` (docs/method.md, Sec. 2); (d, d)."""
     return np.diag([context_std**2] * n_context + [weight_std**2] * n_weights)
 
 
@@ -70,10 +71,10 @@ def _seed(random_state) -> int:
     return int(check_random_state(random_state).randint(np.iinfo(np.int32).max))
 
 
-@jax.jit
-def _moments(model, contexts):
+@functools.partial(jax.jit, static_argnames=("prediction",))
+def _moments(model, contexts, prediction="mixture_mean"):
     cond = predictive.conditional(model, contexts)
-    return jax.vmap(lambda c: predictive.weight_moments(model, c))(cond)
+    return jax.vmap(lambda c: predictive.weight_moments(model, c, prediction=prediction))(cond)
 
 
 def _check_finite(name: str, a: np.ndarray) -> None:
@@ -94,10 +95,14 @@ class BayesianProMP(BaseEstimator):
         normalize_basis: normalise the RBF features (the paper does not say; default False).
         ridge: ridge term of the weight least squares (Eq. 2).
         context_std, weight_std: standard deviations of the diagonal covariance prior
-            (paper-notes item 7).
+            (docs/method.md, Sec. 2).
         context_bounds: (D_c, 2) box of valid contexts, or None (no check; required by
             ``next_context`` unless ``bounds`` is passed there).
         alpha: Chernoff alpha of the entropy bound (Eq. 16).
+        prediction: the point prediction of ``predict`` and the distribution of
+            ``predict_distribution``: ``"mixture_mean"`` (the moment-matched mixture, mean
+            sum_k pi_k(c) mu_k(c)) or ``"top_component"`` (the component of largest conditional
+            weight pi_k(c) alone, mean mu_k(c), Eq. 9); docs/method.md, Sec. 8.
         random_state: seeds the BGMM initialisation and sampling.
         **BGMM settings** ``weight_concentration_prior_type``, ``max_iter``, ``tol``, ``n_init``,
         ``init_params`` are passed to :class:`bpromp_jax.BayesianGaussianMixture`.
@@ -120,6 +125,7 @@ class BayesianProMP(BaseEstimator):
         weight_std: float = 1.0,
         context_bounds=None,
         alpha: float = 0.5,
+        prediction: str = "mixture_mean",
         weight_concentration_prior_type: str = "dirichlet_process",
         max_iter: int = 100,
         tol: float = 1e-3,
@@ -136,6 +142,7 @@ class BayesianProMP(BaseEstimator):
         self.weight_std = weight_std
         self.context_bounds = context_bounds
         self.alpha = alpha
+        self.prediction = prediction
         self.weight_concentration_prior_type = weight_concentration_prior_type
         self.max_iter = max_iter
         self.tol = tol
@@ -208,6 +215,7 @@ class BayesianProMP(BaseEstimator):
 
         Returns self.
         """
+        predictive.check_prediction(self.prediction)
         c = self._check_contexts(contexts)
         tr = self._trajectories(trajectories)
         n = c.shape[0]
@@ -255,15 +263,20 @@ class BayesianProMP(BaseEstimator):
         return jnp.asarray(c, self._dtype())
 
     def predict(self, contexts) -> np.ndarray:
-        """Mean trajectories E[tau | c] for contexts (B, D_c); (B, T, D)."""
+        """Predicted trajectories for contexts (B, D_c); (B, T, D): E[tau | c] (the default
+        ``prediction``) or the mean of the most likely component."""
         return self.predict_distribution(contexts).mean
 
     def predict_distribution(
         self, contexts, full_covariance: bool = False
     ) -> TrajectoryDistribution:
-        """Mean and total / aleatoric / epistemic spread of p(tau | c) (TrajectoryDistribution)."""
+        """Mean and total / aleatoric / epistemic spread of p(tau | c) (TrajectoryDistribution).
+
+        Under ``prediction="top_component"`` these are the moments of the component of largest
+        conditional weight at each context.
+        """
         c = self._contexts_in(contexts)
-        mom = _moments(self.model_, c)
+        mom = _moments(self.model_, c, predictive.check_prediction(self.prediction))
         phi = promp.block_basis(self.basis_).astype(mom.mean.dtype)  # (T*D, M*D)
         shape = (c.shape[0], self.n_steps_, self.n_dims_)
 

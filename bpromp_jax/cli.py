@@ -102,6 +102,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="the CSV to write (default SESSION/predictions/predict_<context>.csv)",
     )
     p.add_argument("--no-plot", action="store_true", help="do not write the .png beside it")
+    p.add_argument(
+        "--prediction",
+        default="mixture_mean",
+        help="mixture_mean (the conditional mixture's mean) or top_component (the mean of its "
+        "most likely component); docs/method.md, Sec. 8",
+    )
 
     p = sub.add_parser("status", help="demonstrations, uncertainty and its history")
     p.add_argument("session", type=Path)
@@ -168,8 +174,9 @@ def _predict(a: argparse.Namespace) -> None:
     out = a.out
     if out is None:
         tag = "_".join(f"{v:.6g}" for v in context)
-        out = s.path / "predictions" / f"predict_{tag}.csv"
-    pred = s.predict(context, out=out, plot=not a.no_plot)
+        rule = "" if a.prediction == "mixture_mean" else f"_{a.prediction}"
+        out = s.path / "predictions" / f"predict_{tag}{rule}.csv"
+    pred = s.predict(context, out=out, plot=not a.no_plot, prediction=a.prediction)
     print(f"wrote {out} ({len(pred.mean)} steps)")
     if not a.no_plot:
         print(f"wrote {out.with_suffix('.png')}")

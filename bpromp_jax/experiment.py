@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import json
 import time
 from collections.abc import Callable
@@ -61,6 +62,13 @@ class ExperimentConfig:
         seed: the root of every random draw.
         dtype: ``"float32"`` or ``"float64"`` for the model side.
         max_components: K_max of the BGMM (K = min(K_max, N - 1)).
+        predictions: the point predictions the BGMM strategies are evaluated with, each on the
+            same demonstrations (:data:`bpromp_jax.predictive.PREDICTIONS`; the other
+            strategies have one prediction of their own, evaluated once).
+        eval_at: the numbers of demonstrations at which the test contexts are poured (sorted,
+            distinct, in [n_initial, n_initial + n_iterations]); None: at every one. The
+            entropy and the trajectory error are measured at every number regardless.
+        mean_precision_prior: beta_0 of every BGMM of the run (None: scikit-learn's 1).
     """
 
     strategies: tuple[str, ...] = ("ours", "random", "gp", "conkey19")
@@ -70,9 +78,15 @@ class ExperimentConfig:
     seed: int = 0
     dtype: str = "float64"
     max_components: int = 5
+    predictions: tuple[str, ...] = ("mixture_mean",)
+    eval_at: tuple[int, ...] | None = None
+    mean_precision_prior: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "strategies", tuple(self.strategies))
+        object.__setattr__(self, "predictions", tuple(self.predictions))
+        if self.eval_at is not None:
+            object.__setattr__(self, "eval_at", tuple(int(n) for n in self.eval_at))
         if not self.strategies:
             raise ValueError("at least one strategy is needed")
         if len(set(self.strategies)) != len(self.strategies):
@@ -87,14 +101,46 @@ class ExperimentConfig:
             raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
         if self.max_components < 1:
             raise ValueError("max_components must be >= 1")
+        if not self.predictions:
+            raise ValueError("at least one prediction is needed")
+        for name in self.predictions:
+            predictive.check_prediction(name)
+        if len(set(self.predictions)) != len(self.predictions):
+            raise ValueError(f"predictions repeat: {self.predictions}")
+        if self.eval_at is not None:
+            check_eval_at(self.eval_at, self.n_initial, self.n_max)
+        # AcquisitionConfig checks the prior
+        acquisition.AcquisitionConfig(1, mean_precision_prior=self.mean_precision_prior)
 
     @property
     def n_max(self) -> int:
         """N_max, the padded number of demonstration rows."""
         return self.n_initial + self.n_iterations
 
+    @property
+    def stages(self) -> tuple[int, ...]:
+        """The numbers of demonstrations at which the test contexts are poured."""
+        if self.eval_at is None:
+            return tuple(range(self.n_initial, self.n_max + 1))
+        return self.eval_at
+
     def to_dict(self) -> dict:
-        return {**dataclasses.asdict(self), "strategies": list(self.strategies)}
+        d = {**dataclasses.asdict(self), "strategies": list(self.strategies)}
+        d["predictions"] = list(self.predictions)
+        d["eval_at"] = None if self.eval_at is None else list(self.eval_at)
+        return d
+
+
+def check_eval_at(eval_at, n_initial: int, n_max: int) -> None:
+    """ValueError unless ``eval_at`` is non-empty, strictly increasing, in [n_initial, n_max]."""
+    stages = list(eval_at)
+    if not stages:
+        raise ValueError("eval_at is empty")
+    bad = [n for n in stages if not n_initial <= n <= n_max]
+    if bad:
+        raise ValueError(f"eval_at stages {bad} lie outside [{n_initial}, {n_max}]")
+    if any(b <= a for a, b in itertools.pairwise(stages)):
+        raise ValueError(f"eval_at must be strictly increasing (sorted, no repeats): {stages}")
 
 
 @dataclasses.dataclass
@@ -110,6 +156,12 @@ class Task:
         candidates, candidate_weights: (G, D_c), (G, D_w): a database (one demonstration per
             context), or None for a continuous box.
         demonstrate: ``(contexts (B, D_c), seed) -> weights (B, D_w)`` for a box task.
+        reference_cost: (M,) the demonstrator's own cost at the test contexts (the floor), or
+            None.
+        unavoidable_cost: (M,) the cost no trajectory can avoid (0 where the context is
+            feasible), or None.
+        trajectory_error: ``(test indices (B,), weights (B, D_w)) -> (B,)``, the offline metric
+            (e.g. the RMS difference to the demonstrator's trajectory), or None.
         metadata: anything JSON-serialisable to store with the results.
     """
 
@@ -121,6 +173,9 @@ class Task:
     candidates: np.ndarray | None = None
     candidate_weights: np.ndarray | None = None
     demonstrate: Callable[[np.ndarray, int], np.ndarray] | None = None
+    reference_cost: np.ndarray | None = None
+    unavoidable_cost: np.ndarray | None = None
+    trajectory_error: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
     metadata: dict = dataclasses.field(default_factory=dict)
 
     @property
@@ -149,6 +204,11 @@ class Task:
                 raise ValueError(f"{name} must be (n > 0, {dc}), got {a.shape}")
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"{name} contains NaN or inf")
+        m = len(self.test_contexts)
+        for name in ("reference_cost", "unavoidable_cost"):
+            a = getattr(self, name)
+            if a is not None and (np.shape(a) != (m,) or not np.all(np.isfinite(a))):
+                raise ValueError(f"{name} must be finite of shape ({m},), got {np.shape(a)}")
         if self.uses_database:
             c, w = np.asarray(self.candidates), np.asarray(self.candidate_weights)
             if c.ndim != 2 or c.shape[1] != dc or w.shape != (len(c), d - dc):
@@ -167,13 +227,55 @@ class Task:
             raise ValueError("a task without a database needs a demonstrate callback")
 
 
+def heldout_contexts(
+    bounds, n: int, *, seed: int = 0, margin: float = 0.1, grid_axes=None
+) -> np.ndarray:
+    """``n`` held-out test contexts in the interior of the box ``bounds`` (D_c, 2); (n, D_c).
+
+    A scrambled Halton sequence (``scipy.stats.qmc``, seeded: the same ``seed`` gives the same
+    set) scaled into the box shrunk by ``margin`` of each axis' range on both sides, so that no
+    test context lies on or near the border. With ``grid_axes`` (one sorted array of values per
+    axis: a tensor-grid database) every coordinate moves to the nearest midpoint between two
+    consecutive grid values inside the shrunk box, so that every test context is half a grid
+    step from each database context along every axis: no strategy can replay a demonstration
+    there. Raises ValueError for bad sizes or when two contexts would coincide.
+    """
+    from scipy.stats import qmc
+
+    b = np.asarray(bounds, dtype=float)
+    if b.ndim != 2 or b.shape[1] != 2 or not np.all(b[:, 0] < b[:, 1]):
+        raise ValueError(f"bounds must be (D_c, 2) with low < high, got {b.tolist()}")
+    if not isinstance(n, int | np.integer) or n < 1:
+        raise ValueError(f"the number of held-out contexts must be an int >= 1, got {n!r}")
+    if not 0.0 <= margin < 0.5:
+        raise ValueError(f"margin must lie in [0, 0.5), got {margin}")
+    width = b[:, 1] - b[:, 0]
+    lo, hi = b[:, 0] + margin * width, b[:, 1] - margin * width
+    u = qmc.Halton(len(b), scramble=True, seed=np.random.default_rng(seed)).random(int(n))
+    c = lo + u * (hi - lo)
+    if grid_axes is not None:
+        if len(grid_axes) != len(b):
+            raise ValueError(f"grid_axes needs one array per context dimension ({len(b)})")
+        for j, axis in enumerate(grid_axes):
+            g = np.sort(np.asarray(axis, dtype=float))
+            mid = 0.5 * (g[1:] + g[:-1])
+            mid = mid[(mid >= lo[j]) & (mid <= hi[j])]
+            if len(mid) == 0:
+                raise ValueError(f"no grid midpoint of axis {j} lies inside the shrunk box")
+            c[:, j] = mid[np.argmin(np.abs(c[:, j, None] - mid[None]), axis=1)]
+    if len(np.unique(c, axis=0)) < len(c):
+        raise ValueError(f"{n} held-out contexts do not fit apart on the grid; use fewer")
+    return c
+
+
 class StepOutput(NamedTuple):
     """:func:`model_step` for every (strategy, repetition): leading axes (S, R).
 
     Attributes:
         next_index: () int, the chosen candidate (-1 for a box task).
         next_context: (D_c,) the context requested next.
-        predicted: (M, D_w) predicted weights at the test contexts.
+        predicted: (P, M, D_w) predicted weights at the test contexts, one set per prediction
+            rule (repeated for strategies with a single prediction of their own).
         mean_entropy: () mean H_lower over the entropy grid (BGMM on the same demonstrations).
         entropy_map: (E,) H_lower over the entropy grid.
         marginal_weights, marginal_means, marginal_scales: (K,), (K, D_c), (K, D_c, D_c): the
@@ -190,7 +292,14 @@ class StepOutput(NamedTuple):
     marginal_scales: Array
 
 
-@functools.partial(jax.jit, static_argnames=("strategies", "acq"))
+def uses_predictions(strategy) -> bool:
+    """Whether ``strategy`` predicts by a selectable rule (the BGMM strategies)."""
+    return dataclasses.is_dataclass(strategy) and any(
+        f.name == "prediction" for f in dataclasses.fields(strategy)
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("strategies", "acq", "predictions"))
 def model_step(
     root_key: Array,
     evaluation: Array,
@@ -205,6 +314,7 @@ def model_step(
     covariance_prior: Array,
     strategies: tuple,
     acq: acquisition.AcquisitionConfig,
+    predictions: tuple = ("mixture_mean",),
 ) -> StepOutput:
     """Fit, predict, select and measure for every strategy and repetition in one call.
 
@@ -219,7 +329,7 @@ def model_step(
         candidates: (G, D_c) (ignored by box tasks). bounds: (D_c, 2).
         test_contexts: (M, D_c). entropy_grid: (E, D_c).
         strategies: static tuple of strategy objects. acq: the BGMM/entropy settings of the
-            entropy measurement.
+            entropy measurement. predictions: static tuple of prediction rules.
     """
     box = exclude.shape[-1] == 0
     key = jax.random.fold_in(root_key, evaluation)
@@ -230,7 +340,16 @@ def model_step(
         def one(rep, x, excl, strategy=strategy, key_s=key_s):
             k_fit, k_select = jax.random.split(jax.random.fold_in(key_s, rep))
             model = strategy.fit(k_fit, x, n_demos, covariance_prior)
-            predicted = strategy.predict(model, test_contexts)
+            if uses_predictions(strategy):  # every rule from the same fit
+                predicted = jnp.stack(
+                    [
+                        dataclasses.replace(strategy, prediction=rule).predict(model, test_contexts)
+                        for rule in predictions
+                    ]
+                )
+            else:
+                own = strategy.predict(model, test_contexts)
+                predicted = jnp.broadcast_to(own, (len(predictions), *own.shape))
             if box:
                 index = jnp.array(-1, jnp.int32)
                 nxt = strategy.select_in_box(k_select, model, bounds)
@@ -268,7 +387,9 @@ class RunState:
     """Everything a run has done so far (NumPy; what the checkpoint holds).
 
     ``completed`` evaluations are recorded; arrays have a leading (S, R) and an evaluation
-    axis of length ``n_iterations + 1`` (NaN / -1 where not yet done). ``*_map`` and
+    axis of length ``n_iterations + 1`` (NaN / -1 where not yet done), then for ``cost`` and
+    ``trajectory_error`` a prediction-rule axis P (``config.predictions``) and the M test
+    contexts; ``cost`` is NaN at evaluations outside ``config.eval_at``. ``*_map`` and
     ``marginal_*`` are kept for repetition 0 only (the Fig. 7 panels). ``seconds[e]`` is the
     wall time of evaluation e's model step (fits, entropy, selection) and of its simulator
     work (the evaluation pours, and for a box task the requested demonstrations).
@@ -278,7 +399,8 @@ class RunState:
     X: np.ndarray  # (S, R, N_max, d)
     exclude: np.ndarray  # (S, R, G) bool (G = 0 for a box task)
     mean_entropy: np.ndarray  # (S, R, I + 1)
-    cost: np.ndarray  # (S, R, I + 1, M)
+    cost: np.ndarray  # (S, R, I + 1, P, M)
+    trajectory_error: np.ndarray  # (S, R, I + 1, P, M)
     next_context: np.ndarray  # (S, R, I + 1, D_c)
     next_index: np.ndarray  # (S, R, I + 1) int
     entropy_map: np.ndarray  # (S, I + 1, E) repetition 0
@@ -293,8 +415,13 @@ class RunState:
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> RunState:
+        arrays = dict(arrays)
         if "seconds" not in arrays:  # a checkpoint of a release that did not time the parts
-            arrays = {**arrays, "seconds": np.full((arrays["cost"].shape[2], 2), np.nan)}
+            arrays["seconds"] = np.full((arrays["cost"].shape[2], 2), np.nan)
+        if arrays["cost"].ndim == 4:  # a release with one prediction rule (the mixture mean)
+            arrays["cost"] = arrays["cost"][:, :, :, None]
+        if "trajectory_error" not in arrays:
+            arrays["trajectory_error"] = np.full(arrays["cost"].shape, np.nan)
         kw = {f.name: arrays[f.name] for f in dataclasses.fields(cls)}
         kw["completed"] = int(kw["completed"])
         kw["elapsed"] = float(kw["elapsed"])
@@ -323,13 +450,15 @@ def initial_state(config: ExperimentConfig, task: Task) -> RunState:
         rows = np.concatenate([c, w], axis=1).reshape(n_r, config.n_initial, d)
         X[:, :, : config.n_initial] = rows[None]
     m, e = len(task.test_contexts), len(task.entropy_grid)
+    n_p = len(config.predictions)
     nan = np.nan
     return RunState(
         completed=0,
         X=X,
         exclude=exclude,
         mean_entropy=np.full((n_s, n_r, n_i + 1), nan),
-        cost=np.full((n_s, n_r, n_i + 1, m), nan),
+        cost=np.full((n_s, n_r, n_i + 1, n_p, m), nan),
+        trajectory_error=np.full((n_s, n_r, n_i + 1, n_p, m), nan),
         next_context=np.full((n_s, n_r, n_i + 1, dc), nan),
         next_index=np.full((n_s, n_r, n_i + 1), -1, dtype=np.int64),
         entropy_map=np.full((n_s, n_i + 1, e), nan),
@@ -364,7 +493,9 @@ def evaluate_once(
     """:func:`model_step` at ``state.completed`` (NumPy outputs)."""
     dtype = jnp.dtype(config.dtype)
     n = config.n_initial + state.completed
-    acq = acquisition.AcquisitionConfig(task.n_context, config.max_components)
+    acq = acquisition.AcquisitionConfig(
+        task.n_context, config.max_components, mean_precision_prior=config.mean_precision_prior
+    )
     cands = task.candidates if task.uses_database else np.zeros((1, task.n_context))
     args = dict(
         X=jnp.asarray(state.X, dtype),
@@ -387,6 +518,7 @@ def evaluate_once(
         covariance_prior=jnp.asarray(task.covariance_prior, dtype),
         strategies=strategies,
         acq=acq,
+        predictions=config.predictions,
         **args,
     )
     return jax.tree.map(np.asarray, out)
@@ -403,14 +535,29 @@ def advance(
     out = evaluate_once(config, task, state, strategies, devices)
     t1 = time.perf_counter()
     n_s, n_r, m = len(strategies), config.n_repetitions, len(task.test_contexts)
-    contexts = np.broadcast_to(task.test_contexts, (n_s, n_r, *task.test_contexts.shape))
-    predicted = np.asarray(out.predicted, dtype=float)
+    predicted = np.asarray(out.predicted, dtype=float)  # (S, R, P, M, D_w)
     if not np.all(np.isfinite(predicted)):
         raise FloatingPointError(f"non-finite predicted weights at evaluation {e}")
-    costs = np.asarray(
-        task.evaluate(contexts.reshape(-1, task.n_context), predicted.reshape(n_s * n_r * m, -1))
-    )
-    state.cost[:, :, e] = costs.reshape(n_s, n_r, m)
+    # one (strategy, rule) arm per rule for the BGMM strategies, one for the others: their
+    # prediction does not depend on the rule, so it is poured once and shared
+    arms = [(s, p) for s, st in enumerate(strategies) for p in range(len(config.predictions))]
+    arms = [(s, p) for s, p in arms if p == 0 or uses_predictions(strategies[s])]
+    weights = np.stack([predicted[s, :, p] for s, p in arms])  # (A, R, M, D_w)
+    flat = weights.reshape(-1, weights.shape[-1])  # batch order (arm, repetition, test context)
+    test_index = np.tile(np.arange(m), len(arms) * n_r)
+
+    def scatter(target, values):
+        values = values.reshape(len(arms), n_r, m)
+        for a, (s, p) in enumerate(arms):
+            rules = [p] if uses_predictions(strategies[s]) else range(len(config.predictions))
+            for q in rules:
+                target[s, :, e, q] = values[a]
+
+    if task.trajectory_error is not None:
+        scatter(state.trajectory_error, np.asarray(task.trajectory_error(test_index, flat)))
+    if config.n_initial + e in config.stages:
+        contexts = task.test_contexts[test_index]
+        scatter(state.cost, np.asarray(task.evaluate(contexts, flat)))
     state.mean_entropy[:, :, e] = out.mean_entropy
     state.next_context[:, :, e] = out.next_context
     state.next_index[:, :, e] = out.next_index
@@ -469,9 +616,15 @@ def run(
 
     task.validate(config)
     opts = strategy_options or {}
-    strategies = tuple(
-        make_strategy(name, task.n_context, **opts.get(name, {})) for name in config.strategies
-    )
+    strategies = []
+    for name in config.strategies:
+        strategy = make_strategy(name, task.n_context, **opts.get(name, {}))
+        if uses_predictions(strategy) and config.mean_precision_prior is not None:
+            strategy = dataclasses.replace(
+                strategy, mean_precision_prior=config.mean_precision_prior
+            )
+        strategies.append(strategy)
+    strategies = tuple(strategies)
     out = Path(out_dir)
     record = _config_record(config, task)
     ckpt = out / CHECKPOINT
@@ -502,12 +655,11 @@ def run(
         io.save_npz(ckpt, {**state.arrays(), "config_json": json.dumps(record)})
         done_here += 1
         bar.update(1)
-        bar.set_postfix(
-            {
-                s: f"{np.nanmean(state.cost[i, :, state.completed - 1]):.2f}"
-                for i, s in enumerate(config.strategies)
-            }
-        )
+        last = state.cost[:, :, state.completed - 1, 0]  # (S, R, M), the first rule
+        if np.isfinite(last).any():
+            bar.set_postfix(
+                {s: f"{np.nanmean(last[i]):.2f}" for i, s in enumerate(config.strategies)}
+            )
     bar.close()
     if state.completed == total:
         io.save_npz(out / RESULTS, results_arrays(config, task, state))
@@ -519,8 +671,15 @@ def results_arrays(config: ExperimentConfig, task: Task, state: RunState) -> dic
     return {
         **state.arrays(),
         "strategies": np.array(config.strategies),
+        "predictions": np.array(config.predictions),
+        "eval_at": np.array(config.stages),
         "n_demos": config.n_initial + np.arange(config.n_iterations + 1),
         "test_contexts": task.test_contexts,
+        **{
+            name: np.asarray(getattr(task, name))
+            for name in ("reference_cost", "unavoidable_cost")
+            if getattr(task, name) is not None
+        },
         "entropy_grid": task.entropy_grid,
         "bounds": task.bounds,
         "config_json": json.dumps(_config_record(config, task)),
@@ -528,7 +687,19 @@ def results_arrays(config: ExperimentConfig, task: Task, state: RunState) -> dic
 
 
 def load_results(path: str | Path) -> dict:
-    """A results (or checkpoint) file: arrays plus ``config`` parsed from JSON."""
+    """A results (or checkpoint) file: arrays plus ``config`` parsed from JSON.
+
+    Files of runs with one prediction rule and no trajectory metric get the rule axis
+    (``cost`` (S, R, I + 1, 1, M), ``predictions`` ["mixture_mean"]) and a NaN
+    ``trajectory_error``, so that every results file reads the same way.
+    """
     arrays = io.load_npz(path)
     arrays["config"] = json.loads(str(arrays.pop("config_json")))
+    if arrays["cost"].ndim == 4:
+        arrays["cost"] = arrays["cost"][:, :, :, None]
+        arrays.setdefault("predictions", np.array(["mixture_mean"]))
+    if "trajectory_error" not in arrays:
+        arrays["trajectory_error"] = np.full(arrays["cost"].shape, np.nan)
+    if "eval_at" not in arrays and "n_demos" in arrays:
+        arrays["eval_at"] = arrays["n_demos"]
     return arrays

@@ -32,12 +32,17 @@ def save_figure(fig, stem: str | Path, formats: Sequence[str] = ("png", "pdf")) 
 
 
 def _band(ax, x, values, name, label=None):
-    """Mean over axis 0 with a +- one standard deviation band."""
-    mean = np.nanmean(values, axis=0)
-    std = np.nanstd(values, axis=0)
+    """Mean over axis 0 with a +- one standard deviation band (stages that are all NaN are
+    left out: a run poured only at some numbers of demonstrations)."""
+    x = np.asarray(x)
+    done = np.any(np.isfinite(values), axis=0)
+    if not np.any(done):
+        return
+    mean = np.nanmean(values[:, done], axis=0)
+    std = np.nanstd(values[:, done], axis=0)
     color = COLORS.get(name)
-    ax.plot(x, mean, color=color, label=label or LABELS.get(name, name), lw=1.8)
-    ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+    ax.plot(x[done], mean, color=color, label=label or LABELS.get(name, name), lw=1.8, marker=".")
+    ax.fill_between(x[done], mean - std, mean + std, color=color, alpha=0.2, lw=0)
 
 
 def plot_learning_curves(
@@ -46,14 +51,23 @@ def plot_learning_curves(
     cost: np.ndarray,
     strategies: Sequence[str],
     title: str = "",
+    *,
+    predictions: Sequence[str] = ("mixture_mean",),
+    trajectory_error: np.ndarray | None = None,
+    reference_cost: np.ndarray | None = None,
 ):
-    """Figs. 4-6: (a) mean epistemic entropy and (b) task cost against the demonstrations.
+    """Figs. 4-6: (a) mean epistemic entropy and (b) task cost against the demonstrations,
+    with (c) the trajectory error when given; one row per prediction rule.
 
     Args:
         n_demos: (I,) number of demonstrations at each evaluation.
         mean_entropy: (S, R, I) mean H_lower over the context space.
-        cost: (S, R, I, M) task cost at each test context (averaged over M per repetition).
+        cost: (S, R, I, P, M) task cost at each test context (averaged over M per repetition;
+            NaN where the run did not pour), P = len(predictions); (S, R, I, M) for P = 1.
         strategies: S names.
+        predictions: the P prediction rules (row titles).
+        trajectory_error: (S, R, I, P, M) or None: RMS difference to the demonstrator.
+        reference_cost: (M,) or None: the demonstrator's cost (a dashed line).
     Returns:
         the matplotlib figure (bands: +- one standard deviation over repetitions).
     """
@@ -62,17 +76,34 @@ def plot_learning_curves(
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    for s, name in enumerate(strategies):
-        _band(axes[0], n_demos, mean_entropy[s], name)
-        _band(axes[1], n_demos, np.nanmean(cost[s], axis=-1), name)
-    axes[0].set_ylabel("mean epistemic entropy (H_lower)")
-    axes[1].set_ylabel("task cost |in mug - desired| (balls)")
-    for ax, tag in zip(axes, "ab", strict=True):
-        ax.set_xlabel("number of demonstrations")
-        ax.set_title(f"({tag}) {title}".strip())
-        ax.grid(alpha=0.3)
-    axes[1].legend(frameon=False)
+    if cost.ndim == 4:
+        cost = cost[:, :, :, None]
+        trajectory_error = None if trajectory_error is None else trajectory_error[:, :, :, None]
+    n_p = cost.shape[3]
+    if len(predictions) != n_p:
+        raise ValueError(f"{len(predictions)} prediction names for {n_p} rules in cost")
+    with_error = trajectory_error is not None and np.isfinite(trajectory_error).any()
+    n_col = 3 if with_error else 2
+    fig, axes = plt.subplots(n_p, n_col, figsize=(5 * n_col, 3.8 * n_p), squeeze=False)
+    for p, rule in enumerate(predictions):
+        row = axes[p]
+        for s, name in enumerate(strategies):
+            _band(row[0], n_demos, mean_entropy[s], name)
+            _band(row[1], n_demos, np.mean(cost[s, :, :, p], axis=-1), name)
+            if with_error:
+                _band(row[2], n_demos, np.mean(trajectory_error[s, :, :, p], axis=-1), name)
+        if reference_cost is not None:
+            row[1].axhline(np.mean(reference_cost), color="k", ls="--", lw=1, label="demonstrator")
+        row[0].set_ylabel("mean epistemic entropy (H_lower)")
+        row[1].set_ylabel("task cost |in mug - desired| (balls)")
+        if with_error:
+            row[2].set_ylabel("RMS trajectory error to the demonstrator")
+        for ax, tag in zip(row, "abc", strict=False):
+            ax.set_xlabel("number of demonstrations")
+            head = f"({tag}) {title}".strip()
+            ax.set_title(f"{head}, {rule}" if n_p > 1 or rule != "mixture_mean" else head)
+            ax.grid(alpha=0.3)
+        row[1].legend(frameon=False)
     fig.tight_layout()
     return fig
 

@@ -3,7 +3,7 @@
 From a fitted BGMM over joint vectors ``[c, w]`` (context dimensions first), the posterior
 predictive of a new pair is a mixture of multivariate Student-t distributions (paper Eq. 5;
 Bishop PRML 10.81-10.82). This module uses the *covariance* form of the scale throughout
-(paper-notes item 1), with ``d = D_c + D_w`` the joint dimension (paper-notes item 2):
+(docs/method.md, Sec. 3), with ``d = D_c + D_w`` the joint dimension (docs/method.md, Sec. 3):
 
     dof_k   = nu_k + 1 - d
     Sigma_k = (1 + beta_k) / (beta_k dof_k) * W_k^{-1}
@@ -24,7 +24,7 @@ aleatoric part ``dof_k / dof'_k S_k`` (Eq. 12, independent of ``c``) and an epis
 *scalar* times the fixed ``S_k``, :class:`Conditional` stores the scalars and
 :class:`ConditionalModel` the matrices (and their Cholesky factors), once per fit.
 
-Moments need ``dof'_k > 2`` (paper-notes item 4). Rule used everywhere moments are taken
+Moments need ``dof'_k > 2`` (docs/method.md, Sec. 5). Rule used everywhere moments are taken
 (:func:`moment_log_weights`): components with ``dof'_k - 2 <= dof_margin`` (default 0.5) are
 left out and the conditional weights renormalised over the rest; if no component qualifies,
 the one of largest ``dof'`` is kept. With scikit-learn's default ``degrees_of_freedom_prior = d``
@@ -49,7 +49,19 @@ from bpromp_jax import bgmm
 
 Array = jax.Array
 
-DOF_MARGIN = 0.5  # components need dof' > 2 + DOF_MARGIN for moments (paper-notes item 4)
+DOF_MARGIN = 0.5  # components need dof' > 2 + DOF_MARGIN for moments (docs/method.md, Sec. 5)
+
+#: How a point prediction of w at a context is made from the conditional mixture
+#: (docs/method.md, Sec. 8): the mixture mean sum_k pi_k(c) mu_k(c), or the conditional mean
+#: mu_k(c) of the single component of largest pi_k(c).
+PREDICTIONS = ("mixture_mean", "top_component")
+
+
+def check_prediction(prediction: str) -> str:
+    """``prediction`` if it is one of :data:`PREDICTIONS`; ValueError naming it otherwise."""
+    if prediction not in PREDICTIONS:
+        raise ValueError(f"unknown prediction {prediction!r}; choose one of {PREDICTIONS}")
+    return prediction
 
 
 class StudentTMixture(NamedTuple):
@@ -265,7 +277,7 @@ def scale_matrices(model: ConditionalModel, cond: Conditional) -> tuple[Array, A
 def moment_log_weights(cond: Conditional, dof_margin: float = DOF_MARGIN) -> Array:
     """Conditional log weights renormalised over components with finite variance; (..., K).
 
-    Components with ``dof' - 2 <= dof_margin`` get -inf (paper-notes item 4; module docstring).
+    Components with ``dof' - 2 <= dof_margin`` get -inf (docs/method.md, Sec. 5).
     """
     ok = cond.dofs - 2.0 > dof_margin
     best = cond.dofs == jnp.max(cond.dofs, axis=-1, keepdims=True)
@@ -292,15 +304,43 @@ class WeightMoments(NamedTuple):
     epistemic: Array
 
 
-@functools.partial(jax.jit, static_argnames=("dof_margin",))
+def prediction_log_weights(
+    cond: Conditional, dof_margin: float = DOF_MARGIN, prediction: str = "mixture_mean"
+) -> Array:
+    """The component weights a point prediction uses, in log space; (..., K).
+
+    ``"mixture_mean"``: :func:`moment_log_weights`. ``"top_component"``: 0 for the component of
+    largest weight among those :func:`moment_log_weights` keeps (the first on ties), -inf for
+    the others.
+    """
+    lw = moment_log_weights(cond, dof_margin)
+    if check_prediction(prediction) == "mixture_mean":
+        return lw
+    top = jnp.argmax(lw, axis=-1)
+    one_hot = jnp.arange(lw.shape[-1]) == top[..., None]
+    return jnp.where(one_hot, jnp.zeros_like(lw), -jnp.inf)
+
+
+@functools.partial(jax.jit, static_argnames=("dof_margin", "prediction"))
 def weight_moments(
-    model: ConditionalModel, cond: Conditional, dof_margin: float = DOF_MARGIN
+    model: ConditionalModel,
+    cond: Conditional,
+    dof_margin: float = DOF_MARGIN,
+    prediction: str = "mixture_mean",
 ) -> WeightMoments:
-    """Moments of p(w | c) for ONE context (vmap for batches)."""
-    w = jnp.exp(moment_log_weights(cond, dof_margin))  # (K,)
+    """Moments of p(w | c) for ONE context (vmap for batches).
+
+    ``prediction="top_component"`` gives the moments of the single component of largest
+    conditional weight (its mean mu_k(c), Eq. 9, and its own aleatoric / epistemic parts; no
+    spread between components); the default is the whole moment-matched mixture.
+    """
+    w = jnp.exp(prediction_log_weights(cond, dof_margin, prediction))  # (K,)
     safe = jnp.where(w > 0, cond.dofs, 3.0)
     var_factor = jnp.where(w > 0, safe / (safe - 2.0), 0.0)
-    mean = jnp.sum(w[:, None] * cond.means, axis=0)
+    if prediction == "top_component":  # exactly mu_k(c), whatever the other components hold
+        mean = cond.means[jnp.argmax(w)]
+    else:
+        mean = jnp.sum(w[:, None] * cond.means, axis=0)
     centred = cond.means - mean
     between = jnp.einsum("k,ki,kj->ij", w, centred, centred)
     al = jnp.einsum("k,kij->ij", w * var_factor * cond.aleatoric_factor, model.schur)

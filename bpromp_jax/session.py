@@ -24,6 +24,7 @@ Bad input raises :class:`ValueError` before anything is written.
 from __future__ import annotations
 
 import contextlib
+import copy
 import csv
 import datetime as _dt
 import hashlib
@@ -41,6 +42,7 @@ from sklearn.utils import check_array
 
 from bpromp_jax import io, plotting, promp
 from bpromp_jax.bayesian_promp import BayesianProMP
+from bpromp_jax.predictive import check_prediction
 
 try:  # POSIX advisory locks keep a robot program and the console script from racing
     import fcntl
@@ -739,8 +741,12 @@ class Session:
         out: str | os.PathLike | None = None,
         plot: bool = True,
         seed: int | None = None,
+        prediction: str = "mixture_mean",
     ) -> Prediction:
         """The predicted trajectory distribution at ``context`` (D_c,).
+
+        ``prediction`` is :class:`BayesianProMP`'s: ``"mixture_mean"`` (the whole conditional
+        mixture) or ``"top_component"`` (its component of largest weight at ``context``).
 
         With ``out`` (a ``.csv`` path) it writes the CSV (columns ``step``, then for each
         dimension ``<name>``, ``<name>_aleatoric_std``, ``<name>_epistemic_std``) and, with
@@ -754,7 +760,8 @@ class Session:
             ValueError: a bad context or fewer than 2 demonstrations; nothing is written.
         """
         c = self.check_context(context)
-        model = self.fit(seed)
+        check_prediction(prediction)
+        model = copy.copy(self.fit(seed)).set_params(prediction=prediction)  # cache untouched
         dist = model.predict_distribution(c[None])
         pred = Prediction(dist.mean[0], dist.aleatoric_std[0], dist.epistemic_std[0])
         if out is not None:

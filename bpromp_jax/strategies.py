@@ -168,7 +168,7 @@ class _Interface:
             key: PRNG key (used by Ours/Random's k-means and Conkey19's threshold samples).
             X: (N_max, D_c + D_w) joint rows [c, w]; rows past ``n_demos`` are padding.
             n_demos: () int in [2, N_max].
-            covariance_prior: (d, d) the BGMM's covariance prior (paper-notes item 7; also
+            covariance_prior: (d, d) the BGMM's covariance prior (docs/method.md, Sec. 2; also
                 Conkey19's prior covariance; unused by GP).
         """
         if _concrete(X, n_demos, covariance_prior):
@@ -226,15 +226,24 @@ def bgmm_fit(
     return model
 
 
-@functools.partial(jax.jit, static_argnames=("dof_margin",))
-def bgmm_predict(model: ConditionalModel, contexts: Array, dof_margin: float = DOF_MARGIN) -> Array:
-    """E[w | c] = sum_k pi_k(c) mu_k(c) (Eqs. 7, 9) at contexts (M, D_c); (M, D_w).
+@functools.partial(jax.jit, static_argnames=("dof_margin", "prediction"))
+def bgmm_predict(
+    model: ConditionalModel,
+    contexts: Array,
+    dof_margin: float = DOF_MARGIN,
+    prediction: str = "mixture_mean",
+) -> Array:
+    """Point predictions of w at contexts (M, D_c); (M, D_w).
 
-    The mean of :func:`bpromp_jax.predictive.weight_moments` (components kept by the moment
-    rule of :func:`bpromp_jax.predictive.moment_log_weights`, as ``BayesianProMP`` predicts).
+    ``prediction="mixture_mean"``: E[w | c] = sum_k pi_k(c) mu_k(c) (Eqs. 7, 9);
+    ``"top_component"``: mu_k(c) of the component of largest pi_k(c). Both over the components
+    kept by :func:`bpromp_jax.predictive.moment_log_weights`, as ``BayesianProMP`` predicts
+    (the mean of :func:`bpromp_jax.predictive.weight_moments`).
     """
     cond = predictive.conditional(model, contexts)
-    return jax.vmap(lambda c: predictive.weight_moments(model, c, dof_margin).mean)(cond)
+    return jax.vmap(lambda c: predictive.weight_moments(model, c, dof_margin, prediction).mean)(
+        cond
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -243,19 +252,25 @@ class _BGMMStrategy(_Interface):
 
     Attributes:
         n_context: D_c, the number of leading context dimensions of the joint rows.
-        max_components: K_max; K = min(K_max, N - 1) (paper-notes item 6).
+        max_components: K_max; K = min(K_max, N - 1) (docs/method.md, Sec. 2).
         bgmm: the BGMM's static settings (scikit-learn's defaults; full covariances).
         dof_margin: the moment rule of :func:`bpromp_jax.predictive.moment_log_weights`.
+        prediction: the point prediction ``predict`` makes, one of
+            :data:`bpromp_jax.predictive.PREDICTIONS` (docs/method.md, Sec. 8).
+        mean_precision_prior: the BGMM's beta_0 (None: scikit-learn's default, 1).
     """
 
     n_context: int
     max_components: int = 5
     bgmm: bgmm.BGMMConfig = dataclasses.field(default_factory=bgmm.BGMMConfig)
     dof_margin: float = DOF_MARGIN
+    prediction: str = "mixture_mean"
+    mean_precision_prior: float | None = None
 
     def __post_init__(self):
         _check_n_context(self.n_context)
         _check_count(max_components=self.max_components)
+        predictive.check_prediction(self.prediction)
         self.acquisition_config  # noqa: B018  (validates the BGMM settings)
 
     @property
@@ -266,6 +281,7 @@ class _BGMMStrategy(_Interface):
             max_components=self.max_components,
             bgmm=self.bgmm,
             dof_margin=self.dof_margin,
+            mean_precision_prior=self.mean_precision_prior,
         )
 
     def _fit(self, key, X, n_demos, covariance_prior) -> ConditionalModel:
@@ -273,7 +289,7 @@ class _BGMMStrategy(_Interface):
         return bgmm_fit(key, X, n_demos, covariance_prior, config=self.acquisition_config)
 
     def _predict(self, model: ConditionalModel, contexts: Array) -> Array:
-        return bgmm_predict(model, contexts, dof_margin=self.dof_margin)
+        return bgmm_predict(model, contexts, dof_margin=self.dof_margin, prediction=self.prediction)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -697,7 +713,7 @@ def conkey_predict(model: Conkey19Model, n_context: int, contexts: Array) -> Arr
 
 @dataclasses.dataclass(frozen=True)
 class Conkey19(_ScoreArgmax):
-    """The Conkey19 baseline (Conkey & Hermans, Humanoids 2019; paper Sec. V, paper-notes).
+    """The Conkey19 baseline (Conkey & Hermans, Humanoids 2019; docs/method.md, Sec. 9).
 
     A library of at most ``max_components`` = 22 joint Gaussians over ``[c, w]`` (enough for one
     component per demonstration of the paper's 2 + 20), grown incrementally (:func:`conkey_fit`)
