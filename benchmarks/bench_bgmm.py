@@ -48,7 +48,7 @@ def make_data(n: int, dc: int, dw: int, seed: int) -> np.ndarray:
 def covariance_prior(dc: int, dw: int) -> np.ndarray:
     from bpromp_jax.bayesian_promp import paper_covariance_prior
 
-    return paper_covariance_prior(dc, dw)  # paper-notes item 7
+    return paper_covariance_prior(dc, dw)  # docs/method.md, Sec. 2
 
 
 def kmeans_resp(X: np.ndarray, k: int) -> np.ndarray:

@@ -7,7 +7,7 @@ What it does, on the CPU in about a minute:
    tilts), with human-like variation in timing and amplitude; projects each onto 20 RBFs
    (Eq. 2) and forms the joint vectors ``[c, w]`` (d = 21).
 2. Fits ``bpromp_jax.BayesianGaussianMixture`` and scikit-learn's estimator from the same
-   initial responsibilities with the paper's priors (paper-notes items 6-7) and reports the
+   initial responsibilities with the paper's priors (docs/method.md, Sec. 2) and reports the
    largest relative difference of the fitted attributes.
 3. Runs 20 "repetitions" of an active-learning-sized problem at once: 20 random datasets of
    N = 2..22 demonstrations, padded and masked so that ONE compiled, vmapped function fits
@@ -58,7 +58,7 @@ def joint_vectors(contexts: np.ndarray, trajectories: np.ndarray) -> np.ndarray:
 def covariance_prior(dc: int, dw: int) -> np.ndarray:
     from bpromp_jax.bayesian_promp import paper_covariance_prior
 
-    return paper_covariance_prior(dc, dw)  # paper-notes item 7
+    return paper_covariance_prior(dc, dw)  # docs/method.md, Sec. 2
 
 
 def parity_with_sklearn(X: np.ndarray, k: int) -> dict:

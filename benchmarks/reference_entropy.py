@@ -1,6 +1,6 @@
 """Independent NumPy/SciPy reference for the epistemic entropy (paper Secs. III-C, IV).
 
-Written from the paper's Eqs. 5-16 with the errata of ``paper-notes.md``; it imports nothing
+Written from the paper's Eqs. 5-16 with the departures of docs/method.md; it imports nothing
 from ``bpromp_jax`` and is deliberately plain: one context at a time, a Python loop over
 components and over pairs of components, ``numpy.linalg.solve``/``slogdet`` on every matrix.
 It is a yardstick for correctness and speed, not an implementation to use.
@@ -13,7 +13,7 @@ as a dict or as the estimator itself (scikit-learn's or ``bpromp_jax``'s): ``wei
 
 Method (the project's documented specification):
 
-a. Predictive Student-t per component (Bishop 10.81 in covariance form, paper-notes item 1):
+a. Predictive Student-t per component (Bishop 10.81 in covariance form, docs/method.md, Sec. 3):
    dof ``nu_hat = nu + 1 - d``, scale ``Sigma = (1 + beta) nu / (beta nu_hat) covariances_``,
    location ``m = means_``, weight ``pi_hat = weights_``.
 b. Conditioning on one context c (Eqs. 6-13): ``delta2 = (c - m_c)^T Sigma_cc^{-1} (c - m_c)``,
@@ -21,13 +21,13 @@ b. Conditioning on one context c (Eqs. 6-13): ``delta2 = (c - m_c)^T Sigma_cc^{-
    ``nu' = nu_hat + D_c``, location ``m_w + Sigma_wc Sigma_cc^{-1} (c - m_c)``, Schur complement
    ``S = Sigma_ww - Sigma_wc Sigma_cc^{-1} Sigma_cw``, scales ``L_al = nu_hat/nu' S``,
    ``L_ep = delta2/nu' S``, ``L = (nu_hat + delta2)/nu' S``.
-c. Epistemic GMM (Eq. 14, dof rule of paper-notes item 4): keep the components with
+c. Epistemic GMM (Eq. 14, dof rule of docs/method.md, Sec. 5): keep the components with
    ``nu' - 2 > dof_margin`` (if none, only the one of largest ``nu'``), renormalise their
    conditional weights, covariances ``nu'/(nu' - 2) max(delta2, delta_floor)/nu' S``.
 d. Pairwise-distance entropy bounds of a Gaussian mixture (Kolchinsky & Tracey 2017):
    ``H = sum_i pi_i H(p_i) - sum_i pi_i log sum_j pi_j exp(-D(p_i, p_j))`` with
    ``H(p_i) = D_w/2 (log 2 pi + 1) + 1/2 log|Sigma_i|`` (D_w the WEIGHT dimension: Eq. 15's
-   "K" is a typo, paper-notes item 3); D = Chernoff-alpha divergence (Eq. 16) gives the lower
+   "K" is a typo, docs/method.md, Sec. 6); D = Chernoff-alpha divergence (Eq. 16) gives the lower
    bound, D = KL(p_i || p_j) the upper bound.
 """
 

@@ -18,7 +18,7 @@ Mixture Entropy with Pairwise Distances", Entropy 2017):
 
 a lower bound with the Chernoff alpha-divergence ``D = C_alpha`` (paper Eq. 16; alpha = 1/2 is the
 Bhattacharyya distance) and an upper bound with ``D = KL``. The constant is ``D_w`` (the weight
-dimension), not ``K`` as printed in the paper's Eq. 15 (paper-notes item 3): the argmax over
+dimension), not ``K`` as printed in the paper's Eq. 15 (docs/method.md, Sec. 6): the argmax over
 contexts is unchanged, the values differ.
 
 Fast path. Every Sigma~_k(c) is a scalar s_k(c) times a fixed S_k, and mu_k(c) is affine in c. With

@@ -1,7 +1,7 @@
 """Probabilistic movement primitives (ProMPs): basis, weights, alignment, conditioning.
 
 Pure-functional JAX implementation of Sec. III-A of Kulak et al., "Active Learning of Bayesian
-Probabilistic Movement Primitives" (RA-L 2021), with the basis of Sec. V / paper-notes item 8
+Probabilistic Movement Primitives" (RA-L 2021), with the basis of Sec. V / docs/method.md, Sec. 1
 and the standard ProMP via-point conditioning of Paraschos et al. (NeurIPS 2013).
 
 Conventions (used throughout the package)
@@ -182,7 +182,7 @@ def rbf_basis(
     normalize: bool = False,
     dtype: jnp.dtype | None = None,
 ) -> RBFBasis:
-    """Gaussian RBF basis of Sec. V (paper-notes item 8).
+    """Gaussian RBF basis of Sec. V (docs/method.md, Sec. 1).
 
     ``M = n_basis`` centres evenly spread over the time steps, ``c = linspace(0, T - 1, M)``;
     width ``h = ((T - 1) / M)^2``, a *variance* in time steps squared;

@@ -17,7 +17,7 @@ def paper_like_data(n: int, n_context: int, n_weights: int, seed: int = 0) -> np
 
 
 def paper_covariance_prior(n_context: int, n_weights: int) -> np.ndarray:
-    """paper-notes item 7: diag([0.1^2] * D_c + [1^2] * M*D)."""
+    """docs/method.md, Sec. 2: diag([0.1^2] * D_c + [1^2] * M*D)."""
     return np.diag([0.1**2] * n_context + [1.0**2] * n_weights)
 
 

@@ -120,7 +120,7 @@ PAPER_SHAPES = [  # (N, D_c, M*D): N = 2..400, d = 21, 22, 123
 def test_parity_paper_shaped(x64, shape, weight_type):
     n, dc, dw = shape
     X = paper_like_data(n, dc, dw, seed=n)
-    k = min(5, n - 1)  # paper-notes item 6
+    k = min(5, n - 1)  # docs/method.md, Sec. 2
     labels = KMeans(n_clusters=k, n_init=1, random_state=0).fit(X).labels_
     resp = np.eye(k)[labels]
     ours, sk = fit_both(

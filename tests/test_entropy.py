@@ -124,7 +124,7 @@ def test_bounds_bracket_monte_carlo_on_a_fitted_model(x64):
 
 
 def test_entropy_uses_the_weight_dimension_constant(x64):
-    """Eq. 15 with D_w (paper-notes item 3): one component gives the Gaussian entropy in D_w."""
+    """Eq. 15 with D_w (docs/method.md, Sec. 6): one component gives the Gaussian entropy in D_w."""
     model = _fitted_model(2, 1, 20)  # K = min(5, N - 1) = 1
     c = jnp.asarray([[0.7]])
     cond = predictive.condition(model, c[0])

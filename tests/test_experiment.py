@@ -23,8 +23,13 @@ from bpromp_jax import experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = experiment.ExperimentConfig(
-    strategies=("ours", "random", "gp", "conkey19"), n_repetitions=2, n_iterations=3, seed=3
+    strategies=("ours", "random", "gp", "conkey19"),
+    n_repetitions=2,
+    n_iterations=3,
+    seed=3,
+    predictions=("mixture_mean", "top_component"),
 )
+TEST_CONTEXTS = np.array([[0.1], [0.5], [0.9]])
 
 
 def truth(c):
@@ -42,14 +47,20 @@ def synthetic_task(n_candidates: int = 25) -> experiment.Task:
         calls.append(len(c))
         return np.linalg.norm(w - truth(c), axis=1)
 
+    def trajectory_error(index, w):
+        return np.sqrt(np.mean((w - truth(TEST_CONTEXTS[index])) ** 2, axis=1))
+
     task = experiment.Task(
         bounds=np.array([[0.0, 1.0]]),
         covariance_prior=np.diag([0.1**2] + [1.0] * 3),
         entropy_grid=contexts,
-        test_contexts=np.array([[0.1], [0.5], [0.9]]),
+        test_contexts=TEST_CONTEXTS,
         evaluate=evaluate,
         candidates=contexts,
         candidate_weights=weights,
+        reference_cost=np.zeros(3),
+        unavoidable_cost=np.array([0.0, 0.0, 1.0]),
+        trajectory_error=trajectory_error,
         metadata={"task": "synthetic"},
     )
     task.calls = calls
@@ -75,8 +86,12 @@ def test_run_completes_and_writes_well_formed_results(reference):
     assert res["config"]["experiment"]["strategies"] == list(CONFIG.strategies)
     assert json.loads((out / experiment.CONFIG).read_text())["task"] == {"task": "synthetic"}
     assert res["mean_entropy"].shape == (n_s, n_r, n_e)
-    assert res["cost"].shape == (n_s, n_r, n_e, 3)
+    assert res["cost"].shape == res["trajectory_error"].shape == (n_s, n_r, n_e, 2, 3)
     assert np.all(np.isfinite(res["mean_entropy"])) and np.all(np.isfinite(res["cost"]))
+    assert np.all(np.isfinite(res["trajectory_error"]))
+    assert list(res["predictions"]) == ["mixture_mean", "top_component"]
+    np.testing.assert_array_equal(res["eval_at"], [2, 3, 4, 5])
+    np.testing.assert_array_equal(res["unavoidable_cost"], [0, 0, 1])
     np.testing.assert_array_equal(res["n_demos"], [2, 3, 4, 5])
     # every strategy requested new, distinct database contexts; X holds them
     idx = res["next_index"][:, :, :-1]
@@ -98,6 +113,68 @@ def test_run_completes_and_writes_well_formed_results(reference):
     assert res["seconds"].sum() <= res["elapsed"] + 1e-6
     # the entropy map of repetition 0 averages to the recorded mean
     np.testing.assert_allclose(res["entropy_map"].mean(-1), res["mean_entropy"][:, 0], rtol=1e-10)
+
+
+def test_every_rule_is_evaluated_on_the_same_demonstrations(reference):
+    """One fit per (strategy, repetition) serves both rules: the BGMM strategies get a cost per
+    rule (equal while K = 1, at 2 demonstrations; apart later), GP and Conkey19 are poured once
+    and share their cost across the rules; the cost is the simulator's on the predicted weights
+    and the trajectory error the task's metric on the same weights."""
+    state, _ = reference
+    for s in (0, 1):  # ours, random
+        np.testing.assert_array_equal(state.cost[s, :, 0, 0], state.cost[s, :, 0, 1])
+        assert not np.array_equal(
+            state.trajectory_error[s, :, 1:, 0], state.trajectory_error[s, :, 1:, 1]
+        )
+    for s in (2, 3):  # gp, conkey19
+        np.testing.assert_array_equal(state.cost[s, :, :, 0], state.cost[s, :, :, 1])
+    # the synthetic cost is the distance to the truth: sqrt(D_w) times the RMS metric
+    np.testing.assert_allclose(state.cost, np.sqrt(3) * state.trajectory_error, rtol=1e-12)
+
+
+def test_pours_each_arm_once_and_only_at_eval_at(tmp_path, reference, x64):
+    """--eval-at: the simulator is called at the listed stages only, with one batch of
+    (2 BGMM strategies x 2 rules + GP + Conkey19) x repetitions x test contexts; the entropy and
+    the trajectory error are measured at every stage and equal the full run's; a split run
+    resumes to the same results."""
+    full, _ = reference
+    config = experiment.ExperimentConfig(**{**CONFIG.to_dict(), "eval_at": (2, 4)})
+    task = synthetic_task()
+    part = experiment.run(config, task, tmp_path / "e", progress=False, stop_after=2)
+    assert task.calls == [6 * 2 * 3]
+    task = synthetic_task()
+    state = experiment.run(config, task, tmp_path / "e", progress=False, resume=True)
+    assert part.completed == 2 and task.calls == [6 * 2 * 3]
+    assert np.all(np.isnan(state.cost[:, :, [1, 3]]))
+    np.testing.assert_array_equal(state.cost[:, :, [0, 2]], full.cost[:, :, [0, 2]])
+    for k in ("trajectory_error", "mean_entropy", "X", "next_index"):
+        np.testing.assert_array_equal(getattr(state, k), getattr(full, k), err_msg=k)
+    res = experiment.load_results(tmp_path / "e" / experiment.RESULTS)
+    np.testing.assert_array_equal(res["eval_at"], [2, 4])
+    again = experiment.run(config, synthetic_task(), tmp_path / "f", progress=False)
+    for k, v in state.arrays().items():
+        if k not in experiment.TIMING_FIELDS:
+            np.testing.assert_array_equal(getattr(again, k), v, err_msg=k)
+
+
+def test_results_of_a_single_rule_release_load_with_a_rule_axis(reference, tmp_path):
+    """Results files written before the rule axis (cost (S, R, I, M), no trajectory error)
+    load as one rule, "mixture_mean"."""
+    _, out = reference
+    arrays = experiment.io.load_npz(out / experiment.RESULTS)
+    arrays["cost"] = arrays["cost"][:, :, :, 0]
+    for k in ("trajectory_error", "predictions", "eval_at"):
+        del arrays[k]
+    experiment.io.save_npz(tmp_path / "old.npz", arrays)
+    res = experiment.load_results(tmp_path / "old.npz")
+    assert res["cost"].shape == (4, 2, 4, 1, 3) and list(res["predictions"]) == ["mixture_mean"]
+    assert np.isnan(res["trajectory_error"]).all() and res["trajectory_error"].shape == (
+        4,
+        2,
+        4,
+        1,
+        3,
+    )
 
 
 def test_more_demonstrations_lower_the_cost_and_the_entropy(reference):
@@ -152,6 +229,61 @@ def test_checkpoint_without_timings_still_loads(reference):
     state = experiment.RunState.from_arrays(arrays)
     assert state.seconds.shape == (CONFIG.n_iterations + 1, 2) and np.isnan(state.seconds).all()
     np.testing.assert_array_equal(state.cost, arrays["cost"])
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"predictions": ("median",)}, "unknown prediction 'median'"),
+        ({"predictions": ()}, "at least one prediction"),
+        ({"predictions": ("top_component",) * 2}, "predictions repeat"),
+        ({"eval_at": (2, 30)}, r"\[30\] lie outside \[2, 5\]"),
+        ({"eval_at": (1, 3)}, r"\[1\] lie outside"),
+        ({"eval_at": (4, 3)}, "strictly increasing"),
+        ({"eval_at": (3, 3)}, "strictly increasing"),
+        ({"eval_at": ()}, "empty"),
+        ({"mean_precision_prior": 0.0}, "mean_precision_prior"),
+    ],
+)
+def test_bad_rule_stage_or_prior_raises(kw, match):
+    with pytest.raises(ValueError, match=match):
+        experiment.ExperimentConfig(**{**CONFIG.to_dict(), **kw})
+
+
+def test_heldout_contexts_are_reproducible_interior_and_off_the_grid():
+    from envs import datasets
+
+    for task, n in (("1d", 10), ("2d", 16)):
+        db = datasets.database_contexts(task)
+        dc = db.shape[1]
+        bounds = np.array([[0.05, 1.0]] * dc)
+        axes = [np.unique(db[:, j]) for j in range(dc)]
+        a = experiment.heldout_contexts(bounds, n, seed=0, margin=0.1, grid_axes=axes)
+        b = experiment.heldout_contexts(bounds, n, seed=0, margin=0.1, grid_axes=axes)
+        other = experiment.heldout_contexts(bounds, n, seed=1, margin=0.1, grid_axes=axes)
+        np.testing.assert_array_equal(a, b)
+        assert a.shape == (n, dc) and not np.array_equal(a, other)
+        assert len(np.unique(a, axis=0)) == n
+        inner = (a >= 0.05 + 0.095 - 1e-12) & (a <= 1.0 - 0.095 + 1e-12)
+        assert inner.all()  # off the border: 10 % of the range on each side
+        step = np.array([np.diff(ax).min() for ax in axes])
+        for j in range(dc):  # half a grid step from every database value on every axis
+            gap = np.abs(a[:, j, None] - axes[j][None]).min(axis=1)
+            np.testing.assert_allclose(gap, step[j] / 2, rtol=1e-6)
+        # so no test context is a database context
+        assert not (np.abs(a[:, None] - db[None]).max(-1) < 1e-9).any()
+    box = np.array([[0.05, 1.0], [0.05, 1.0], [0.0, 1.0]])
+    c = experiment.heldout_contexts(box, 27, seed=0)
+    lo, hi = box[:, 0] + 0.1 * np.ptp(box, 1), box[:, 1] - 0.1 * np.ptp(box, 1)
+    assert c.shape == (27, 3) and np.all((c >= lo) & (c <= hi))
+    # space-filling: every axis' thirds of the interior box hold 9 +- 2 of the 27
+    thirds = np.floor(3 * (c - lo) / (hi - lo)).clip(0, 2)
+    for j in range(3):
+        assert np.all(np.abs(np.bincount(thirds[:, j].astype(int), minlength=3) - 9) <= 2)
+    with pytest.raises(ValueError, match="do not fit apart"):
+        experiment.heldout_contexts([[0.0, 1.0]], 5, grid_axes=[np.linspace(0, 1, 4)])
+    with pytest.raises(ValueError, match=">= 1"):
+        experiment.heldout_contexts([[0.0, 1.0]], 0)
 
 
 def test_bad_configurations_raise():
@@ -222,6 +354,13 @@ def cli(*args):
         (["--initial", "1"], "--initial must be >= 2"),
         (["--data-dir", "/nonexistent/db"], "not found"),
         (["--backend", "hybrid", "--cpu-share", "1.5"], r"--cpu-share must lie in \[0, 1\]"),
+        (["--prediction", "mixture_mean,median"], r"unknown --prediction \['median'\]"),
+        (["--prediction", "top_component,top_component"], "repeats a rule"),
+        (["--eval-at", "2,x"], "entry 'x' is not an integer"),
+        (["--eval-at", "2,23"], r"--eval-at: eval_at stages \[23\] lie outside \[2, 22\]"),
+        (["--eval-at", "5,3"], "strictly increasing"),
+        (["--eval-at", "3,3"], "strictly increasing"),
+        (["--mean-precision-prior", "-1"], "--mean-precision-prior must be > 0"),
     ],
 )
 def test_cli_rejects_bad_configuration_before_any_work(tmp_path, args, match):
@@ -238,17 +377,23 @@ def test_cli_rejects_an_output_folder_that_cannot_be_written(tmp_path):
 
 
 def test_cli_tiny_pouring_run_writes_results_and_figures(tmp_path):
-    """The real thing at its smallest: 1-D pouring, MuJoCo C, 2 strategies, 1 repetition,
-    1 request, one test context (a 5 % pitcher: 5 balls, so the cost is >= 45)."""
+    """The real thing at its smallest: 1-D pouring, MuJoCo C, 2 strategies, both prediction
+    rules, 1 repetition, 2 requests poured at 2 and 4 demonstrations, one test context (the
+    grid's: a 5 % pitcher, 5 balls, so the cost is >= 45, the demonstrator's too)."""
     out = tmp_path / "run"
-    base = ["--task", "1d", "--strategies", "ours,gp", "--repetitions", "1", "--iterations", "1"]
-    info = cli(*base, "--test-contexts", "1", "--out", str(out))
-    for name in ("config.json", "results.npz", "summary.json", "curves.png", "curves.pdf"):
+    base = ["--task", "1d", "--strategies", "ours,gp", "--repetitions", "1", "--iterations", "2"]
+    base += ["--test-set", "grid", "--test-contexts", "1", "--eval-at", "2,4"]
+    info = cli(*base, "--out", str(out))
+    for name in ("config.json", "results.npz", "summary.json", "curves.png", "reference.npz"):
         assert (out / name).stat().st_size > 0, name
     res = experiment.load_results(out / "results.npz")
-    assert res["cost"].shape == (2, 1, 2, 1)
-    assert np.all(res["cost"] >= 45) and np.all(res["cost"] <= 50)
-    assert set(info) >= {"ours", "gp"}
+    assert res["cost"].shape == (2, 1, 3, 2, 1)
+    poured = res["cost"][:, :, [0, 2]]
+    assert np.all(poured >= 45) and np.all(poured <= 50) and np.isnan(res["cost"][:, :, 1]).all()
+    assert np.all(res["reference_cost"] >= 45) and res["unavoidable_cost"].tolist() == [45.0]
+    assert np.all(np.isfinite(res["trajectory_error"])) and np.all(res["trajectory_error"] > 0)
+    assert set(info) >= {"ours/mixture_mean", "ours/top_component", "gp"}
+    assert info["ours/mixture_mean"]["cost_mean"][1] is None  # not poured at 3
     import mujoco
 
     run = json.loads((out / "summary.json").read_text())["_run"]
@@ -277,8 +422,11 @@ def test_hybrid_backend_pours_whole_repetitions_with_mujoco_c(monkeypatch, x64):
         return pouring.RolloutResult(*[np.zeros(len(contexts), int)] * 6, None)
 
     monkeypatch.setattr(pouring.PouringEnv, "rollout", fake_rollout)
+    monkeypatch.setattr(
+        al, "demonstrator_reference", lambda a, env, demo_env, c: {"cost": np.zeros(len(c))}
+    )
     a = al.parse_args(["--task", "2d", "--backend", "hybrid", "--repetitions", "4"])
-    a.cpu_share, a.test_contexts = 0.25, 2
+    a.cpu_share, a.test_contexts, a.test_set = 0.25, 2, "grid"
     task = al.build_task(a)
     assert task.metadata["mujoco_c_repetitions"] == [3]
     n_s, n_r, n_m = 3, 4, 4

@@ -186,6 +186,26 @@ def test_predict_csv_equals_predict_distribution(fitted, tmp_path):
     assert_png(tmp_path / "pred.png")
 
 
+def test_predict_top_component_is_the_estimators(fitted, capsys):
+    """--prediction top_component: the estimator's rule, a file name of its own, and the cached
+    model keeps its default rule."""
+    model, _, _ = reference_model(fitted.path)
+    ref = model.set_params(prediction="top_component").predict_distribution([[0.4, 0.6]])
+    pred = fitted.predict([0.4, 0.6], prediction="top_component")
+    np.testing.assert_array_equal(pred.mean, ref.mean[0])
+    np.testing.assert_array_equal(pred.aleatoric_std, ref.aleatoric_std[0])
+    assert fitted.fit().prediction == "mixture_mean"
+    args = ["predict", fitted.path, "--context", 0.4, 0.6, "--no-plot"]
+    assert run_cli(capsys, *args, "--prediction", "top_component")[0] == 0
+    assert run_cli(capsys, *args)[0] == 0
+    top = fitted.path / "predictions" / "predict_0.4_0.6_top_component.csv"
+    mix = fitted.path / "predictions" / "predict_0.4_0.6.csv"
+    np.testing.assert_array_equal(np.loadtxt(top, delimiter=",", skiprows=1)[:, 1], pred.mean[:, 0])
+    assert not np.array_equal(
+        np.loadtxt(mix, delimiter=",", skiprows=1), np.loadtxt(top, delimiter=",", skiprows=1)
+    )
+
+
 class SimulatedCrash(BaseException):
     """A kill: not an Exception, so nothing on the way catches it."""
 
@@ -270,6 +290,15 @@ BAD_CLI = {
     "next with one demonstration": ["next", "{s}"],
     "predict with one demonstration": ["predict", "{s}", "--context", "0.5", "0.5"],
     "predict outside the box": ["predict", "{s}", "--context", "0.5", "-1"],
+    "predict with an unknown rule": [
+        "predict",
+        "{s}",
+        "--context",
+        "0.5",
+        "0.5",
+        "--prediction",
+        "median",
+    ],
     "init over a session": ["init", "{s}", "--contexts", "a", "--bounds", "0", "1", "--dims", "x"],
     "init with bad bounds": [
         "init",

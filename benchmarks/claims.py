@@ -1,0 +1,221 @@
+"""The paper's claims tested on active-learning results: one verdict table per task and rule.
+
+Reads the ``results.npz`` of :mod:`benchmarks.active_learning` runs and tests each claim of the
+paper (Sec. V-B, Figs. 4-6) on the paired repetitions (they share their initial
+demonstrations) with the two-sided Wilcoxon signed-rank test (``scipy.stats.wilcoxon``), per
+prediction rule of the BGMM strategies. The statistic of a repetition is its task cost averaged
+over the test contexts (or, with ``--metric trajectory_error``, the RMS trajectory error to the
+demonstrator, averaged likewise).
+
+Verdicts, at level ``--alpha`` (0.05):
+
+* a claim at one stage ("Ours at 5 beats Random at 10"): **holds** if Ours' mean is lower with
+  p < alpha, **reversed** if it is higher with p < alpha, else **not shown**;
+* a claim over the run ("Ours beats GP"), tested at every poured stage from 3 demonstrations
+  on: **holds** if Ours is significantly lower at half of those stages or more and
+  significantly higher at none, **reversed** if significantly higher at half or more and lower
+  at none, **mixed** if both occur, else **not shown**;
+* the entropy claim compares the mean epistemic entropy in the same way (it does not depend on
+  the rule).
+
+Usage::
+
+    python benchmarks/claims.py benchmarks/results/al_1d_heldout benchmarks/results/al_2d_heldout
+    python benchmarks/claims.py RUN ... --json claims.json --metric trajectory_error
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+class Claim(NamedTuple):
+    """A claim of the paper: strategy ``a`` beats ``b`` (lower task metric, or lower entropy for
+    ``kind="entropy"``), at ``a_at`` / ``b_at`` demonstrations, or at every poured stage from 3
+    demonstrations on when they are None."""
+
+    text: str
+    a: str
+    b: str
+    a_at: int | None = None
+    b_at: int | None = None
+    kind: str = "cost"
+
+
+ENTROPY = Claim("Ours lowers the mean epistemic entropy faster than Random", "ours", "random")
+ENTROPY = ENTROPY._replace(kind="entropy")
+CLAIMS = {
+    "1d": [
+        ENTROPY,
+        Claim("Ours has a lower task cost than Random at 5 demonstrations", "ours", "random", 5, 5),
+        Claim("BGMM strategies beat GP at every stage: Ours", "ours", "gp"),
+        Claim("BGMM strategies beat GP at every stage: Random", "random", "gp"),
+        Claim("Ours beats Conkey19", "ours", "conkey19"),
+    ],
+    "2d": [
+        ENTROPY,
+        Claim("Ours with 5 demonstrations beats Random with 10", "ours", "random", 5, 10),
+        Claim("Ours with 10 demonstrations beats Random with 20", "ours", "random", 10, 20),
+        Claim("Ours beats GP", "ours", "gp"),
+    ],
+    "3d": [
+        ENTROPY,
+        Claim("Ours beats Random by a wide margin", "ours", "random"),
+        Claim("Ours beats GP by a wide margin", "ours", "gp"),
+        Claim("Ours beats Conkey19 by a wide margin", "ours", "conkey19"),
+    ],
+}
+
+
+def wilcoxon_p(a: np.ndarray, b: np.ndarray) -> float:
+    """Two-sided Wilcoxon signed-rank p-value of paired samples (1.0 when they are equal)."""
+    from scipy.stats import wilcoxon
+
+    d = np.asarray(a, float) - np.asarray(b, float)
+    if np.allclose(d, 0.0):
+        return 1.0
+    return float(wilcoxon(a, b, zero_method="wilcox").pvalue)
+
+
+def per_repetition(results: dict, strategy: str, rule: int, metric: str) -> np.ndarray:
+    """(R, I) the metric of ``strategy`` under rule index ``rule``, averaged over the test
+    contexts (NaN at stages that were not poured)."""
+    names = [str(s) for s in results["strategies"]]
+    s = names.index(strategy)
+    return np.mean(results[metric][s, :, :, rule], axis=-1)
+
+
+def compare(a: np.ndarray, b: np.ndarray, alpha: float) -> tuple[str, float]:
+    """'lower', 'higher' or 'equal' for paired samples a vs b, and the p-value."""
+    p = wilcoxon_p(a, b)
+    if p >= alpha:
+        return "equal", p
+    return ("lower" if np.mean(a) < np.mean(b) else "higher"), p
+
+
+def judge_claim(results: dict, claim: Claim, rule: int, metric: str, alpha: float) -> dict:
+    """One claim under one rule: the comparisons made, and the verdict."""
+    text, a, b, stage_a, stage_b, kind = claim
+    n_demos = list(np.asarray(results["n_demos"]).tolist())
+    names = [str(s) for s in results["strategies"]]
+    if a not in names or b not in names:
+        return {"claim": text, "verdict": "not run", "tests": []}
+    if kind == "entropy":
+        ia, ib = names.index(a), names.index(b)
+        va, vb = results["mean_entropy"][ia], results["mean_entropy"][ib]
+    else:
+        va = per_repetition(results, a, rule, metric)
+        vb = per_repetition(results, b, rule, metric)
+    if stage_a is not None:
+        if stage_a not in n_demos or stage_b not in n_demos:
+            return {"claim": text, "verdict": "not measured", "tests": []}
+        ea, eb = n_demos.index(stage_a), n_demos.index(stage_b)
+        if not (np.all(np.isfinite(va[:, ea])) and np.all(np.isfinite(vb[:, eb]))):
+            return {"claim": text, "verdict": "not measured", "tests": []}
+        pairs = [(stage_a, stage_b, va[:, ea], vb[:, eb])]
+    else:
+        done = np.all(np.isfinite(va), axis=0) & np.all(np.isfinite(vb), axis=0)
+        pairs = [(n, n, va[:, e], vb[:, e]) for e, n in enumerate(n_demos) if n >= 3 and done[e]]
+    tests = []
+    for na, nb, x, y in pairs:
+        outcome, p = compare(x, y, alpha)
+        tests.append(
+            {
+                "at": [na, nb],
+                "a": float(np.mean(x)),
+                "b": float(np.mean(y)),
+                "p": p,
+                "outcome": outcome,
+            }
+        )
+    lower = sum(t["outcome"] == "lower" for t in tests)
+    higher = sum(t["outcome"] == "higher" for t in tests)
+    if stage_a is not None:
+        verdict = {"lower": "holds", "higher": "reversed"}.get(tests[0]["outcome"], "not shown")
+    elif lower and higher:
+        verdict = "mixed"
+    elif not tests:
+        verdict = "not measured"
+    elif lower * 2 >= len(tests) and lower:
+        verdict = "holds"
+    elif higher * 2 >= len(tests) and higher:
+        verdict = "reversed"
+    else:
+        verdict = "not shown"
+    return {"claim": text, "verdict": verdict, "lower": lower, "higher": higher, "tests": tests}
+
+
+def evaluate_run(results: dict, metric: str = "cost", alpha: float = 0.05) -> dict:
+    """Every claim of the run's task under every prediction rule of the run."""
+    task = results["config"]["task"]["task"]
+    rules = [str(p) for p in results["predictions"]]
+    return {
+        "task": task,
+        "metric": metric,
+        "alpha": alpha,
+        "rules": {
+            rule: [judge_claim(results, c, p, metric, alpha) for c in CLAIMS[task]]
+            for p, rule in enumerate(rules)
+        },
+    }
+
+
+def _cell(result: dict) -> str:
+    tests = result["tests"]
+    if not tests:
+        return result["verdict"]
+    if len(tests) == 1:
+        t = tests[0]
+        return f"**{result['verdict']}**: {t['a']:.2f} vs {t['b']:.2f}, p = {t['p']:.2g}"
+    last = tests[-1]
+    n = len(tests)
+    return (
+        f"**{result['verdict']}**: lower at {result['lower']}/{n} stages, higher at "
+        f"{result['higher']}/{n}; at {last['at'][0]}: {last['a']:.2f} vs {last['b']:.2f}, "
+        f"p = {last['p']:.2g}"
+    )
+
+
+def markdown(evaluations: list[dict]) -> str:
+    """One table: a row per (task, claim), a column per prediction rule."""
+    rules = sorted({r for ev in evaluations for r in ev["rules"]})
+    lines = ["| task | claim (paper) | " + " | ".join(rules) + " |"]
+    lines.append("| --- | --- | " + " | ".join("---" for _ in rules) + " |")
+    for ev in evaluations:
+        claims = next(iter(ev["rules"].values()))
+        for i, c in enumerate(claims):
+            cells = [_cell(ev["rules"][r][i]) if r in ev["rules"] else "-" for r in rules]
+            lines.append(f"| {ev['task']} | {c['claim']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> list[dict]:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", type=Path, help="run folders (or results.npz files)")
+    ap.add_argument("--metric", choices=("cost", "trajectory_error"), default="cost")
+    ap.add_argument("--alpha", type=float, default=0.05)
+    ap.add_argument("--json", type=Path, default=None, help="also write the tests as JSON")
+    a = ap.parse_args(argv)
+    from bpromp_jax import experiment, io
+
+    evaluations = []
+    for run in a.runs:
+        path = run / experiment.RESULTS if run.is_dir() else run
+        if not path.is_file():
+            raise SystemExit(f"error: {path} not found (is the run complete?)")
+        evaluations.append(evaluate_run(experiment.load_results(path), a.metric, a.alpha))
+    print(markdown(evaluations))
+    if a.json is not None:
+        io.save_json(a.json, evaluations)
+    return evaluations
+
+
+if __name__ == "__main__":
+    main()

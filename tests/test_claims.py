@@ -1,0 +1,71 @@
+"""benchmarks/claims.py: the verdicts follow the paired Wilcoxon tests of SciPy."""
+
+import numpy as np
+import pytest
+from scipy.stats import wilcoxon
+
+from benchmarks import claims
+
+
+def _results(offsets: dict, n_rep=20, seed=0):
+    """Fake 1-D results: strategy s's cost at every stage is base + offsets[s] (per rule)."""
+    rng = np.random.default_rng(seed)
+    names = ["ours", "random", "gp", "conkey19"]
+    n_demos = np.arange(2, 23)
+    cost = np.full((4, n_rep, len(n_demos), 2, 3), np.nan)
+    base = 10 + rng.normal(size=(n_rep, len(n_demos), 1, 3))
+    for s, name in enumerate(names):
+        cost[s] = base + np.asarray(offsets.get(name, [0.0, 0.0]))[None, None, :, None]
+        cost[s] += 0.3 * rng.normal(size=cost[s].shape)
+    cost[:, :, 1::2] = np.nan  # poured at every other stage
+    entropy = 5 + rng.normal(size=(4, n_rep, len(n_demos)))
+    entropy[0] -= 2.0
+    return {
+        "strategies": np.array(names),
+        "predictions": np.array(["mixture_mean", "top_component"]),
+        "n_demos": n_demos,
+        "cost": cost,
+        "trajectory_error": cost / 10,
+        "mean_entropy": entropy,
+        "config": {"task": {"task": "1d"}},
+    }
+
+
+def test_verdicts_and_p_values():
+    res = _results({"ours": [2.0, -2.0], "gp": [0.0, 0.0], "conkey19": [0.0, 0.0]})
+    ev = claims.evaluate_run(res)
+    mm = {c["claim"]: c for c in ev["rules"]["mixture_mean"]}
+    top = {c["claim"]: c for c in ev["rules"]["top_component"]}
+    assert mm["Ours lowers the mean epistemic entropy faster than Random"]["verdict"] == "holds"
+    assert mm["Ours beats Conkey19"]["verdict"] == "reversed"  # Ours is 2 balls worse
+    assert top["Ours beats Conkey19"]["verdict"] == "holds"
+    assert top["BGMM strategies beat GP at every stage: Random"]["verdict"] == "not shown"
+    # stages: only the poured ones from 3 on (4, 6, ..., 22)
+    tests = top["Ours beats Conkey19"]["tests"]
+    assert [t["at"][0] for t in tests] == list(range(4, 23, 2))
+    one = top["Ours has a lower task cost than Random at 5 demonstrations"]
+    assert one["tests"] == [] and one["verdict"] == "not measured"  # stage 5 was not poured
+    # the p-value is SciPy's on the per-repetition means over the test contexts
+    s_ours, s_c = 0, 3
+    e = list(res["n_demos"]).index(10)
+    a = res["cost"][s_ours, :, e, 1].mean(-1)
+    b = res["cost"][s_c, :, e, 1].mean(-1)
+    t10 = next(t for t in tests if t["at"][0] == 10)
+    assert t10["p"] == pytest.approx(wilcoxon(a, b).pvalue, rel=1e-12)
+    table = claims.markdown([ev])
+    assert table.count("\n") == 1 + len(claims.CLAIMS["1d"]) and "**reversed**" in table
+
+
+def test_single_stage_claim_and_cli(tmp_path):
+    res = _results({"ours": [-3.0, 0.0]})
+    res["cost"][:, :, 3] = res["cost"][:, :, 2]  # pour stage 5 as well
+    ev = claims.evaluate_run(res)
+    one = next(c for c in ev["rules"]["mixture_mean"] if "at 5" in c["claim"])
+    assert one["verdict"] == "holds" and one["tests"][0]["at"] == [5, 5]
+    assert next(c for c in ev["rules"]["top_component"] if "at 5" in c["claim"])["verdict"] in (
+        "not shown",
+        "holds",
+        "reversed",
+    )
+    with pytest.raises(SystemExit, match="not found"):
+        claims.main([str(tmp_path / "missing")])
