@@ -196,12 +196,66 @@ def markdown(evaluations: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _arms(results: dict) -> list[tuple[str, int, int]]:
+    from benchmarks.active_learning import arms
+
+    return arms(results)
+
+
+def metric_table(results: dict, metric: str = "cost", subset: str = "all") -> str:
+    """Mean (std over repetitions) of ``metric`` per (strategy, rule) at every poured stage;
+    ``subset`` "all", "feasible", "infeasible" (test contexts by their unavoidable cost) or
+    "minus_demonstrator" (the cost minus the demonstrator's at the same context)."""
+    values = np.asarray(results[metric], float)
+    m = values.shape[-1]
+    unavoidable = np.asarray(results.get("unavoidable_cost", np.zeros(m)))
+    if subset == "minus_demonstrator":
+        values = values - np.asarray(results["reference_cost"])
+    elif subset in ("feasible", "infeasible"):
+        keep = (unavoidable == 0) == (subset == "feasible")
+        if not keep.any():
+            return ""
+        values = values[..., keep]
+    n_demos = np.asarray(results["n_demos"]).tolist()
+    per = np.mean(values, axis=-1)  # (S, R, I, P)
+    done = [e for e in range(len(n_demos)) if np.isfinite(per[..., e, :]).all()]
+    lines = ["| strategy | " + " | ".join(str(n_demos[e]) for e in done) + " |"]
+    lines.append("| --- | " + " | ".join("---" for _ in done) + " |")
+    digits = 2 if metric == "cost" else 3
+    for label, s, p in _arms(results):
+        cells = [
+            f"{per[s, :, e, p].mean():.{digits}f} ({per[s, :, e, p].std():.{digits}f})"
+            for e in done
+        ]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def border_share(results: dict, low: float = 0.1, high: float = 0.95) -> dict:
+    """Per strategy, the share of its requests with a coordinate below ``low`` or above
+    ``high`` of the box (in box units, 0 at its lower bound and 1 at its upper one)."""
+    b = np.asarray(results["bounds"], float)
+    c = np.asarray(results["next_context"][:, :, :-1], float)  # the last one is never used
+    u = (c - b[:, 0]) / (b[:, 1] - b[:, 0])
+    out = {}
+    for s, name in enumerate(str(n) for n in results["strategies"]):
+        near = np.any((u[s] < low) | (u[s] > high), axis=-1)
+        out[name] = float(np.mean(near))
+    return out
+
+
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=Path, help="run folders (or results.npz files)")
     ap.add_argument("--metric", choices=("cost", "trajectory_error"), default="cost")
     ap.add_argument("--alpha", type=float, default=0.05)
     ap.add_argument("--json", type=Path, default=None, help="also write the tests as JSON")
+    ap.add_argument(
+        "--tables",
+        action="store_true",
+        help="also print per-stage tables of the task cost (all, feasible, infeasible, minus "
+        "the demonstrator's), of the trajectory error, and the share of border requests",
+    )
     a = ap.parse_args(argv)
     from bpromp_jax import experiment, io
 
@@ -210,7 +264,24 @@ def main(argv=None) -> list[dict]:
         path = run / experiment.RESULTS if run.is_dir() else run
         if not path.is_file():
             raise SystemExit(f"error: {path} not found (is the run complete?)")
-        evaluations.append(evaluate_run(experiment.load_results(path), a.metric, a.alpha))
+        results = experiment.load_results(path)
+        evaluations.append(evaluate_run(results, a.metric, a.alpha))
+        if a.tables:
+            print(f"\n## {path}\n")
+            for metric, subset in (
+                ("cost", "all"),
+                ("cost", "minus_demonstrator"),
+                ("cost", "feasible"),
+                ("cost", "infeasible"),
+                ("trajectory_error", "all"),
+            ):
+                table = metric_table(results, metric, subset)
+                if table:
+                    print(f"{metric} ({subset}):\n\n{table}\n")
+            shares = border_share(results)
+            print("border requests: " + ", ".join(f"{k} {v:.0%}" for k, v in shares.items()))
+            if "reference_cost" in results:
+                print(f"demonstrator: {np.mean(results['reference_cost']):.2f} balls\n")
     print(markdown(evaluations))
     if a.json is not None:
         io.save_json(a.json, evaluations)

@@ -77,6 +77,28 @@ def _moments(model, contexts, prediction="mixture_mean"):
     return jax.vmap(lambda c: predictive.weight_moments(model, c, prediction=prediction))(cond)
 
 
+def _is_float32(a) -> bool:
+    """Whether ``a`` (an array or a list of arrays) holds float32 values only."""
+    if isinstance(a, np.ndarray | jax.Array):
+        return a.dtype == np.float32
+    if isinstance(a, Sequence) and not isinstance(a, str | bytes) and len(a) > 0:
+        return all(isinstance(t, np.ndarray | jax.Array) and t.dtype == np.float32 for t in a)
+    return False
+
+
+def _in_model_precision(method):
+    """Run a fitted model's method in the precision it was fitted in (README, "Precision"):
+    float64 math within a scoped ``jax.enable_x64(True)`` for a float64 fit."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        check_is_fitted(self)
+        with jax.enable_x64(self._dtype() == np.float64):
+            return method(self, *args, **kwargs)
+
+    return wrapper
+
+
 def _check_finite(name: str, a: np.ndarray) -> None:
     if not np.all(np.isfinite(a)):
         bad = np.argwhere(~np.isfinite(a))[0]
@@ -213,9 +235,16 @@ class BayesianProMP(BaseEstimator):
     def fit(self, contexts, trajectories):
         """Fit to contexts (N, D_c) and trajectories (N, T, D) or a list of (T_i, D).
 
-        Returns self.
+        The computation's precision follows the input, as in scikit-learn: float32 when both
+        are float32 arrays, float64 otherwise (a scoped ``jax.enable_x64``; the global setting
+        is left as it was). Returns self.
         """
         predictive.check_prediction(self.prediction)
+        dtype = np.float32 if _is_float32(contexts) and _is_float32(trajectories) else np.float64
+        with jax.enable_x64(dtype == np.float64):
+            return self._fit(contexts, trajectories, dtype)
+
+    def _fit(self, contexts, trajectories, dtype):
         c = self._check_contexts(contexts)
         tr = self._trajectories(trajectories)
         n = c.shape[0]
@@ -224,8 +253,10 @@ class BayesianProMP(BaseEstimator):
         if n < 2:
             raise ValueError(f"a Bayesian ProMP needs at least 2 demonstrations, got {n}")
         _, n_steps, n_dims = tr.shape
-        basis = promp.rbf_basis(n_steps, self.n_basis, n_dims, normalize=self.normalize_basis)
-        w = np.asarray(promp.fit_weights(basis, jnp.asarray(tr), self.ridge), dtype=float)
+        basis = promp.rbf_basis(
+            n_steps, self.n_basis, n_dims, normalize=self.normalize_basis, dtype=dtype
+        )
+        w = np.asarray(promp.fit_weights(basis, jnp.asarray(tr, dtype), self.ridge), dtype=dtype)
         dc, dw = c.shape[1], w.shape[1]
         k = self.n_components if self.n_components is not None else min(5, n - 1)
         if not 1 <= k <= n:
@@ -241,7 +272,7 @@ class BayesianProMP(BaseEstimator):
             n_init=self.n_init,
             init_params=self.init_params,
             random_state=self.random_state,
-        ).fit(np.concatenate([c, w], axis=1))
+        ).fit(np.concatenate([c.astype(dtype), w], axis=1))
         self.basis_ = basis
         self.model_ = predictive.conditional_model(
             self.mixture_.state_, self.mixture_.config_, n_context=dc
@@ -267,6 +298,7 @@ class BayesianProMP(BaseEstimator):
         ``prediction``) or the mean of the most likely component."""
         return self.predict_distribution(contexts).mean
 
+    @_in_model_precision
     def predict_distribution(
         self, contexts, full_covariance: bool = False
     ) -> TrajectoryDistribution:
@@ -306,6 +338,7 @@ class BayesianProMP(BaseEstimator):
         """Aleatoric covariance of tau (time-major) for contexts (B, D_c); (B, T*D, T*D)."""
         return self.predict_distribution(contexts, full_covariance=True).aleatoric_cov
 
+    @_in_model_precision
     def sample(self, context, n_samples: int = 1, random_state=None) -> np.ndarray:
         """Trajectories drawn from p(tau | c) at ONE context (D_c,); (n_samples, T, D)."""
         c = self._contexts_in(np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1))
@@ -314,6 +347,7 @@ class BayesianProMP(BaseEstimator):
         w = predictive.sample_weights(jax.random.key(seed), self.model_, cond, int(n_samples))
         return np.asarray(promp.reconstruct(self.basis_, w), dtype=float)
 
+    @_in_model_precision
     def epistemic_entropy(self, contexts, bound: str = "lower") -> np.ndarray:
         """H_lower (or the KL upper bound) of the epistemic part at contexts (B, D_c); (B,)."""
         c = self._contexts_in(contexts)
@@ -322,6 +356,7 @@ class BayesianProMP(BaseEstimator):
         )
         return np.asarray(h, dtype=float)
 
+    @_in_model_precision
     def next_context(
         self,
         grid=None,
@@ -368,6 +403,7 @@ class BayesianProMP(BaseEstimator):
         )
         return np.asarray(context, dtype=float)
 
+    @_in_model_precision
     def condition_via_points(self, context, times, positions, noise=1e-6) -> ConditionedProMP:
         """Condition p(w | c) at ONE context on via-points.
 

@@ -10,9 +10,10 @@ Differences a user may notice:
   ``random_state`` is reproducible, but the draws are not scikit-learn's NumPy draws, so a
   ``kmeans`` start can differ from scikit-learn's (the VB iteration is identical; see the
   parity tests, which share the initial responsibilities).
-* Precision: the computation runs in JAX's default float dtype. With ``jax_enable_x64`` on it
-  is float64 and matches scikit-learn to ~1e-10; otherwise float32 (outputs are cast back to
-  the input's dtype).
+* Precision follows the input, as in scikit-learn: float64 data are fitted and evaluated in
+  float64 (within a scoped ``jax.enable_x64(True)``, whatever the global ``jax_enable_x64``
+  setting, which is left as it was) and match scikit-learn to ~1e-10; float32 data in
+  float32. Fitted attributes have the input's dtype.
 * Compilation: rows are padded (masked) to the next power of two so that fits of different
   sizes reuse compiled code; padding has no effect on the result.
 """
@@ -49,6 +50,14 @@ _priors = jax.jit(
 )
 _weighted_log_prob = jax.jit(bgmm.estimate_weighted_log_prob, static_argnames="config")
 _sample = jax.jit(bgmm.sample, static_argnames=("n_samples", "config"))
+
+
+def _precision(dtype) -> Any:
+    """The scoped JAX precision of computations on ``dtype`` data: float64 math for float64
+    (``jax.enable_x64(True)`` for the duration), float32 otherwise. The global flag is
+    restored on exit; compiled functions are cached per precision, so repeated calls do not
+    recompile."""
+    return jax.enable_x64(np.dtype(dtype) == np.float64)
 
 
 def _bucket(n: int) -> int:
@@ -199,46 +208,49 @@ class BayesianGaussianMixture(DensityMixin, BaseEstimator):
         user_priors = self._check_priors(X)
         do_init = not (self.warm_start and hasattr(self, "converged_"))
         config = self._config(self.n_init if do_init else 1)
-        dtype = jnp.zeros(0).dtype  # JAX's default float: float64 only with x64 enabled
-        X_pad, sample_mask = _pad_rows(X, _bucket(n))
-        Xj = jnp.asarray(X_pad, dtype)
-        component_mask = jnp.ones(self.n_components, dtype=bool)
-        priors = _priors(
-            Xj,
-            jnp.asarray(sample_mask),
-            component_mask,
-            covariance_type=self.covariance_type,
-            reg_covar=float(self.reg_covar),
-            **user_priors,
-        )
-        if do_init:
-            seed = check_random_state(self.random_state).randint(np.iinfo(np.int32).max)
-            init_resp = self._initial_responsibilities(X)
-            if init_resp is not None:
-                init_resp = jnp.asarray(_pad_rows(np.asarray(init_resp), X_pad.shape[0])[0], dtype)
-            result = _fit(
-                jax.random.key(seed),
+        dtype = X.dtype  # the computation's precision follows the data (_precision)
+        with _precision(dtype):
+            X_pad, sample_mask = _pad_rows(X, _bucket(n))
+            Xj = jnp.asarray(X_pad, dtype)
+            component_mask = jnp.ones(self.n_components, dtype=bool)
+            priors = _priors(
                 Xj,
-                priors,
                 jnp.asarray(sample_mask),
                 component_mask,
-                config=config,
-                init_resp=init_resp,
+                covariance_type=self.covariance_type,
+                reg_covar=float(self.reg_covar),
+                **user_priors,
             )
-        else:
-            state = jax.tree_util.tree_map(
-                lambda a: jnp.asarray(a, dtype) if np.issubdtype(a.dtype, np.floating) else a,
-                self.state_,
-            )
-            result = _iterate(
-                Xj,
-                state,
-                priors,
-                jnp.asarray(sample_mask),
-                config,
-                jnp.asarray(self.lower_bound_, dtype),
-            )
-        result = jax.device_get(result)
+            if do_init:
+                seed = check_random_state(self.random_state).randint(np.iinfo(np.int32).max)
+                init_resp = self._initial_responsibilities(X)
+                if init_resp is not None:
+                    init_resp = jnp.asarray(
+                        _pad_rows(np.asarray(init_resp), X_pad.shape[0])[0], dtype
+                    )
+                result = _fit(
+                    jax.random.key(seed),
+                    Xj,
+                    priors,
+                    jnp.asarray(sample_mask),
+                    component_mask,
+                    config=config,
+                    init_resp=init_resp,
+                )
+            else:
+                state = jax.tree_util.tree_map(
+                    lambda a: jnp.asarray(a, dtype) if np.issubdtype(a.dtype, np.floating) else a,
+                    self.state_,
+                )
+                result = _iterate(
+                    Xj,
+                    state,
+                    priors,
+                    jnp.asarray(sample_mask),
+                    config,
+                    jnp.asarray(self.lower_bound_, dtype),
+                )
+            result = jax.device_get(result)
         if not np.all(np.isfinite(result.state.precisions_cholesky)) or np.isnan(
             result.lower_bound
         ):
@@ -246,12 +258,13 @@ class BayesianGaussianMixture(DensityMixin, BaseEstimator):
                 _ILL_DEFINED
                 + (
                     " The numerical accuracy can also be improved by passing float64 data"
-                    " instead of float32 (and enabling jax_enable_x64)."
+                    " instead of float32."
                     if dtype == jnp.float32
                     else ""
                 )
             )
-        self._set_fitted(result, priors, config, X.dtype)
+        with _precision(dtype):  # the derived attributes are computed in the same precision
+            self._set_fitted(result, jax.device_get(priors), config, X.dtype)
         if self.verbose:
             self._print_history()
         if not self.converged_ and self.max_iter > 0:
@@ -330,9 +343,10 @@ class BayesianGaussianMixture(DensityMixin, BaseEstimator):
         X = validate_data(self, X, reset=False)
         n = X.shape[0]
         X_pad, _ = _pad_rows(X, _bucket(n))
-        dtype = jnp.asarray(self.state_.means).dtype
-        w = _weighted_log_prob(jnp.asarray(X_pad, dtype), self.state_, config=self.config_)
-        return np.asarray(w, dtype=np.float64)[:n]
+        dtype = np.asarray(self.state_.means).dtype
+        with _precision(dtype):
+            w = _weighted_log_prob(jnp.asarray(X_pad, dtype), self.state_, config=self.config_)
+            return np.asarray(w, dtype=np.float64)[:n]
 
     def score_samples(self, X):
         """Log-likelihood of each sample; (n_samples,)."""
@@ -359,7 +373,8 @@ class BayesianGaussianMixture(DensityMixin, BaseEstimator):
                 "least one sample."
             )
         seed = check_random_state(self.random_state).randint(np.iinfo(np.int32).max)
-        x, y = _sample(
-            jax.random.key(seed), self.state_, n_samples=int(n_samples), config=self.config_
-        )
-        return np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.int64)
+        with _precision(np.asarray(self.state_.means).dtype):
+            x, y = _sample(
+                jax.random.key(seed), self.state_, n_samples=int(n_samples), config=self.config_
+            )
+            return np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.int64)
