@@ -172,6 +172,10 @@ def check_args(a: argparse.Namespace) -> None:
     unknown = [s for s in a.strategies if s not in STRATEGIES]
     if unknown or not a.strategies:
         raise SystemExit(f"error: unknown strategy {unknown or a.strategies}; choose {STRATEGIES}")
+    if len(set(a.strategies)) != len(a.strategies):
+        raise SystemExit(f"error: --strategies repeats a strategy: {','.join(a.strategies)}")
+    if a.stop_after is not None and a.stop_after < 1:
+        raise SystemExit(f"error: --stop-after must be >= 1, got {a.stop_after}")
     unknown = [s for s in a.prediction if s not in PREDICTIONS]
     if unknown or not a.prediction:
         raise SystemExit(
@@ -206,6 +210,12 @@ def check_args(a: argparse.Namespace) -> None:
             raise SystemExit(
                 f"error: database {path} not found (regenerate: python -m envs.datasets {a.task})"
             )
+        size = len(datasets.database_contexts(a.task))
+        if a.initial + a.iterations > size:
+            raise SystemExit(
+                f"error: the {a.task} database holds {size} contexts, fewer than --initial + "
+                f"--iterations = {a.initial + a.iterations} (a context is demonstrated once)"
+            )
     out = Path(a.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -213,8 +223,21 @@ def check_args(a: argparse.Namespace) -> None:
             pass
     except OSError as e:
         raise SystemExit(f"error: output folder {out} cannot be written: {e}") from None
-    if (out / "checkpoint.npz").exists() and not a.resume:
+    checkpoint, results = out / "checkpoint.npz", out / "results.npz"
+    if (checkpoint.exists() or results.exists()) and not a.resume:
         raise SystemExit(f"error: {out} holds a run; pass --resume or choose another --out")
+    if a.resume and results.exists() and not checkpoint.exists():
+        raise SystemExit(f"error: {out} holds results but no checkpoint; choose another --out")
+    if a.resume and checkpoint.exists():
+        from bpromp_jax import io
+
+        try:
+            io.load_npz(checkpoint)
+        except Exception as e:  # a zip, pickle or shape error: the file is not a checkpoint
+            raise SystemExit(
+                f"error: {checkpoint} cannot be read ({type(e).__name__}: {e}); it is damaged: "
+                "move it away and run again without --resume to start over"
+            ) from None
 
 
 def context_grid(bounds: np.ndarray, n: int) -> np.ndarray:

@@ -634,8 +634,14 @@ def run(
                 f"{ckpt} exists: pass resume=True (--resume) to continue it, or use another "
                 "output folder"
             )
-        arrays = io.load_npz(ckpt)
-        saved = json.loads(str(arrays.pop("config_json")))
+        try:
+            arrays = io.load_npz(ckpt)
+            saved = json.loads(str(arrays.pop("config_json")))
+        except Exception as e:  # a zip, pickle, key or JSON error: not a checkpoint
+            raise ValueError(
+                f"{ckpt} cannot be read ({type(e).__name__}: {e}); it is damaged: move it away "
+                "and run again without resume to start over"
+            ) from None
         if saved != json.loads(json.dumps(record)):
             raise ValueError(
                 f"{ckpt} was written by another configuration:\n{saved}\nnot\n{record}"

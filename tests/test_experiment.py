@@ -361,12 +361,34 @@ def cli(*args):
         (["--eval-at", "5,3"], "strictly increasing"),
         (["--eval-at", "3,3"], "strictly increasing"),
         (["--mean-precision-prior", "-1"], "--mean-precision-prior must be > 0"),
+        (["--strategies", "ours,ours"], "--strategies repeats a strategy: ours,ours"),
+        (["--initial", "200"], "database holds 100 contexts, fewer than --initial"),
+        (["--stop-after", "-1"], "--stop-after must be >= 1"),
     ],
 )
 def test_cli_rejects_bad_configuration_before_any_work(tmp_path, args, match):
     with pytest.raises(SystemExit, match=match):
         cli("--out", str(tmp_path / "o"), *args)
     assert not (tmp_path / "o" / "checkpoint.npz").exists()
+
+
+def test_cli_never_overwrites_or_misreads_a_run(tmp_path):
+    """A folder with another run's results is refused without --resume (checkpoint or not),
+    and a damaged checkpoint is named, before any work."""
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "results.npz").write_bytes(b"results of another run")
+    with pytest.raises(SystemExit, match="holds a run"):
+        cli("--out", str(out))
+    with pytest.raises(SystemExit, match="holds results but no checkpoint"):
+        cli("--out", str(out), "--resume")
+    (out / "results.npz").unlink()
+    (out / "checkpoint.npz").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(SystemExit, match=r"checkpoint.npz cannot be read .*damaged"):
+        cli("--out", str(out), "--resume")
+    assert (out / "checkpoint.npz").read_bytes() == b"PK\x03\x04 truncated"
+    with pytest.raises(ValueError, match=r"cannot be read .*damaged"):
+        experiment.run(CONFIG, synthetic_task(), out, resume=True, progress=False)
 
 
 def test_cli_rejects_an_output_folder_that_cannot_be_written(tmp_path):
