@@ -184,6 +184,8 @@ class BayesianProMP(BaseEstimator):
             raise ValueError(
                 f"context_bounds must have shape ({n_context}, 2) with low < high, got {b.tolist()}"
             )
+        if not np.all(np.isfinite(b)):
+            raise ValueError(f"context_bounds must be finite, got {b.tolist()}")
         return b
 
     def _check_contexts(self, contexts, n_context: int | None = None) -> np.ndarray:
@@ -192,6 +194,8 @@ class BayesianProMP(BaseEstimator):
             c = c[:, None] if n_context in (None, 1) else c[None, :]
         if c.ndim != 2:
             raise ValueError(f"contexts must be a 2-D array (N, D_c), got shape {c.shape}")
+        if c.shape[0] == 0:
+            raise ValueError("contexts is empty: pass at least one context")
         if n_context is not None and c.shape[1] != n_context:
             raise ValueError(
                 f"contexts have {c.shape[1]} dimensions, the model was fitted with {n_context}"
@@ -341,6 +345,10 @@ class BayesianProMP(BaseEstimator):
     @_in_model_precision
     def sample(self, context, n_samples: int = 1, random_state=None) -> np.ndarray:
         """Trajectories drawn from p(tau | c) at ONE context (D_c,); (n_samples, T, D)."""
+        if isinstance(n_samples, bool) or not isinstance(n_samples, int | np.integer):
+            raise ValueError(f"n_samples must be an integer >= 1, got {n_samples!r}")
+        if n_samples < 1:
+            raise ValueError(f"n_samples must be an integer >= 1, got {n_samples}")
         c = self._contexts_in(np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1))
         seed = _seed(self.random_state if random_state is None else random_state)
         cond = predictive.condition(self.model_, c[0])
@@ -372,6 +380,9 @@ class BayesianProMP(BaseEstimator):
         ``exclude`` (G,) bool marks grid points not to propose (e.g. already demonstrated).
         """
         check_is_fitted(self)
+        for name, value, low in (("n_starts", n_starts, 1), ("n_steps", n_steps, 0)):
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
         if grid is not None:
             g = self._contexts_in(grid)
             ex = None
@@ -392,6 +403,16 @@ class BayesianProMP(BaseEstimator):
         b = np.atleast_2d(b)
         if b.shape != (self.n_context_, 2) or not np.all(b[:, 0] < b[:, 1]):
             raise ValueError(f"bounds must have shape ({self.n_context_}, 2) with low < high")
+        if not np.all(np.isfinite(b)):
+            raise ValueError(f"bounds must be finite, got {b.tolist()}")
+        declared = self._bounds(self.n_context_)
+        if declared is not None and (
+            np.any(b[:, 0] < declared[:, 0]) or np.any(b[:, 1] > declared[:, 1])
+        ):
+            raise ValueError(
+                f"bounds {b.tolist()} reach outside context_bounds {declared.tolist()}: the "
+                "context found there could not be predicted"
+            )
         seed = _seed(self.random_state if random_state is None else random_state)
         context, _ = acquisition.continuous_search(
             jax.random.key(seed),

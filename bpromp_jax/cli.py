@@ -4,6 +4,7 @@
     bpromp-jax add SESSION demo.csv --context 0.3 0.7
     bpromp-jax next SESSION                  # prints the context to demonstrate next
     bpromp-jax predict SESSION --context 0.5 0.5
+    bpromp-jax remove SESSION 3             # delete demonstration 3 (e.g. a damaged file)
     bpromp-jax status SESSION
 
 Bad input ends with exit status 1 and one line on stderr (no traceback), and changes nothing
@@ -102,12 +103,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="the CSV to write (default SESSION/predictions/predict_<context>.csv)",
     )
     p.add_argument("--no-plot", action="store_true", help="do not write the .png beside it")
+    p.add_argument("--force", action="store_true", help="replace existing prediction files")
     p.add_argument(
         "--prediction",
         default="mixture_mean",
         help="mixture_mean (the conditional mixture's mean) or top_component (the mean of its "
         "most likely component); docs/method.md, Sec. 8",
     )
+
+    p = sub.add_parser("remove", help="delete a demonstration (e.g. a damaged file) by its id")
+    p.add_argument("session", type=Path)
+    p.add_argument("id", type=int, help="the demonstration's id (its file number)")
 
     p = sub.add_parser("status", help="demonstrations, uncertainty and its history")
     p.add_argument("session", type=Path)
@@ -167,19 +173,29 @@ def _next(a: argparse.Namespace) -> None:
 
 
 def _predict(a: argparse.Namespace) -> None:
-    from bpromp_jax.session import Session
+    from bpromp_jax.session import PREDICTION_DIR, Session
 
     s = Session.open(a.session)
     context = s.check_context(a.context)  # before the name below is built from it
     out = a.out
     if out is None:
-        tag = "_".join(f"{v:.6g}" for v in context)
+        tag = "_".join(repr(float(v)) for v in context)  # full precision: distinct contexts
         rule = "" if a.prediction == "mixture_mean" else f"_{a.prediction}"
-        out = s.path / "predictions" / f"predict_{tag}{rule}.csv"
-    pred = s.predict(context, out=out, plot=not a.no_plot, prediction=a.prediction)
+        out = s.path / PREDICTION_DIR / f"predict_{tag}{rule}.csv"
+    pred = s.predict(
+        context, out=out, plot=not a.no_plot, prediction=a.prediction, overwrite=a.force
+    )
     print(f"wrote {out} ({len(pred.mean)} steps)")
     if not a.no_plot:
         print(f"wrote {out.with_suffix('.png')}")
+
+
+def _remove(a: argparse.Namespace) -> None:
+    from bpromp_jax.session import Session
+
+    s = Session.open(a.session)
+    s.remove(a.id)
+    print(f"removed demonstration {a.id}; {len(s)} demonstrations")
 
 
 def _status(a: argparse.Namespace) -> None:
@@ -208,7 +224,14 @@ def _status(a: argparse.Namespace) -> None:
             print(f"    {h['n_demonstrations']:4d}: {mean} -> {_format(h['next_context'])}")
 
 
-_COMMANDS = {"init": _init, "add": _add, "next": _next, "predict": _predict, "status": _status}
+_COMMANDS = {
+    "init": _init,
+    "add": _add,
+    "next": _next,
+    "predict": _predict,
+    "remove": _remove,
+    "status": _status,
+}
 
 
 def _use_compilation_cache() -> None:

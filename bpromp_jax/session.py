@@ -33,10 +33,12 @@ import json
 import math
 import os
 import re
+import zipfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import jax
 import numpy as np
 from sklearn.utils import check_array
 
@@ -55,11 +57,30 @@ SETTINGS_FILE = "session.json"
 INDEX_FILE = "index.json"
 HISTORY_FILE = "history.json"
 DEMO_DIR = "demos"
+PREDICTION_DIR = "predictions"  # where `bpromp-jax predict` writes by default
 FIGURE_DIR = "figures"
 _DEMO_NAME = re.compile(r"^(\d{4,})\.npz$")
 
 #: BayesianProMP parameters the session sets itself (everything else may be passed to create)
 _MANAGED = {"n_steps", "context_bounds", "random_state", "n_basis", "n_components"}
+#: the keys of session.json (Session.create writes them all)
+_SETTINGS_KEYS = {
+    "format",
+    "version",
+    "created",
+    "context_names",
+    "bounds",
+    "dim_names",
+    "n_steps",
+    "min_samples",
+    "n_basis",
+    "n_components",
+    "context_std",
+    "weight_std",
+    "seed",
+    "grid_size",
+    "estimator_params",
+}
 _MANAGED |= {"context_std", "weight_std"}
 
 #: tolerance of the duplicate check (relative, absolute), about float32 round-off
@@ -132,6 +153,14 @@ def _count(name: str, value: int | None, minimum: int, allow_none: bool = False)
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
+
+
+def _seed_value(seed: Any) -> int:
+    """A seed NumPy and scikit-learn accept: an integer in [0, 2^32 - 1]."""
+    seed = _count("seed", seed, 0)
+    if seed > 2**32 - 1:
+        raise ValueError(f"seed must be at most 2^32 - 1 = {2**32 - 1}, got {seed}")
+    return seed
 
 
 def default_grid_size(n_context: int) -> int:
@@ -277,10 +306,15 @@ class Session:
             "n_components": _count("n_components", n_components, 1, allow_none=True),
             "context_std": _positive("context_std", context_std),
             "weight_std": _positive("weight_std", weight_std),
-            "seed": _count("seed", seed, 0),
+            "seed": _seed_value(seed),
             "grid_size": _count("grid_size", grid_size, 2, allow_none=True),
             "estimator_params": dict(estimator_params),
         }
+        if settings["n_steps"] is not None and settings["n_steps"] < settings["n_basis"]:
+            raise ValueError(
+                f"n_steps = {settings['n_steps']} is below n_basis = {settings['n_basis']}: "
+                "the weights of a demonstration would be undetermined"
+            )
         try:
             json.dumps(settings)
         except TypeError as err:
@@ -315,6 +349,23 @@ class Session:
                 f"{path} has session format version {settings.get('version')}, "
                 f"this bpromp-jax reads version {VERSION}"
             )
+        missing = sorted(_SETTINGS_KEYS - set(settings))
+        if missing:
+            raise ValueError(f"{path / SETTINGS_FILE} lacks the setting(s) {missing}")
+        params = settings["estimator_params"]
+        allowed = set(BayesianProMP().get_params()) - _MANAGED
+        unknown = sorted(set(params) - allowed) if isinstance(params, dict) else ["(not a dict)"]
+        if unknown:
+            raise ValueError(
+                f"{path / SETTINGS_FILE}: unknown estimator parameter(s) {unknown}; "
+                f"allowed: {sorted(allowed)}"
+            )
+        try:
+            names = _names("context", settings["context_names"])
+            _names("dimension", settings["dim_names"])
+            _check_bounds(settings["bounds"], len(names))
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{path / SETTINGS_FILE}: {err}") from err
         return cls(path, settings)
 
     # -- settings ------------------------------------------------------------------------------
@@ -383,9 +434,12 @@ class Session:
                 arrays = io.load_npz(p)
                 c = np.asarray(arrays["context"], dtype=float)
                 tr = np.asarray(arrays["trajectory"], dtype=float)
-            except (OSError, ValueError, KeyError) as err:  # not written by us: say which
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+                # truncated or not written by us: say which, and how to go on
                 raise ValueError(
-                    f"demonstration file {p} is unreadable ({err}); move it away"
+                    f"demonstration file {p} is unreadable ({type(err).__name__}: {err}); "
+                    f"remove it with `bpromp-jax remove {self.path} {i}` "
+                    f"(Session.remove({i})) or move it away"
                 ) from err
             if c.shape != (self.n_context,) or tr.ndim != 2 or tr.shape[1] != self.n_dims:
                 raise ValueError(
@@ -568,6 +622,27 @@ class Session:
             self._write_index(self._load())
         return new_id
 
+    def remove(self, demo_id: int) -> None:
+        """Delete demonstration ``demo_id`` (its file, readable or damaged) and rewrite the
+        index. The other demonstrations keep their ids.
+
+        Raises:
+            ValueError: no demonstration has that id.
+        """
+        demo_id = _count("demonstration id", demo_id, 0)
+        with self._locked():
+            files = dict(self._demo_files())
+            if demo_id not in files:
+                raise ValueError(
+                    f"{self.path} has no demonstration {demo_id} (ids: {sorted(files)})"
+                )
+            files[demo_id].unlink()
+            self._model_cache = None
+            try:
+                self._write_index(self._load())
+            except ValueError:  # another damaged file: the index is rebuilt by the next add
+                pass
+
     def index_is_current(self) -> bool:
         """Whether index.json lists exactly the demonstration files (False after a crash
         between the two writes of :meth:`add`; the next ``add`` repairs it)."""
@@ -592,7 +667,7 @@ class Session:
         return h.hexdigest()
 
     def _seed(self, seed: int | None) -> int:
-        return self.settings["seed"] if seed is None else _count("seed", seed, 0)
+        return self.settings["seed"] if seed is None else _seed_value(seed)
 
     def fit(self, seed: int | None = None) -> BayesianProMP:
         """The :class:`BayesianProMP` fitted to all demonstrations (cached while the data do not
@@ -658,6 +733,7 @@ class Session:
         """
         if method not in ("grid", "continuous"):
             raise ValueError(f"method must be 'grid' or 'continuous', got {method!r}")
+        _count("n_starts", n_starts, 1)
         seed = self._seed(seed)
         grid = self.grid(grid_size)
         demos = self._load()
@@ -705,7 +781,8 @@ class Session:
             plotting.draw_entropy_curve(ax, grid, values, demos, query, names[0])
         elif dc == 2:
             ax = fig.subplots()
-            marginal = context_marginal(model.model_)
+            with jax.enable_x64(model.model_.schur.dtype == np.float64):  # the fit's precision
+                marginal = jax.device_get(context_marginal(model.model_))
             im = plotting.draw_entropy_map(
                 ax,
                 grid,
@@ -742,11 +819,14 @@ class Session:
         plot: bool = True,
         seed: int | None = None,
         prediction: str = "mixture_mean",
+        overwrite: bool = False,
     ) -> Prediction:
         """The predicted trajectory distribution at ``context`` (D_c,).
 
         ``prediction`` is :class:`BayesianProMP`'s: ``"mixture_mean"`` (the whole conditional
         mixture) or ``"top_component"`` (its component of largest weight at ``context``).
+        An existing ``out`` (or its ``.png``) is replaced only with ``overwrite``; inside the
+        session folder only ``predictions/`` may be written.
 
         With ``out`` (a ``.csv`` path) it writes the CSV (columns ``step``, then for each
         dimension ``<name>``, ``<name>_aleatoric_std``, ``<name>_epistemic_std``) and, with
@@ -761,6 +841,8 @@ class Session:
         """
         c = self.check_context(context)
         check_prediction(prediction)
+        if out is not None:
+            self._check_output(Path(out), plot, overwrite)
         model = copy.copy(self.fit(seed)).set_params(prediction=prediction)  # cache untouched
         dist = model.predict_distribution(c[None])
         pred = Prediction(dist.mean[0], dist.aleatoric_std[0], dist.epistemic_std[0])
@@ -770,6 +852,23 @@ class Session:
             if plot:
                 _save_png(self._predict_figure(model, c, pred), out.with_suffix(""))
         return pred
+
+    def _check_output(self, out: Path, plot: bool, overwrite: bool) -> None:
+        """ValueError unless ``out`` (and its plot) may be written: outside the session's own
+        files, and new unless ``overwrite``."""
+        if out.suffix.lower() != ".csv":
+            raise ValueError(f"the prediction file must end in .csv, got {out}")
+        targets = [out, out.with_suffix(".png")] if plot else [out]
+        own = self.path.resolve()
+        for t in targets:
+            where = t.resolve()
+            if where.is_relative_to(own) and not where.is_relative_to(own / PREDICTION_DIR):
+                raise ValueError(
+                    f"{t} is inside the session folder: predictions go to {own / PREDICTION_DIR} "
+                    "or outside the session"
+                )
+            if t.exists() and not overwrite:
+                raise ValueError(f"{t} exists: pass --force (overwrite=True) to replace it")
 
     def _predict_figure(self, model: BayesianProMP, context: np.ndarray, pred: Prediction):
         from matplotlib.figure import Figure

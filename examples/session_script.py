@@ -69,7 +69,7 @@ def main(
             f"next context {np.round(context, 3).tolist()}"
         )
         session.add(context, demonstrate(context, rng, n_dims))
-    prediction = session.predict([0.5, 0.5], out=out_dir / "predict_0.5_0.5.csv")
+    prediction = session.predict([0.5, 0.5], out=out_dir / "predictions" / "predict_0.5_0.5.csv")
     print(f"max epistemic std at (0.5, 0.5): {prediction.epistemic_std.max():.4f}")
     print(f"session written to {out_dir}")
     return entropies

@@ -130,3 +130,17 @@ def test_bad_query_is_rejected(x64, fitted):
         model.next_context(grid=[[0.2], [0.4]], exclude=[True, True])
     with pytest.raises(ValueError, match="list"):
         BayesianProMP().fit([[0.1], [0.2]], "not trajectories")
+
+
+def test_bad_arguments_raise_before_any_work(fitted):
+    model, _, _ = fitted
+    with pytest.raises(ValueError, match="n_starts must be an integer >= 1"):
+        model.next_context(bounds=[[0.05, 1.0]], n_starts=-1)
+    with pytest.raises(ValueError, match="n_samples must be an integer >= 1"):
+        model.sample([0.5], -1)
+    with pytest.raises(ValueError, match="empty"):
+        model.next_context(grid=np.zeros((0, 1)))
+    with pytest.raises(ValueError, match="outside context_bounds"):
+        model.next_context(bounds=[[0.0, 5.0]])  # a context there could not be predicted
+    with pytest.raises(ValueError, match="finite"):
+        BayesianProMP(context_bounds=[[0.0, np.inf]]).fit(*_linear_demos(5)[:2])

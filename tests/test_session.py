@@ -206,6 +206,53 @@ def test_predict_top_component_is_the_estimators(fitted, capsys):
     )
 
 
+def test_predict_never_overwrites_without_force(fitted, tmp_path, capsys):
+    """An existing file is replaced only with --force; default names of different contexts
+    differ (full precision)."""
+    out = tmp_path / "teacher.csv"
+    out.write_text("the teacher's recording")
+    args = ["predict", fitted.path, "--context", 0.4, 0.6, "--out", out, "--no-plot"]
+    rc, _, err = run_cli(capsys, *args)
+    assert rc == 1 and "exists" in err and "--force" in err
+    assert out.read_text() == "the teacher's recording"
+    assert run_cli(capsys, *args, "--force")[0] == 0
+    assert out.read_text().startswith("step,")
+    for c in (0.5, 0.5000001):
+        assert run_cli(capsys, "predict", fitted.path, "--context", c, 0.5, "--no-plot")[0] == 0
+    names = sorted(p.name for p in (fitted.path / "predictions").glob("predict_0.5*_0.5.csv"))
+    assert names == ["predict_0.5000001_0.5.csv", "predict_0.5_0.5.csv"]
+
+
+def test_a_damaged_demonstration_is_named_and_can_be_removed(tmp_path, capsys):
+    s = make_session(tmp_path / "s", 3)
+    damaged = s.path / "demos" / "0001.npz"
+    damaged.write_bytes(damaged.read_bytes()[:40])  # truncated
+    for command in (["status", s.path], ["next", s.path, "--no-plot"]):
+        rc, _, err = run_cli(capsys, *command)
+        assert rc == 1 and "0001.npz" in err and "remove" in err, err
+        assert len(err.strip().splitlines()) == 1
+    damaged.write_bytes(b"")  # zero bytes
+    rc, _, err = run_cli(capsys, "status", s.path)
+    assert rc == 1 and "0001.npz" in err
+    assert run_cli(capsys, "remove", s.path, 1)[0] == 0
+    assert Session.open(s.path).demonstration_ids() == [0, 2]
+    assert run_cli(capsys, "status", s.path)[0] == 0
+
+
+def test_a_hand_edited_session_file_is_refused_in_one_line(tmp_path, capsys):
+    s = make_session(tmp_path / "s", 0)
+    settings = json.loads((s.path / "session.json").read_text())
+    for edit, match in (
+        (lambda d: d.pop("bounds"), "lacks the setting"),
+        (lambda d: d["estimator_params"].update(bogus=1), "unknown estimator parameter"),
+    ):
+        d = json.loads(json.dumps(settings))
+        edit(d)
+        (s.path / "session.json").write_text(json.dumps(d))
+        rc, _, err = run_cli(capsys, "status", s.path)
+        assert rc == 1 and match in err and len(err.strip().splitlines()) == 1, err
+
+
 class SimulatedCrash(BaseException):
     """A kill: not an Exception, so nothing on the way catches it."""
 
@@ -290,6 +337,54 @@ BAD_CLI = {
     "next with one demonstration": ["next", "{s}"],
     "predict with one demonstration": ["predict", "{s}", "--context", "0.5", "0.5"],
     "predict outside the box": ["predict", "{s}", "--context", "0.5", "-1"],
+    "predict into the session's own file": [
+        "predict",
+        "{s}",
+        "--context",
+        "0.5",
+        "0.5",
+        "--out",
+        "{s}/demos/0000.npz",
+    ],
+    "predict into the session folder": [
+        "predict",
+        "{s}",
+        "--context",
+        "0.5",
+        "0.5",
+        "--out",
+        "{s}/notes.csv",
+        "--force",
+    ],
+    "next with no starts": ["next", "{s}", "--method", "continuous", "--starts", "0"],
+    "next with negative starts": ["next", "{s}", "--method", "continuous", "--starts", "-3"],
+    "init with a seed beyond 2^32": [
+        "init",
+        "{r}/new2",
+        "--contexts",
+        "a",
+        "--bounds",
+        "0",
+        "1",
+        "--dims",
+        "x",
+        "--seed",
+        "4294967296",
+    ],
+    "init with fewer steps than basis functions": [
+        "init",
+        "{r}/new3",
+        "--contexts",
+        "a",
+        "--bounds",
+        "0",
+        "1",
+        "--dims",
+        "x",
+        "--steps",
+        "10",
+    ],
+    "remove an unknown id": ["remove", "{s}", "7"],
     "predict with an unknown rule": [
         "predict",
         "{s}",
