@@ -293,9 +293,21 @@ class BayesianProMP(BaseEstimator):
         return self.model_.schur.dtype
 
     def _contexts_in(self, contexts) -> jax.Array:
+        """Validated contexts in the model's dtype; ValueError for a context so far from the
+        data that its distance to a component overflows (the predictive would be NaN)."""
         check_is_fitted(self)
         c = self._check_contexts(contexts, self.n_context_)
-        return jnp.asarray(c, self._dtype())
+        cj = jnp.asarray(c, self._dtype())
+        maha = np.asarray(predictive.conditional(self.model_, cj).mahalanobis)
+        far = ~np.all(np.isfinite(maha), axis=-1)
+        if np.any(far):
+            i = int(np.argmax(far))
+            raise ValueError(
+                f"context {i} ({c[i].tolist()}) is too far from the demonstrations: its distance "
+                f"to the mixture overflows in {np.dtype(self._dtype()).name}; declare "
+                "context_bounds or query nearer the data"
+            )
+        return cj
 
     def predict(self, contexts) -> np.ndarray:
         """Predicted trajectories for contexts (B, D_c); (B, T, D): E[tau | c] (the default

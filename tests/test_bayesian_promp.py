@@ -144,3 +144,19 @@ def test_bad_arguments_raise_before_any_work(fitted):
         model.next_context(bounds=[[0.0, 5.0]])  # a context there could not be predicted
     with pytest.raises(ValueError, match="finite"):
         BayesianProMP(context_bounds=[[0.0, np.inf]]).fit(*_linear_demos(5)[:2])
+
+
+def test_a_context_too_far_from_the_data_raises_instead_of_nan(fitted):
+    """Without context_bounds, a context whose distance overflows gives an error, not NaN or a
+    silent 0 entropy; in float32 the overflow comes sooner."""
+    _, c, tr = fitted
+    model = BayesianProMP(n_components=1, random_state=0).fit(c, tr)  # no context_bounds
+    assert np.all(np.isfinite(model.predict_distribution([[1e20]]).mean))  # float64: finite
+    for call in (model.predict_distribution, model.epistemic_entropy, model.predict):
+        with pytest.raises(ValueError, match="too far from the demonstrations"):
+            call([[1e200]])
+    m32 = BayesianProMP(n_components=1, random_state=0).fit(
+        c.astype(np.float32), tr.astype(np.float32)
+    )
+    with pytest.raises(ValueError, match="overflows in float32"):
+        m32.epistemic_entropy([[1e20]])
