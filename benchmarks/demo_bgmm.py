@@ -1,4 +1,4 @@
-"""The main job (for now): a short, real demonstration of the JAX BGMM on contextual ProMP data.
+"""A short, real demonstration of the JAX BGMM on contextual ProMP data (`bpromp-bgmm-demo`).
 
 What it does, on the CPU in about a minute:
 

@@ -1,4 +1,4 @@
-"""The main job runs end to end (small sizes) and writes well-formed results and figures."""
+"""The BGMM demonstration (benchmarks/demo_bgmm.py) runs end to end (small sizes) and writes well-formed results and figures."""
 
 import json
 

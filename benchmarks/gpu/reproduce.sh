@@ -8,7 +8,7 @@
 # the GPU), BACKEND=hybrid with MJX and the host's cores at once (--cpu-share); PHYSICS picks
 # the evaluation physics (default: faster); RUN_DIR and PYTHON override the run folder and the
 # interpreter.
-# Usage: bash benchmarks/gpu/reproduce.sh 2d --test-contexts 3     (same arguments every call)
+# Usage: bash benchmarks/gpu/reproduce.sh 2d --eval-at 2,3,4,5,6,8,10,12,15,20,22   (same arguments every call)
 source benchmarks/gpu/setup.sh  # the carried MuJoCo/MJX wheels, where there are any
 task=${1:?usage: reproduce.sh TASK [active_learning.py arguments]}
 shift
