@@ -1,4 +1,5 @@
-"""The BGMM demonstration (benchmarks/demo_bgmm.py) runs end to end (small sizes) and writes well-formed results and figures."""
+"""The BGMM demonstration (benchmarks/demo_bgmm.py) runs end to end (small sizes) and writes
+well-formed results and figures."""
 
 import json
 
