@@ -98,3 +98,14 @@ def test_bayesian_promp_follows_its_input():
     m32 = BayesianProMP(random_state=0).fit(c.astype(np.float32), tr.astype(np.float32))
     assert m32.model_.schur.dtype == np.float32
     assert np.all(np.isfinite(m32.predict([[0.3], [0.7]])))
+
+
+def test_score_samples_far_from_the_data_stays_finite_like_scikit_learn():
+    """float64 all the way: log-likelihoods of points at 1e19 and 1e39 are finite and equal
+    scikit-learn's (which overflowed to -inf and NaN in float32)."""
+    X = paper_like_data(40, 1, 2, seed=3)
+    ours, sk = fit_both(X, _kmeans_resp(X, 3), n_components=3)
+    far = np.array([[1e19, 0.0, 0.0], [1e39, 0.0, 0.0]])
+    got, ref = ours.score_samples(far), sk.score_samples(far)
+    assert np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, ref, rtol=1e-9)
