@@ -57,6 +57,9 @@ SETTINGS_FILE = "session.json"
 INDEX_FILE = "index.json"
 HISTORY_FILE = "history.json"
 DEMO_DIR = "demos"
+#: the largest |value| a demonstration may hold: squares beyond 1e16 leave float64 no
+#: resolution for values of order 1 in the mixture fit's sums
+MAX_ABS_VALUE = 1e8
 PREDICTION_DIR = "predictions"  # where `bpromp-jax predict` writes by default
 FIGURE_DIR = "figures"
 _DEMO_NAME = re.compile(r"^(\d{4,})\.npz$")
@@ -519,7 +522,8 @@ class Session:
 
         Raises:
             ValueError: not numbers, the wrong number of columns, fewer than ``min_samples``
-                samples, or a NaN / inf.
+                samples, a NaN / inf, or a value beyond :data:`MAX_ABS_VALUE` (naming the
+                column, the value and the sample).
         """
         try:
             tr = np.asarray(trajectory, dtype=float)
@@ -533,13 +537,22 @@ class Session:
                 f"({', '.join(self.dim_names)}), one row per sample; got shape {tr.shape}"
             )
         # scikit-learn's checks and messages for NaN / inf and the minimum length
-        return check_array(
+        tr = check_array(
             tr,
             dtype=np.float64,
             ensure_all_finite=True,
             ensure_min_samples=self.settings["min_samples"],
             input_name="trajectory",
         )
+        big = np.abs(tr) > MAX_ABS_VALUE
+        if np.any(big):
+            t, j = np.argwhere(big)[0]
+            raise ValueError(
+                f"the trajectory's {self.dim_names[j]} = {tr[t, j]:g} at sample {t} exceeds "
+                f"{MAX_ABS_VALUE:g} in magnitude: record it in units that keep the values "
+                "near 1 (the mixture fit sums their squares in float64)"
+            )
+        return tr
 
     @contextlib.contextmanager
     def _locked(self) -> Iterator[None]:

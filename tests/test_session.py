@@ -312,6 +312,7 @@ def one_demo(tmp_path_factory) -> tuple[Session, Path]:
     write_csv(root / "short.csv", np.ones((1, 2)))
     write_csv(root / "header.csv", np.ones((10, 2)), header="angle,speed")
     write_csv(root / "good.csv", oracle([0.5, 0.5], 20))
+    write_csv(root / "huge.csv", np.where(np.eye(10, 2) > 0, 1e15, 0.5))
     (root / "ragged.csv").write_text("1,2\n3\n")
     (root / "garbage.npy").write_bytes(b"not numpy")
     (root / "traj.txt").write_text("1,2\n")
@@ -326,6 +327,7 @@ BAD_CLI = {
     "context with NaN": ["add", "{s}", "{r}/good.csv", "--context", "nan", "0.5"],
     "trajectory with NaN": ["add", "{s}", "{r}/nan.csv", "--context", "0.5", "0.5"],
     "trajectory with inf": ["add", "{s}", "{r}/inf.csv", "--context", "0.5", "0.5"],
+    "trajectory with a huge value": ["add", "{s}", "{r}/huge.csv", "--context", "0.5", "0.5"],
     "wrong number of columns": ["add", "{s}", "{r}/cols.csv", "--context", "0.5", "0.5"],
     "too short": ["add", "{s}", "{r}/short.csv", "--context", "0.5", "0.5"],
     "header not the dimensions": ["add", "{s}", "{r}/header.csv", "--context", "0.5", "0.5"],
