@@ -321,6 +321,12 @@ def one_demo(tmp_path_factory) -> tuple[Session, Path]:
     return s, root
 
 
+def _init(folder: str, *extra: str, bounds=("0", "1")) -> list[str]:
+    return ["init", folder, "--contexts", "a", "--bounds", *bounds, "--dims", "x", *extra]
+
+
+PREDICT = ["predict", "{s}", "--context", "0.5", "0.5"]
+
 BAD_CLI = {
     "context outside the box": ["add", "{s}", "{r}/good.csv", "--context", "1.5", "0.5"],
     "context of the wrong dimension": ["add", "{s}", "{r}/good.csv", "--context", "0.5"],
@@ -337,80 +343,21 @@ BAD_CLI = {
     "unsupported file type": ["add", "{s}", "{r}/traj.txt", "--context", "0.5", "0.5"],
     "duplicate": ["add", "{s}", "{r}/dup.csv", "--context", "{c0}", "{c1}"],
     "next with one demonstration": ["next", "{s}"],
-    "predict with one demonstration": ["predict", "{s}", "--context", "0.5", "0.5"],
+    "predict with one demonstration": PREDICT,
     "predict outside the box": ["predict", "{s}", "--context", "0.5", "-1"],
-    "predict into the session's own file": [
-        "predict",
-        "{s}",
-        "--context",
-        "0.5",
-        "0.5",
-        "--out",
-        "{s}/demos/0000.npz",
-    ],
-    "predict into the session folder": [
-        "predict",
-        "{s}",
-        "--context",
-        "0.5",
-        "0.5",
-        "--out",
-        "{s}/notes.csv",
-        "--force",
-    ],
+    "predict into the session's own file": [*PREDICT, "--out", "{s}/demos/0000.npz"],
+    "predict into the session folder": [*PREDICT, "--out", "{s}/notes.csv", "--force"],
+    "predict with an unknown rule": [*PREDICT, "--prediction", "median"],
     "next with no starts": ["next", "{s}", "--method", "continuous", "--starts", "0"],
     "next with negative starts": ["next", "{s}", "--method", "continuous", "--starts", "-3"],
-    "init with a seed beyond 2^32": [
-        "init",
-        "{r}/new2",
-        "--contexts",
-        "a",
-        "--bounds",
-        "0",
-        "1",
-        "--dims",
-        "x",
-        "--seed",
-        "4294967296",
-    ],
-    "init with fewer steps than basis functions": [
-        "init",
-        "{r}/new3",
-        "--contexts",
-        "a",
-        "--bounds",
-        "0",
-        "1",
-        "--dims",
-        "x",
-        "--steps",
-        "10",
-    ],
+    "init over a session": _init("{s}"),
+    "init with bad bounds": _init("{r}/new", bounds=("1", "0")),
+    "init with a seed beyond 2^32": _init("{r}/new2", "--seed", "4294967296"),
+    "init with fewer steps than basis functions": _init("{r}/new3", "--steps", "10"),
     "remove an unknown id": ["remove", "{s}", "7"],
-    "predict with an unknown rule": [
-        "predict",
-        "{s}",
-        "--context",
-        "0.5",
-        "0.5",
-        "--prediction",
-        "median",
-    ],
-    "init over a session": ["init", "{s}", "--contexts", "a", "--bounds", "0", "1", "--dims", "x"],
-    "init with bad bounds": [
-        "init",
-        "{r}/new",
-        "--contexts",
-        "a",
-        "--bounds",
-        "1",
-        "0",
-        "--dims",
-        "x",
-    ],
     "not a session": ["status", "{r}"],
     "usage error": ["add", "{s}", "{r}/good.csv"],
-}
+}  # fmt: skip
 
 
 @pytest.mark.parametrize("case", BAD_CLI)
