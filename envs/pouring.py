@@ -92,6 +92,10 @@ DEFAULT_GRASP_HEIGHT = 0.5
 #: below the edge); with it they drop into the mug like a viscous liquid.
 PARTICLE_DAMPING = 0.05
 FILL_BOUNDS = (0.05, 1.0)
+#: the largest |command| a pour accepts: a tilt (1-D / 2-D tasks) within a full turn; the 3-D
+#: task's TCP position within 2 m of the base (the Panda reaches 0.86 m) and Euler angles
+#: within a full turn
+COMMAND_LIMITS = {"tilt": (2 * np.pi,), "3d": (2.0, 2.0, 2.0, 2 * np.pi, 2 * np.pi, 2 * np.pi)}
 GRASP_BOUNDS = (0.0, 1.0)
 CONTEXT_NAMES = {
     "1d": ("pitcher_fill",),
@@ -259,13 +263,22 @@ class PouringEnv:
         return np.clip(c, lo, hi)
 
     def check_trajectories(self, trajectories, batch: int) -> np.ndarray:
-        """Validated (B, T, D) float64 copy; ValueError on a wrong shape or NaN/inf."""
+        """Validated (B, T, D) float64 copy; ValueError on a wrong shape, NaN/inf, or a
+        command beyond ``COMMAND_LIMITS`` (not a pose of this scene)."""
         x = np.asarray(trajectories, dtype=float)
         want = (batch, self.n_steps, self.control_dim)
         if x.shape != want:
             raise ValueError(f"trajectories must have shape {want}, got {x.shape}")
         if not np.isfinite(x).all():
             raise ValueError("trajectories contain NaN or inf")
+        limits = np.asarray(COMMAND_LIMITS["3d" if self.task == "3d" else "tilt"])
+        bad = np.abs(x) > limits
+        if bad.any():
+            b, t, j = np.argwhere(bad)[0]
+            raise ValueError(
+                f"trajectory {b} commands {x[b, t, j]:g} in dimension {j} at step {t}, beyond "
+                f"+-{limits[j]:g} (a tilt in rad, or a TCP position in m / Euler angle in rad)"
+            )
         return x
 
     def n_active(self, contexts) -> np.ndarray:

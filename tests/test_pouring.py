@@ -172,10 +172,16 @@ def test_bad_trajectories_raise(env20):
         (np.zeros((2, t, 1)), "shape"),
         (np.zeros((1, t)), "shape"),
         (np.full((1, t, 1), np.nan), "NaN"),
+        (np.full((1, t, 1), 1e30), r"commands 1e\+30 in dimension 0 at step 0, beyond \+-6.28"),
+        (np.full((1, t, 1), -7.0), "beyond"),
     ):
         with pytest.raises(ValueError, match=match):
             env20.rollout(c, x)
     env3 = PouringEnv("3d", n_particles=2, duration=0.1)
+    far = np.zeros((1, env3.n_steps, 6))
+    far[0, 3, 1] = 3.0  # 3 m from the base
+    with pytest.raises(ValueError, match="dimension 1 at step 3"):
+        env3.rollout(np.array([[0.5, 0.5, 0.5]]), far)
     with pytest.raises(ValueError, match="grasp_height"):
         env3.rollout(np.array([[0.5, 0.5, 1.5]]), np.zeros((1, env3.n_steps, 6)))
     with pytest.raises(ValueError, match="shape"):
