@@ -28,7 +28,7 @@ Float64 by default, inside ``with jax.enable_x64(True):`` (never a global flag f
 
 BLAS threads: ``--blas-threads 1`` (the default) limits OpenBLAS to one thread with
 threadpoolctl, for NumPy/SciPy and for JAX's CPU LAPACK calls (eigh, Cholesky), which go through
-SciPy's OpenBLAS. On the 2-core shared development machine, OpenBLAS's default 2 threads made
+SciPy's OpenBLAS. On a loaded 2-core CPU, OpenBLAS's default 2 threads made
 every 120 x 120 LAPACK call ~100x slower when the other core was busy (reference: 2.8 s instead
 of 14 ms per context; JAX, D_c = 1, D_w = 120: 2.9 s instead of 21 ms per grid). ``0`` leaves
 the libraries' defaults.

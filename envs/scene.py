@@ -57,7 +57,7 @@ Time step and solver
     solver (converges in a few iterations even with hundreds of contacts; CG is the
     alternative for large MJX batches), ``iterations=20``, ``ls_iterations=10``,
     ``tolerance=1e-8`` (a resting full pitcher converges in 1-2 iterations). MuJoCo C runs
-    the 100-particle scene at ~1100 steps/s on one core of the development machine (full
+    the 100-particle scene at ~1100 steps/s on one core of a 2-core Intel Xeon (full
     pitcher at rest, ~390 contacts), ~9700 steps/s with every particle parked. MJX runs a
     fixed shape, so the iteration counts bound its cost.
 Arm
