@@ -209,7 +209,12 @@ def _status(a: argparse.Namespace) -> None:
     print(f"session {st['path']}: {st['n_demonstrations']} demonstrations, T = {st['n_steps']}")
     if not st["index_current"]:
         print("  index.json is behind the demonstration files (rewritten by the next add)")
-    if st["mean_entropy"] is None:
+    for d in st["damaged"]:
+        print(f"  damaged: {d['reason']}")
+    if st["damaged"]:
+        print(f"  readable demonstrations: {', '.join(map(str, st['ids'])) or 'none'}")
+        print("  no model is fitted while a demonstration file is damaged")
+    elif st["mean_entropy"] is None:
         print("  the model needs at least 2 demonstrations")
     else:
         print(f"  mean epistemic entropy over the box: {st['mean_entropy']:.4g}")

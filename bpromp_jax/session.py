@@ -430,25 +430,50 @@ class Session:
         return sorted(found)
 
     def _load(self) -> list[dict]:
-        """Every demonstration: dicts with id, context (D_c,), trajectory (T_i, D), added."""
-        demos = []
+        """Every demonstration: dicts with id, context (D_c,), trajectory (T_i, D), added.
+
+        Raises:
+            ValueError: a demonstration file is unreadable or does not fit the session (the
+                message names it and the command that removes it).
+        """
+        demos, damaged = self._load_healthy()
+        if damaged:
+            raise ValueError(damaged[0]["reason"])
+        return demos
+
+    def _load_healthy(self) -> tuple[list[dict], list[dict]]:
+        """The readable demonstrations, and the damaged ones as dicts with id, file, reason."""
+        demos, damaged = [], []
         for i, p in self._demo_files():
+            remedy = f"remove it with `bpromp-jax remove {self.path} {i}` (Session.remove({i}))"
             try:
                 arrays = io.load_npz(p)
                 c = np.asarray(arrays["context"], dtype=float)
                 tr = np.asarray(arrays["trajectory"], dtype=float)
             except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
                 # truncated or not written by us: say which, and how to go on
-                raise ValueError(
+                reason = (
                     f"demonstration file {p} is unreadable ({type(err).__name__}: {err}); "
-                    f"remove it with `bpromp-jax remove {self.path} {i}` "
-                    f"(Session.remove({i})) or move it away"
-                ) from err
-            if c.shape != (self.n_context,) or tr.ndim != 2 or tr.shape[1] != self.n_dims:
-                raise ValueError(
-                    f"demonstration file {p} does not fit the session: context {c.shape}, "
-                    f"trajectory {tr.shape}"
+                    f"{remedy} or move it away"
                 )
+                damaged.append({"id": i, "file": str(p), "reason": reason})
+                continue
+            if c.shape != (self.n_context,) or tr.ndim != 2 or tr.shape[1] != self.n_dims:
+                reason = (
+                    f"demonstration file {p} does not fit the session: context {c.shape}, "
+                    f"trajectory {tr.shape}; {remedy}"
+                )
+                damaged.append({"id": i, "file": str(p), "reason": reason})
+                continue
+            values = np.concatenate([c, tr.ravel()])
+            if not np.all(np.isfinite(values)) or np.abs(values).max() > MAX_ABS_VALUE:
+                # written before the checks of `add`, or edited by hand
+                reason = (
+                    f"demonstration file {p} holds a NaN, an inf or a value beyond "
+                    f"{MAX_ABS_VALUE:g} in magnitude; {remedy} and add it again"
+                )
+                damaged.append({"id": i, "file": str(p), "reason": reason})
+                continue
             demos.append(
                 {
                     "id": i,
@@ -458,7 +483,7 @@ class Session:
                     "source": str(arrays.get("source", "")),
                 }
             )
-        return demos
+        return demos, damaged
 
     def __len__(self) -> int:
         """The number of demonstrations."""
@@ -931,13 +956,17 @@ class Session:
     def status(self, grid_size: int | None = None) -> dict:
         """Where the session stands (JSON-ready; writes nothing).
 
-        Returns a dict with ``n_demonstrations``, ``contexts`` (N lists), ``n_steps``,
+        Returns a dict with ``n_demonstrations``, ``ids`` and ``contexts`` (N lists) of the
+        readable demonstrations, ``n_steps``,
         ``mean_entropy`` (H_lower averaged over the grid of the box), ``max_entropy`` and
         ``most_uncertain`` (its argmax; None for these three below 2 demonstrations),
-        ``history`` (metrics after each ``next``), ``index_current``. The metrics of the
-        last ``next`` are reused when the data have not changed since.
+        ``history`` (metrics after each ``next``), ``index_current`` and ``damaged``
+        (unreadable or invalid demonstration files: id, file, reason). The metrics of the
+        last ``next`` are reused when the data have not changed since. With a damaged file the
+        healthy demonstrations are still listed and no model is fitted (every fit would stop
+        on it until it is removed).
         """
-        demos = self._load()
+        demos, damaged = self._load_healthy()
         seed = self.settings["seed"]
         grid = self.grid(grid_size)
         out: dict[str, Any] = {
@@ -947,14 +976,16 @@ class Session:
             "bounds": self.settings["bounds"],
             "dim_names": self.dim_names,
             "n_steps": self.n_steps(demos),
+            "ids": [d["id"] for d in demos],
             "contexts": [d["context"].tolist() for d in demos],
             "mean_entropy": None,
             "max_entropy": None,
             "most_uncertain": None,
             "history": self.history(),
             "index_current": self.index_is_current(),
+            "damaged": damaged,
         }
-        if len(demos) >= 2:
+        if len(demos) >= 2 and not damaged:
             key = self._fingerprint(demos, seed)
             cached = [
                 h

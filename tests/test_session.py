@@ -227,16 +227,37 @@ def test_a_damaged_demonstration_is_named_and_can_be_removed(tmp_path, capsys):
     s = make_session(tmp_path / "s", 3)
     damaged = s.path / "demos" / "0001.npz"
     damaged.write_bytes(damaged.read_bytes()[:40])  # truncated
-    for command in (["status", s.path], ["next", s.path, "--no-plot"]):
-        rc, _, err = run_cli(capsys, *command)
-        assert rc == 1 and "0001.npz" in err and "remove" in err, err
-        assert len(err.strip().splitlines()) == 1
-    damaged.write_bytes(b"")  # zero bytes
-    rc, _, err = run_cli(capsys, "status", s.path)
-    assert rc == 1 and "0001.npz" in err
+    rc, _, err = run_cli(capsys, "next", s.path, "--no-plot")
+    assert rc == 1 and "0001.npz" in err and "remove" in err, err
+    assert len(err.strip().splitlines()) == 1
+    # status lists the healthy demonstrations beside the damaged one
+    for damage in (b"", damaged.read_bytes()):  # zero bytes, truncated
+        damaged.write_bytes(damage)
+        rc, out, _ = run_cli(capsys, "status", s.path)
+        assert rc == 0 and "2 demonstrations" in out
+        assert "0001.npz" in out and f"bpromp-jax remove {s.path} 1" in out, out
+        assert "readable demonstrations: 0, 2" in out
+        st = Session.open(s.path).status()
+        assert st["ids"] == [0, 2] and [d["id"] for d in st["damaged"]] == [1]
+        assert st["mean_entropy"] is None
     assert run_cli(capsys, "remove", s.path, 1)[0] == 0
     assert Session.open(s.path).demonstration_ids() == [0, 2]
-    assert run_cli(capsys, "status", s.path)[0] == 0
+    rc, out, _ = run_cli(capsys, "status", s.path)
+    assert rc == 0 and "damaged:" not in out and "mean epistemic entropy" in out
+
+
+def test_a_demonstration_written_around_the_checks_is_listed_and_repairable(tmp_path, capsys):
+    s = make_session(tmp_path / "s", 3)
+    path = s.path / "demos" / "0002.npz"
+    arrays = dict(np.load(path))
+    arrays["trajectory"] = arrays["trajectory"] * 1e300  # what `add` refuses today
+    np.savez(path, **arrays)
+    rc, _, err = run_cli(capsys, "next", s.path, "--no-plot")
+    assert rc == 1 and "0002.npz" in err and "beyond" in err, err
+    rc, out, _ = run_cli(capsys, "status", s.path)
+    assert rc == 0 and "0002.npz" in out and "readable demonstrations: 0, 1" in out
+    assert run_cli(capsys, "remove", s.path, 2)[0] == 0
+    assert run_cli(capsys, "next", s.path, "--no-plot")[0] == 0
 
 
 def test_a_hand_edited_session_file_is_refused_in_one_line(tmp_path, capsys):
