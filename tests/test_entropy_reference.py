@@ -347,9 +347,7 @@ JAX_CASES = [  # (D_c, D_w, N)
 
 @pytest.fixture(scope="module")
 def jax_impl():
-    """The JAX modules; the whole Part 2 is skipped while they do not exist."""
-    pytest.importorskip("bpromp_jax.entropy")
-    pytest.importorskip("bpromp_jax.predictive")
+    """The JAX side of Part 2."""
     import jax
 
     import bpromp_jax

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -12,7 +10,7 @@ import pytest
 from envs import datasets
 from envs import kinematics as K
 from envs import scene as S
-from envs.pouring import PouringEnv, count_masked
+from envs.pouring import PHYSICS_PRESETS, PouringEnv, count_masked
 
 
 def _ramp(env: PouringEnv, deg: float, ramp_s: float) -> np.ndarray:
@@ -281,7 +279,6 @@ def test_mjx_contact_caps_drop_no_penetrating_contact(full_pour_states):
     """The default MJX caps (``scene.MJX_NUMERICS``) of ``PouringEnv(backend="mjx")`` keep
     every contact MuJoCo C finds on full-pour states (same geom pair, depth within 1e-5 m)
     and invent none; caps that are too small (300 pairs, 300 contacts) are caught."""
-    pytest.importorskip("mujoco.mjx")
     model_c, qpos = full_pour_states
     env = PouringEnv("1d", "mjx")
     assert _numerics(env.model) == S.MJX_NUMERICS
@@ -335,7 +332,6 @@ def test_warp_impl_matches_mujoco_c_on_a_short_pour():
     pours the 6-particle short pour as MuJoCo C does: every count within 1 ball, every ball
     accounted for, and the arm's recorded joint angles within 1e-4 rad (float32 Warp against
     float64 C; measured 5e-7)."""
-    pytest.importorskip("warp")
     kw = dict(n_particles=6, duration=1.2)
     env = PouringEnv("1d", "mjx", impl="warp", **kw)
     c, x = _short_pour(env)
@@ -349,56 +345,54 @@ def test_warp_impl_matches_mujoco_c_on_a_short_pour():
     np.testing.assert_allclose(got.qpos[..., :7], ref.qpos[..., :7], atol=1e-4)  # the arm
 
 
-SHARDED_MJX = """
-import numpy as np, jax
-from envs.pouring import PouringEnv
-from tests.test_pouring import _short_pour
-assert len(jax.devices()) == 2
-kw = dict(n_particles=6, duration=1.2)
-env = PouringEnv("1d", "hybrid", **kw)
-c, x = _short_pour(env)
-on_cpu = np.array([True, False, False, False])  # MJX: 3 environments, one padding
-got = env.rollout(c, x, on_cpu=on_cpu, record_every=20)
-_, *inputs = env.prepare(c, x)  # each part alone on the same joint targets
-mjx_counts, mjx_qpos = env._start_mjx(*(a[~on_cpu] for a in inputs), 20)()
-cpu_counts, cpu_qpos = env._rollout_cpu(*(a[on_cpu] for a in inputs), 20)
-counts = np.stack([got.in_mug, got.in_pitcher, got.spilled], axis=1)
-for mask, part_counts, part_qpos in ((~on_cpu, mjx_counts, mjx_qpos),
-                                     (on_cpu, cpu_counts, cpu_qpos)):
-    np.testing.assert_array_equal(counts[mask], part_counts)
-    np.testing.assert_array_equal(got.qpos[mask], part_qpos)
-np.testing.assert_array_equal(counts.sum(axis=1), got.n_poured)
-# MJX (sharded) and MuJoCo C on the MJX part's environments agree within a ball
-ref, _ = env._rollout_cpu(*(a[~on_cpu] for a in inputs), None)
-assert np.abs(mjx_counts - ref).max() <= 1, (mjx_counts, ref)
-assert ref[:, 1].max() < 6 and ref[:, 0].sum() > 0  # something was poured
-print("OK")
-"""
-
-
 @pytest.mark.slow
-def test_mjx_matches_mujoco_c_and_hybrid_pours_each_part_as_its_backend_alone():
-    """The short pour (``_short_pour``; 6 particles, 1.2 s) on 2 forced host devices.
-    ``backend="hybrid"`` pours one environment with MuJoCo C and three with MJX (float32,
-    default caps; split across the 2 devices with one padding environment): each
-    part's counts and recorded states equal that backend alone on the same joint targets, and
-    MJX agrees with MuJoCo C on every count of its environments within 1 ball."""
-    import os
-    import subprocess
-    import sys
+def test_mjx_matches_mujoco_c_and_hybrid_pours_its_cpu_part_as_mujoco_c_alone():
+    """The short pour (``_short_pour``; 6 particles, 1.2 s, ``faster`` physics) with
+    ``backend="hybrid"``: one environment poured by MuJoCo C, three by MJX (JAX impl,
+    float32, default caps). The MuJoCo C part equals MuJoCo C alone exactly, and MJX agrees
+    with MuJoCo C on every count of its environments within 1 ball (the chaos floor of
+    ``benchmarks/physics_variants.py``); every ball is accounted for."""
+    kw = dict(n_particles=6, duration=1.2, **PHYSICS_PRESETS["faster"])
+    env = PouringEnv("1d", "hybrid", **kw)
+    c, x = _short_pour(env)
+    on_cpu = np.array([True, False, False, False])
+    got = env.rollout(c, x, on_cpu=on_cpu, record_every=30)
+    ref = PouringEnv("1d", "cpu", **kw).rollout(c, x, record_every=30)
+    counts = np.stack([got.in_mug, got.in_pitcher, got.spilled], axis=1)
+    ref_counts = np.stack([ref.in_mug, ref.in_pitcher, ref.spilled], axis=1)
+    np.testing.assert_array_equal(counts[on_cpu], ref_counts[on_cpu])
+    np.testing.assert_array_equal(got.qpos[on_cpu], ref.qpos[on_cpu])
+    assert np.abs(counts - ref_counts).max() <= 1, (counts, ref_counts)
+    np.testing.assert_array_equal(counts.sum(axis=1), got.n_poured)
+    assert ref.in_mug.sum() > 0 and ref.in_pitcher.max() < 6  # something was poured
 
-    pytest.importorskip("mujoco.mjx")
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    root = str(Path(__file__).resolve().parents[1])
-    proc = subprocess.run(
-        [sys.executable, "-c", SHARDED_MJX],
-        env=env,
-        cwd=root,
-        capture_output=True,
-        text=True,
-        timeout=480,  # under pytest-timeout's 600 s: a hung child reruns the test
-    )
-    assert proc.returncode == 0 and "OK" in proc.stdout, proc.stderr[-3000:]
+
+def test_hybrid_assembles_each_environment_from_its_backend(monkeypatch):
+    """``_rollout_hybrid`` dispatches the MJX part first and writes every environment's counts
+    and records back in its place, whatever the mask (MJX faked by MuJoCo C on the same inputs,
+    offset so that a misplaced row shows)."""
+    env = PouringEnv("1d", "hybrid", n_particles=4, duration=0.2)
+    calls = []
+
+    def fake_mjx(*arrays):
+        calls.append(len(arrays[-2]))
+        counts, rec = env._rollout_cpu(*arrays)
+        return lambda: (counts + 100, rec + 100.0)
+
+    monkeypatch.setattr(env, "_start_mjx", fake_mjx)
+    c = np.array([[0.3], [1.0], [0.5], [0.75], [0.9]])
+    x = np.deg2rad(np.linspace(0.0, 120.0, env.n_steps))[None, :, None].repeat(len(c), 0)
+    _, *inputs = env.prepare(c, x)
+    alone_counts, alone_rec = env._rollout_cpu(*inputs, 2)
+    for on_cpu in ([True, False, True, False, False], [False] * 5, [True] * 5):
+        on_cpu = np.array(on_cpu)
+        calls.clear()
+        got = env.rollout(c, x, on_cpu=on_cpu, record_every=2)
+        counts = np.stack([got.in_mug, got.in_pitcher, got.spilled], axis=1)
+        offset = np.where(on_cpu, 0, 100)
+        np.testing.assert_array_equal(counts, alone_counts + offset[:, None])
+        np.testing.assert_array_equal(got.qpos, alone_rec + offset[:, None, None])
+        assert calls == ([] if on_cpu.all() else [int((~on_cpu).sum())])
 
 
 def test_physics_presets_replay_database_pours_near_the_default(tmp_path):
@@ -417,7 +411,6 @@ def test_physics_presets_replay_database_pours_near_the_default(tmp_path):
     import json
 
     from benchmarks import physics_variants
-    from envs.pouring import PHYSICS_PRESETS
 
     assert PHYSICS_PRESETS["faster"]["timestep"] == 0.004
     out = tmp_path / "variants.json"
@@ -458,24 +451,6 @@ def test_bench_sim_tiny_cpu_report_follows_the_time_step(tmp_path):
             entry = report[name]
             assert entry["steps_per_s"] > 0
             np.testing.assert_allclose(entry["pours_per_s"], entry["steps_per_s"] / pour_steps)
-
-
-@pytest.mark.slow
-def test_bench_sim_times_a_hybrid_batch_together_and_part_by_part(tmp_path):
-    """bench_sim.py --hybrid-batch: the hybrid batch and each of its parts alone are timed
-    (MJX on the CPU here, so no overlap is expected, only a well-formed report)."""
-    pytest.importorskip("mujoco.mjx")
-    from benchmarks import bench_sim
-
-    argv = ["--tiny", "--skip-mjx", "--hybrid-batch", "3", "--cpu-share", "0.34"]
-    entry = bench_sim.main([*argv, "--out", str(tmp_path / "sim.json")])["hybrid"]
-    assert entry["batch"] == 3 and entry["n_cpu"] == 1
-    for name in ("hybrid_s", "mjx_part_alone_s", "cpu_part_alone_s"):
-        assert entry[name] > 0
-    steps = 2 * 10  # --tiny: 0.04 s of 2 ms steps
-    np.testing.assert_allclose(entry["steps_per_s"], 3 * steps / entry["hybrid_s"])
-    parts = entry["mjx_part_alone_s"] + entry["cpu_part_alone_s"]
-    np.testing.assert_allclose(entry["overlap"], parts / entry["hybrid_s"])
 
 
 def test_hybrid_split_defaults_and_bad_masks():

@@ -270,7 +270,8 @@ def test_mug_holds_about_fifty():
 
 
 def test_mjx_put_model_small_scene():
-    mjx = pytest.importorskip("mujoco.mjx")
+    from mujoco import mjx
+
     m = S.load_model(n_particles=8, max_contact_points=64, max_geom_pairs=64)
     mx = mjx.put_model(m)
     assert mx.nq == 7 + 24 and mx.nv == 7 + 24
