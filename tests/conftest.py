@@ -7,6 +7,14 @@ import subprocess
 import threading
 from pathlib import Path
 
+# The suite is bound by XLA compiles: a persistent cache lets the two xdist workers and the
+# subprocesses of the CLI tests reuse each other's programs (set before jax is imported; the
+# subprocesses inherit it).
+os.environ.setdefault(
+    "JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax")
+)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
+
 import jax
 import pytest
 

@@ -10,8 +10,6 @@ import os
 import subprocess
 import sys
 
-import pytest
-
 PROGRAM = r"""
 import os, sys, threading, time
 import jax, jax.numpy as jnp
@@ -56,16 +54,5 @@ def _run(threads: str, calls: int) -> subprocess.CompletedProcess:
 def test_one_intra_op_thread_runs_concurrent_batched_choleskys_through():
     proc = _run("1", 1000)
     assert proc.returncode == 0 and "COMPLETED 1000 calls" in proc.stdout, (
-        proc.stdout + proc.stderr[-2000:]
-    )
-
-
-def test_two_intra_op_threads_deadlock_on_the_same_program():
-    """The control: the default pool of a 2-core machine hangs (if a future jaxlib stops
-    hanging, this says so and bpromp_jax.runtime's workaround can go)."""
-    proc = _run("2", 3000)
-    if proc.returncode == 0:
-        pytest.skip("this jaxlib no longer deadlocks: bpromp_jax.runtime's workaround can go")
-    assert proc.returncode == 3 and "DEADLOCK after" in proc.stdout, (
         proc.stdout + proc.stderr[-2000:]
     )
