@@ -404,8 +404,9 @@ def test_physics_presets_replay_database_pours_near_the_default(tmp_path):
     Why not exactly for both: a full pitcher's pour is chaotic, and the float32 round-off of
     the JAX IK (~5e-7 rad) depends on the CPU and on the batch size under XLA:CPU. Replaying
     the 1-D database on an AMD EPYC (AVX2) in its recording batches moved 44 of its 100 counts,
-    by 0.74 balls on average and 4 at most (5 poured as one batch); on the machine where it was
-    made, 24 of its pours replayed exactly. Entry 0's five balls all reach the mug even with
+    by 0.74 balls on average and 4 at most (5 poured as one batch); on the CPU that recorded it,
+    24 of 24 replayed pours matched exactly. The bound of 5 balls below is that regression bound
+    with a margin. Entry 0's five balls all reach the mug even with
     1e-4 rad of noise on the commands, so its exact replay holds on any CPU (envs/SCENE.md,
     "Reproducibility")."""
     import json

@@ -1,0 +1,88 @@
+"""The paper's acquisition strategies (Sec. V) behind one interface.
+
+Four ways of choosing the next demonstration's context, each a frozen, hashable dataclass of
+static settings (usable as a ``jax.jit`` static argument) with the same four pure methods:
+
+* :class:`Ours` -- the paper's method: a BGMM over ``[c, w]`` (K = min(5, N - 1)) and the argmax
+  of the epistemic entropy H_lower(c) (Eqs. 14-16, Algorithm 1).
+* :class:`Random` -- the same BGMM (it predicts exactly as :class:`Ours`), contexts drawn
+  uniformly.
+* :class:`GP` -- an adaptation of Maeda et al. (CoRL 2017): a Gaussian process from contexts to
+  the whole weight vector (squared-exponential kernel, length scale 1, output variance 0.1^2),
+  querying the context of largest predictive variance.
+* :class:`Conkey19` -- an adaptation of Conkey & Hermans (Humanoids 2019): an incrementally
+  grown library of joint Gaussians over ``[c, w]``, querying the context farthest (in
+  Mahalanobis distance on the context block) from every component.
+
+Interface (:class:`Strategy`)::
+
+    fit(key, X, n_demos, covariance_prior) -> model      X (N_max, D_c + D_w), rows [c, w]
+    predict(model, contexts (M, D_c)) -> (M, D_w)        mean weights E[w | c]
+    select(key, model, candidates (G, D_c), exclude (G,)) -> (index () int32, scores (G,))
+    select_in_box(key, model, bounds (D_c, 2)) -> context (D_c,)
+
+Only the first ``n_demos`` rows of ``X`` are demonstrations; the rest is padding and may hold
+anything (NaN included): every strategy masks it, so one compiled function serves every
+``n_demos`` of a run, and all four methods ``vmap`` over repetitions (key, X, n_demos). The
+returned ``scores`` are the raw acquisition values (exclusion not applied; NaN scores never
+win). ``select`` never returns an excluded candidate provided at least one is allowed. The
+methods check shapes (at trace time) but not values: call :func:`check_inputs` on concrete
+inputs first for clear errors (empty candidate sets, wrong context dimension, NaN, n_demos out
+of range).
+
+Build strategies with :func:`make_strategy` (names in :data:`STRATEGIES`).
+
+One module per family: ``_base`` (the interface), ``bayesian`` (Ours, Random), ``gp``,
+``conkey19``, ``registry`` (names) and ``validation`` (checks of concrete inputs).
+"""
+
+from bpromp_jax.strategies._base import Strategy, uniform_in_box
+from bpromp_jax.strategies.bayesian import Ours, Random, bgmm_fit, bgmm_predict
+from bpromp_jax.strategies.conkey19 import (
+    Conkey19,
+    Conkey19Model,
+    conkey_distances,
+    conkey_fit,
+    conkey_predict,
+    context_mahalanobis,
+    mahalanobis_threshold,
+    threshold_from_distances,
+)
+from bpromp_jax.strategies.gp import GP, GPModel, gp_fit, gp_predict, se_kernel
+from bpromp_jax.strategies.registry import STRATEGIES, make_strategy
+from bpromp_jax.strategies.validation import (
+    check_inputs,
+    validate_bounds,
+    validate_candidates,
+    validate_contexts,
+    validate_data,
+)
+
+__all__ = [
+    "GP",
+    "STRATEGIES",
+    "Conkey19",
+    "Conkey19Model",
+    "GPModel",
+    "Ours",
+    "Random",
+    "Strategy",
+    "bgmm_fit",
+    "bgmm_predict",
+    "check_inputs",
+    "conkey_distances",
+    "conkey_fit",
+    "conkey_predict",
+    "context_mahalanobis",
+    "gp_fit",
+    "gp_predict",
+    "mahalanobis_threshold",
+    "make_strategy",
+    "se_kernel",
+    "threshold_from_distances",
+    "uniform_in_box",
+    "validate_bounds",
+    "validate_candidates",
+    "validate_contexts",
+    "validate_data",
+]

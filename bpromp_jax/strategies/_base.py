@@ -1,0 +1,194 @@
+"""The strategy interface: shape checks, exclusion-aware argmax, uniform box sampling."""
+
+from __future__ import annotations
+
+import functools
+from typing import Protocol, runtime_checkable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bpromp_jax import acquisition
+from bpromp_jax.strategies.validation import (
+    validate_bounds,
+    validate_candidates,
+    validate_contexts,
+    validate_data,
+)
+
+Array = jax.Array
+
+_method_jit = functools.partial(jax.jit, static_argnums=0)  # ``self`` (static config) is static
+
+
+@runtime_checkable
+class Strategy(Protocol):
+    """What the experiment runner relies on (see the module docstring for shapes)."""
+
+    name: str
+    n_context: int
+
+    def fit(self, key: Array, X: Array, n_demos: Array, covariance_prior: Array): ...
+
+    def predict(self, model, contexts: Array) -> Array: ...
+
+    def select(
+        self, key: Array, model, candidates: Array, exclude: Array
+    ) -> tuple[Array, Array]: ...
+
+    def select_in_box(self, key: Array, model, bounds: Array) -> Array: ...
+
+
+# ----------------------------------------------------------------------------------------------
+# Shared helpers
+# ----------------------------------------------------------------------------------------------
+
+
+def _pick(scores: Array, exclude: Array) -> Array:
+    """Argmax of ``scores`` over non-excluded candidates (NaN never wins); () int32."""
+    return acquisition.argmax_grid(jnp.where(jnp.isnan(scores), -jnp.inf, scores), exclude).astype(
+        jnp.int32
+    )
+
+
+def _concrete(*arrays) -> bool:
+    """True when no argument is a tracer (values can be checked on the host)."""
+    return not any(isinstance(a, jax.core.Tracer) for a in arrays)
+
+
+def _float(a: Array) -> Array:
+    a = jnp.asarray(a)
+    return a if jnp.issubdtype(a.dtype, jnp.floating) else a.astype(float)
+
+
+def uniform_in_box(key: Array, bounds: Array, n: int) -> Array:
+    """``n`` contexts drawn uniformly in the box ``bounds`` (D_c, 2); (n, D_c)."""
+    bounds = _float(bounds)
+    lo, hi = bounds[:, 0], bounds[:, 1]
+    u = jax.random.uniform(key, (n, bounds.shape[0]), dtype=bounds.dtype)
+    return jnp.clip(lo + u * (hi - lo), lo, hi)
+
+
+def _check_n_context(n_context: int) -> None:
+    if not isinstance(n_context, int | np.integer) or n_context < 1:
+        raise ValueError(f"n_context must be an int >= 1, got {n_context!r}")
+
+
+def _check_positive(**values) -> None:
+    for name, v in values.items():
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+
+
+def _check_count(**values) -> None:
+    for name, v in values.items():
+        if not isinstance(v, int | np.integer) or v < 1:
+            raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+
+
+def _check_shapes(
+    n_context: int,
+    *,
+    X: Array | None = None,
+    covariance_prior: Array | None = None,
+    contexts: Array | None = None,
+    candidates: Array | None = None,
+    exclude: Array | None = None,
+    bounds: Array | None = None,
+) -> None:
+    """Static shape checks run at trace time (values are checked by :func:`check_inputs`)."""
+    if X is not None:
+        if X.ndim != 2 or X.shape[1] <= n_context:
+            raise ValueError(
+                f"X must have shape (N_max, D_c + D_w) with D_c = {n_context} and D_w >= 1, "
+                f"got {X.shape}"
+            )
+        if covariance_prior is not None and covariance_prior.shape != (X.shape[1],) * 2:
+            raise ValueError(
+                f"covariance_prior must have shape {(X.shape[1],) * 2}, got "
+                f"{covariance_prior.shape}"
+            )
+    for name, c in (("contexts", contexts), ("candidates", candidates)):
+        if c is not None and (c.ndim != 2 or c.shape[1] != n_context or c.shape[0] < 1):
+            raise ValueError(f"{name} must have shape (M, {n_context}) with M >= 1, got {c.shape}")
+    if exclude is not None and candidates is not None and exclude.shape != candidates.shape[:1]:
+        raise ValueError(f"exclude must have shape {candidates.shape[:1]}, got {exclude.shape}")
+    if bounds is not None and bounds.shape != (n_context, 2):
+        raise ValueError(f"bounds must have shape ({n_context}, 2), got {bounds.shape}")
+
+
+class _Interface:
+    """The public methods: validate, coerce, call the jitted ``_fit`` ... methods.
+
+    Concrete (non-traced) inputs are validated with :func:`check_inputs`'s checks first, so
+    eager calls fail early with a clear ValueError; traced inputs get the static shape checks
+    only. Coercion (``n_demos`` to an int32 array, ``exclude`` to bool, floats elsewhere) keeps one
+    compiled function per shape whatever Python or NumPy types the caller passes.
+    """
+
+    n_context: int
+
+    def fit(self, key: Array, X: Array, n_demos: Array, covariance_prior: Array):
+        """The model of the first ``n_demos`` rows of ``X`` (N_max, D_c + D_w); a pytree.
+
+        Args:
+            key: PRNG key (used by Ours/Random's k-means and Conkey19's threshold samples).
+            X: (N_max, D_c + D_w) joint rows [c, w]; rows past ``n_demos`` are padding.
+            n_demos: () int in [2, N_max].
+            covariance_prior: (d, d) the BGMM's covariance prior (docs/method.md, Sec. 2; also
+                Conkey19's prior covariance; unused by GP).
+        """
+        if _concrete(X, n_demos, covariance_prior):
+            validate_data(X, n_demos, self.n_context, covariance_prior)
+        X = _float(X)
+        prior = jnp.asarray(covariance_prior, X.dtype)
+        _check_shapes(self.n_context, X=X, covariance_prior=prior)
+        return self._fit(key, X, jnp.asarray(n_demos, jnp.int32), prior)
+
+    def predict(self, model, contexts: Array) -> Array:
+        """Mean weights E[w | c] at contexts (M, D_c); (M, D_w)."""
+        if _concrete(contexts):
+            validate_contexts(contexts, self.n_context)
+        contexts = _float(contexts)
+        _check_shapes(self.n_context, contexts=contexts)
+        return self._predict(model, contexts)
+
+    def select(self, key: Array, model, candidates: Array, exclude: Array) -> tuple[Array, Array]:
+        """The next context among candidates (G, D_c), never an ``exclude``d (G,) one.
+
+        Returns:
+            index () int32 and the raw acquisition scores (G,).
+        """
+        if _concrete(candidates, exclude):
+            validate_candidates(candidates, self.n_context, exclude)
+        candidates = _float(candidates)
+        exclude = jnp.asarray(exclude, bool)
+        _check_shapes(self.n_context, candidates=candidates, exclude=exclude)
+        return self._select(key, model, candidates, exclude)
+
+    def select_in_box(self, key: Array, model, bounds: Array) -> Array:
+        """The next context inside the box ``bounds`` (D_c, 2) [lower, upper]; (D_c,)."""
+        if _concrete(bounds):
+            validate_bounds(bounds, self.n_context)
+        bounds = _float(bounds)
+        _check_shapes(self.n_context, bounds=bounds)
+        return self._select_in_box(key, model, bounds)
+
+
+class _ScoreArgmax(_Interface):
+    """Selection by the largest ``score`` (GP: predictive variance; Conkey19: distance to the
+    library): over the non-excluded candidates, or over ``n_box_samples`` uniform contexts in
+    the box. ``key`` draws the box samples only."""
+
+    n_box_samples: int
+
+    @_method_jit
+    def _select(self, key: Array, model, candidates: Array, exclude: Array):
+        scores = self.score(model, candidates)
+        return _pick(scores, exclude), scores
+
+    @_method_jit
+    def _select_in_box(self, key: Array, model, bounds: Array) -> Array:
+        samples = uniform_in_box(key, bounds, self.n_box_samples)
+        return samples[_pick(self.score(model, samples), jnp.zeros(len(samples), bool))]

@@ -1,0 +1,127 @@
+"""Checks of concrete inputs before a jitted strategy call: clear errors for wrong shapes, NaN,
+empty candidate sets and n_demos out of range."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from bpromp_jax.bayesian_promp import _check_finite
+
+if TYPE_CHECKING:
+    from bpromp_jax.strategies._base import Strategy
+
+
+def _as_float_array(name: str, a) -> np.ndarray:
+    a = np.asarray(a)
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise ValueError(f"{name} must be a real array, got dtype {a.dtype}")
+    return a
+
+
+def _check_context_array(name: str, a, n_context: int, letter: str) -> np.ndarray:
+    """``a`` as a finite float array (..., n >= 1, D_c); ``letter`` names n in the message."""
+    c = _as_float_array(name, a)
+    if c.ndim < 2 or c.shape[-1] != n_context:
+        raise ValueError(f"{name} must have shape ({letter}, {n_context}), got {c.shape}")
+    if c.shape[-2] == 0:
+        raise ValueError(f"{name} is empty")
+    _check_finite(name, c)
+    return c
+
+
+def validate_data(X, n_demos, n_context: int, covariance_prior=None) -> None:
+    """Check demonstrations ``X`` (..., N_max, D_c + D_w) and ``n_demos`` (...).
+
+    Leading (repetition) axes are allowed. Requires 2 <= n_demos <= N_max (integers) and finite
+    values in the valid rows (padding rows are not checked); ``covariance_prior`` (d, d), if
+    given, must be finite, symmetric and positive definite.
+    """
+    X = _as_float_array("X", X)
+    if X.ndim < 2 or X.shape[-1] <= n_context:
+        raise ValueError(
+            f"X must have shape (N_max, D_c + D_w) with D_c = {n_context} and D_w >= 1, "
+            f"got {X.shape}"
+        )
+    n_max = X.shape[-2]
+    n = np.asarray(n_demos)
+    if not np.issubdtype(n.dtype, np.integer):
+        raise ValueError(f"n_demos must be integer, got dtype {n.dtype}")
+    if n.shape != X.shape[:-2]:
+        raise ValueError(f"n_demos must have shape {X.shape[:-2]} to match X, got {n.shape}")
+    if np.any(n < 2) or np.any(n > n_max):
+        raise ValueError(f"n_demos must lie in [2, N_max = {n_max}], got {n.tolist()}")
+    valid = np.arange(n_max) < n[..., None]  # (..., N_max)
+    _check_finite("X (valid rows)", np.where(valid[..., None], X, 0.0))
+    if covariance_prior is not None:
+        p = _as_float_array("covariance_prior", covariance_prior)
+        d = X.shape[-1]
+        if p.shape != (d, d):
+            raise ValueError(f"covariance_prior must have shape {(d, d)}, got {p.shape}")
+        _check_finite("covariance_prior", p)
+        if not np.allclose(p, p.T) or np.any(np.linalg.eigvalsh(p) <= 0):
+            raise ValueError("covariance_prior must be symmetric positive definite")
+
+
+def validate_candidates(candidates, n_context: int, exclude=None) -> None:
+    """Check candidates (..., G, D_c) (G >= 1, finite) and ``exclude`` (..., G) bool.
+
+    At least one candidate per set must be allowed.
+    """
+    c = _check_context_array("candidates", candidates, n_context, "G")
+    if exclude is not None:
+        e = np.asarray(exclude)
+        if e.dtype != bool:
+            raise ValueError(f"exclude must be a bool array, got dtype {e.dtype}")
+        if e.shape != c.shape[:-1]:
+            raise ValueError(f"exclude must have shape {c.shape[:-1]}, got {e.shape}")
+        if np.any(np.all(e, axis=-1)):
+            raise ValueError("every candidate is excluded: nothing to select")
+
+
+def validate_contexts(contexts, n_context: int) -> None:
+    """Check query contexts (..., M, D_c): M >= 1 and finite."""
+    _check_context_array("contexts", contexts, n_context, "M")
+
+
+def validate_bounds(bounds, n_context: int) -> None:
+    """Check a context box (D_c, 2): finite, lower < upper."""
+    b = _as_float_array("bounds", bounds)
+    if b.shape != (n_context, 2):
+        raise ValueError(f"bounds must have shape ({n_context}, 2), got {b.shape}")
+    _check_finite("bounds", b)
+    if np.any(b[:, 0] >= b[:, 1]):
+        raise ValueError(f"bounds need lower < upper in every dimension, got {b.tolist()}")
+
+
+def check_inputs(
+    strategy: Strategy,
+    *,
+    X=None,
+    n_demos=None,
+    covariance_prior=None,
+    candidates=None,
+    exclude=None,
+    contexts=None,
+    bounds=None,
+) -> None:
+    """Validate concrete inputs of ``strategy``'s methods (not jitted); raise ValueError.
+
+    Pass whichever arguments a call will use: ``X`` with ``n_demos`` (and optionally
+    ``covariance_prior``) for ``fit``; ``contexts`` for ``predict``; ``candidates`` (and
+    ``exclude``) for ``select``; ``bounds`` for ``select_in_box``.
+    """
+    dc = strategy.n_context
+    if (X is None) != (n_demos is None):
+        raise ValueError("X and n_demos go together")
+    if X is not None:
+        validate_data(X, n_demos, dc, covariance_prior)
+    if candidates is not None:
+        validate_candidates(candidates, dc, exclude)
+    elif exclude is not None:
+        raise ValueError("exclude needs candidates")
+    if contexts is not None:
+        validate_contexts(contexts, dc)
+    if bounds is not None:
+        validate_bounds(bounds, dc)
