@@ -2,8 +2,8 @@
 
 Every file bpromp-jax writes (experiment checkpoints and results, session demonstrations,
 databases) goes through :func:`atomic_write`: the bytes go to a temporary file in the same
-folder, are flushed and fsynced, and then ``os.replace`` (atomic on POSIX and Windows) puts it
-in place.
+folder, are flushed and fsynced, then ``os.replace`` (atomic on POSIX and Windows) puts it in
+place and the folder is fsynced (on POSIX), so that an acknowledged write survives a power loss.
 """
 
 from __future__ import annotations
@@ -40,6 +40,19 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+    _fsync_folder(path.parent)
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Flush the folder's entry for the renamed file, so that the write survives a power loss
+    (POSIX; Windows has no directory handles to flush)."""
+    if os.name != "posix":  # pragma: no cover
+        return
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def save_npz(path: str | os.PathLike, arrays: Mapping[str, Any], compressed: bool = True) -> None:

@@ -62,7 +62,7 @@ DEMO_DIR = "demos"
 MAX_ABS_VALUE = 1e8
 PREDICTION_DIR = "predictions"  # where `bpromp-jax predict` writes by default
 FIGURE_DIR = "figures"
-_DEMO_NAME = re.compile(r"^(\d{4,})\.npz$")
+_DEMO_NAME = re.compile(r"^(\d{4}|[1-9]\d{4,})\.npz$")  # exactly the names `add` writes
 
 #: BayesianProMP parameters the session sets itself (everything else may be passed to create)
 _MANAGED = {"n_steps", "context_bounds", "random_state", "n_basis", "n_components"}
@@ -196,10 +196,15 @@ def load_trajectory_file(path: str | os.PathLike, dim_names: Sequence[str]) -> n
         raise ValueError(f"{path}: unsupported file type {suffix!r} (use .csv or .npy)")
     try:
         if suffix == ".npy":
-            return np.asarray(np.load(path, allow_pickle=False), dtype=float)
-        text = path.read_text()
+            data = np.load(path, allow_pickle=False)
+        else:
+            text = path.read_text(encoding="utf-8-sig")  # spreadsheet programs write a BOM
     except (OSError, ValueError, TypeError) as err:  # missing, unreadable, not an .npy
         raise ValueError(f"cannot read {path}: {err}") from err
+    if suffix == ".npy":
+        if not (np.issubdtype(data.dtype, np.floating) or np.issubdtype(data.dtype, np.integer)):
+            raise ValueError(f"{path} holds {data.dtype} values; a trajectory is real numbers")
+        return np.asarray(data, dtype=float)
     lines = [line for line in text.splitlines() if line.strip()]  # blank lines carry nothing
     if not lines:
         raise ValueError(f"{path} is empty")
@@ -639,7 +644,11 @@ class Session:
         Raises:
             ValueError: bad context or trajectory, or a duplicate; nothing is written.
         """
-        c, tr = self.check_context(context), self.check_trajectory(trajectory)
+        c = self.check_context(context)
+        try:
+            tr = self.check_trajectory(trajectory)
+        except ValueError as err:  # name the file the trajectory came from
+            raise ValueError(f"{source}: {err}" if source else str(err)) from err
         with self._locked():
             if not allow_duplicate:
                 dup = self.find_duplicate(c, tr)

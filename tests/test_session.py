@@ -476,3 +476,47 @@ def test_example_script_runs(tmp_path, capsys):
     assert "round 2: 3 demonstrations" in capsys.readouterr().out
     assert len(Session.open(tmp_path / "example")) == 4
     assert_png(tmp_path / "example" / "figures" / "next_0003.png")
+
+
+def test_files_as_spreadsheets_and_hands_write_them(tmp_path, capsys):
+    """A UTF-8 BOM (spreadsheet CSVs) is accepted; a complex .npy is refused; a NaN in a CSV is
+    reported with the file's name; a file name `add` never writes (00001.npz) is no
+    demonstration."""
+    s = make_session(tmp_path / "s", 2)
+    tr = oracle([0.5, 0.5], 25, seed=5)
+    bom = write_csv(tmp_path / "bom.csv", tr)
+    bom.write_bytes(b"\xef\xbb\xbf" + bom.read_bytes())
+    assert run_cli(capsys, "add", s.path, bom, "--context", 0.5, 0.5)[0] == 0
+    np.testing.assert_allclose(s.demonstrations(raw=True)[1][-1], tr, rtol=1e-12)
+    np.save(tmp_path / "complex.npy", tr + 1j)
+    rc, _, err = run_cli(capsys, "add", s.path, tmp_path / "complex.npy", "--context", 0.4, 0.4)
+    assert rc == 1 and "complex" in err and "complex.npy" in err, err
+    bad = tr.copy()
+    bad[3, 1] = np.nan
+    nan_csv = write_csv(tmp_path / "nan.csv", bad)
+    rc, _, err = run_cli(capsys, "add", s.path, nan_csv, "--context", 0.4, 0.4)
+    assert rc == 1 and "nan.csv" in err and "NaN" in err, err
+    assert len(s) == 3
+    (s.path / "demos" / "00001.npz").write_bytes((s.path / "demos" / "0001.npz").read_bytes())
+    assert len(s) == 3 and s.demonstration_ids() == [0, 1, 2]
+
+
+def test_an_atomic_write_flushes_the_folder_after_the_rename(tmp_path, monkeypatch):
+    """The renamed file's folder entry is fsynced after os.replace (a power loss after an
+    acknowledged write keeps it)."""
+    events = []
+    replace, fsync = os.replace, os.fsync
+
+    def record_replace(src, dst):
+        events.append(("replace", Path(dst).name))
+        replace(src, dst)
+
+    def record_fsync(fd):
+        events.append(("fsync", "folder" if os.path.isdir(f"/proc/self/fd/{fd}") else "file"))
+        fsync(fd)
+
+    monkeypatch.setattr(os, "replace", record_replace)
+    monkeypatch.setattr(os, "fsync", record_fsync)
+    io.save_json(tmp_path / "x.json", {"a": 1})
+    assert events == [("fsync", "file"), ("replace", "x.json"), ("fsync", "folder")], events
+    assert json.loads((tmp_path / "x.json").read_text()) == {"a": 1}
