@@ -107,6 +107,10 @@ def _check_finite(name: str, a: np.ndarray) -> None:
         )
 
 
+#: K_max of the paper's rule K = min(5, N - 1) (docs/method.md, Sec. 2).
+_PAPER_MAX_COMPONENTS = 5
+
+
 class BayesianProMP(BaseEstimator):
     """Contextual ProMP learned with a variational Bayesian GMM over ``[c, w]``.
 
@@ -262,11 +266,15 @@ class BayesianProMP(BaseEstimator):
         )
         w = np.asarray(promp.fit_weights(basis, jnp.asarray(tr, dtype), self.ridge), dtype=dtype)
         dc, dw = c.shape[1], w.shape[1]
-        k = self.n_components if self.n_components is not None else min(5, n - 1)
+        k = (
+            self.n_components
+            if self.n_components is not None
+            else min(_PAPER_MAX_COMPONENTS, n - 1)
+        )
         if not 1 <= k <= n:
             raise ValueError(f"n_components must be in [1, N = {n}], got {k}")
         prior = paper_covariance_prior(dc, dw, self.context_std, self.weight_std)
-        self.mixture_ = BayesianGaussianMixture(
+        mixture = BayesianGaussianMixture(
             n_components=k,
             covariance_type="full",
             covariance_prior=prior,
@@ -276,10 +284,14 @@ class BayesianProMP(BaseEstimator):
             n_init=self.n_init,
             init_params=self.init_params,
             random_state=self.random_state,
-        ).fit(np.concatenate([c.astype(dtype), w], axis=1))
+        )
+        # K_max slots, the last max(0, K_max - K) masked: one compiled fit and one compiled
+        # predictive serve every N (the paper's K = min(5, N - 1) changes with N)
+        mixture._component_slots = max(_PAPER_MAX_COMPONENTS, k)
+        self.mixture_ = mixture.fit(np.concatenate([c.astype(dtype), w], axis=1))
         self.basis_ = basis
         self.model_ = predictive.conditional_model(
-            self.mixture_.state_, self.mixture_.config_, n_context=dc
+            self.mixture_._slot_state, self.mixture_.config_, n_context=dc
         )
         self.geometry_ = entropy.pair_geometry(self.model_)
         self.contexts_ = c
@@ -451,8 +463,9 @@ class BayesianProMP(BaseEstimator):
         dof = jnp.where(w > 0, cond.dofs, 3.0)
         factor = dof / (dof - 2.0) * (cond.aleatoric_factor + cond.epistemic_factor)
         covs = factor[:, None, None] * self.model_.schur
+        k = self.mixture_.n_components  # the fitted components (the masked slots dropped)
         weights, means, covs = promp.condition_mixture(
-            self.basis_, w, cond.means, covs, times, positions, noise
+            self.basis_, w[:k], cond.means[:k], covs[:k], times, positions, noise
         )
         mean_w = jnp.sum(weights[:, None] * means, axis=0)
         return ConditionedProMP(

@@ -81,6 +81,20 @@ def _check_shape(param: np.ndarray, shape: tuple, name: str) -> None:
         )
 
 
+def _first_components(state: bgmm.BGMMState, k: int, config: bgmm.BGMMConfig) -> bgmm.BGMMState:
+    """``state`` restricted to its first ``k`` component slots (the masked ones dropped)."""
+    if len(state.means) == k:
+        return state
+    shared = ("covariances", "precisions_cholesky") if config.covariance_type == "tied" else ()
+    return state._replace(
+        **{
+            name: value[:k]
+            for name, value in state._asdict().items()
+            if name not in shared and np.ndim(value) > 0
+        }
+    )
+
+
 class BayesianGaussianMixture(DensityMixin, BaseEstimator):
     """Variational Bayesian estimation of a Gaussian mixture (JAX implementation).
 
@@ -96,6 +110,10 @@ class BayesianGaussianMixture(DensityMixin, BaseEstimator):
     """
 
     _parameter_constraints: ClassVar[dict] = dict(_SklearnBGMM._parameter_constraints)
+    #: Fit in this many component slots, the last ones masked, so that one compiled fit serves
+    #: every ``n_components`` up to it (set by :class:`bpromp_jax.BayesianProMP`; the fitted
+    #: attributes hold the ``n_components`` components only, ``_slot_state`` all the slots).
+    _component_slots: int | None = None
 
     def __init__(
         self,
@@ -212,7 +230,8 @@ class BayesianGaussianMixture(DensityMixin, BaseEstimator):
         with _precision(dtype):
             X_pad, sample_mask = _pad_rows(X, _bucket(n))
             Xj = jnp.asarray(X_pad, dtype)
-            component_mask = jnp.ones(self.n_components, dtype=bool)
+            slots = max(self.n_components, (self._component_slots or 0) if do_init else 0)
+            component_mask = jnp.arange(slots) < self.n_components
             priors = _priors(
                 Xj,
                 jnp.asarray(sample_mask),
@@ -251,6 +270,8 @@ class BayesianGaussianMixture(DensityMixin, BaseEstimator):
                     jnp.asarray(self.lower_bound_, dtype),
                 )
             result = jax.device_get(result)
+        slot_state = result.state
+        result = result._replace(state=_first_components(slot_state, self.n_components, config))
         if not np.all(np.isfinite(result.state.precisions_cholesky)) or np.isnan(
             result.lower_bound
         ):
@@ -265,6 +286,7 @@ class BayesianGaussianMixture(DensityMixin, BaseEstimator):
             )
         with _precision(dtype):  # the derived attributes are computed in the same precision
             self._set_fitted(result, jax.device_get(priors), config, X.dtype)
+        self._slot_state = slot_state
         if self.verbose:
             self._print_history()
         if not self.converged_ and self.max_iter > 0:

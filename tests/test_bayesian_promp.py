@@ -160,3 +160,33 @@ def test_a_context_too_far_from_the_data_raises_instead_of_nan(fitted):
     )
     with pytest.raises(ValueError, match="overflows in float32"):
         m32.epistemic_entropy([[1e20]])
+
+
+def test_one_compiled_fit_serves_every_number_of_demonstrations():
+    """K = min(5, N - 1) changes with N, yet N = 3..6 (one row bucket) compile one fit: the
+    mixture is fitted in 5 slots, the last 5 - K masked; its fitted attributes hold the K
+    components and equal an unpadded fit of the same estimator (no slots)."""
+    from bpromp_jax import mixture as mixture_module
+
+    rng = np.random.default_rng(3)
+    c = rng.uniform(0.05, 1.0, (6, 1))
+    tr = np.sin(np.linspace(0, 3, 30))[None, :, None] * c[:, :, None] + 0.01 * rng.normal(
+        size=(6, 30, 1)
+    )
+    BayesianProMP(random_state=0).fit(c[:3], tr[:3])
+    compiled = mixture_module._fit._cache_size()
+    models = {n: BayesianProMP(random_state=0).fit(c[:n], tr[:n]) for n in (4, 5, 6)}
+    assert mixture_module._fit._cache_size() == compiled
+    grid = np.linspace(0.05, 1.0, 7)[:, None]
+    for n, model in models.items():
+        k = min(5, n - 1)
+        fitted = model.mixture_
+        assert fitted.means_.shape[0] == k and fitted.weights_.shape == (k,)
+        ref = type(fitted)(**fitted.get_params()).fit(
+            np.concatenate([c[:n], model.weights_], axis=1)
+        )
+        for name in ("means_", "weights_", "covariances_", "mean_precision_", "lower_bound_"):
+            np.testing.assert_allclose(
+                getattr(fitted, name), getattr(ref, name), rtol=1e-6, atol=1e-8, err_msg=name
+            )
+        assert np.all(np.isfinite(model.epistemic_entropy(grid)))

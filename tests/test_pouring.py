@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -365,6 +367,44 @@ def test_mjx_matches_mujoco_c_and_hybrid_pours_its_cpu_part_as_mujoco_c_alone():
     assert np.abs(counts - ref_counts).max() <= 1, (counts, ref_counts)
     np.testing.assert_array_equal(counts.sum(axis=1), got.n_poured)
     assert ref.in_mug.sum() > 0 and ref.in_pitcher.max() < 6  # something was poured
+
+
+SHARD_BATCH = """
+import numpy as np, jax, jax.numpy as jnp
+from envs.pouring import PouringEnv
+assert len(jax.devices()) == 2
+env = PouringEnv("1d", "mjx", n_particles=2, duration=0.1)
+a, b = jnp.arange(3.0)[:, None] * jnp.ones((3, 4)), jnp.arange(3)
+(sa, sb), pad = env.shard_batch((a, b))
+assert pad == 1 and sa.shape == (4, 4) and sb.shape == (4,)
+np.testing.assert_array_equal(sa[3], a[2])  # padded with the last environment
+assert len(sa.sharding.device_set) == 2 and sa.sharding.shard_shape(sa.shape) == (2, 4)
+f = jax.jit(jax.vmap(lambda x, i: x.sum() * (i + 1)))
+np.testing.assert_array_equal(f(sa, sb)[:3], f(a, b))  # data-parallel, same per environment
+assert env.shard_batch((a[:2], b[:2]))[1] == 0
+print("OK")
+"""
+
+
+def test_mjx_batches_split_across_devices_padded_with_the_last_environment():
+    """``PouringEnv.shard_batch`` on 2 forced host devices: a batch of 3 is padded with a copy of
+    its last environment to 4, placed 2 per device, and a vmapped program over it gives each
+    environment what it gives unsharded (the MJX episode is such a program)."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    root = str(Path(__file__).resolve().parents[1])
+    proc = subprocess.run(
+        [sys.executable, "-c", SHARD_BATCH],
+        env=env,
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0 and "OK" in proc.stdout, proc.stderr[-3000:]
 
 
 def test_hybrid_assembles_each_environment_from_its_backend(monkeypatch):
