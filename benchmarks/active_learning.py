@@ -42,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from envs.pouring import PHYSICS_PRESETS
 
+#: the paper's strategies, run by default (``--strategies`` also takes "ours_density")
 STRATEGIES = ("ours", "random", "gp", "conkey19")
 PREDICTIONS = ("mixture_mean", "top_component")
 N_BASIS = 20
@@ -95,6 +96,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         type=float,
         default=None,
         help="beta_0 of every BGMM (default: scikit-learn's 1, the paper's setting)",
+    )
+    ap.add_argument(
+        "--density-weight",
+        type=float,
+        default=None,
+        help="lambda of the information-density strategy ours_density (beyond the paper; "
+        "default 1)",
     )
     ap.add_argument(
         "--backend",
@@ -169,9 +177,13 @@ def _eval_at(a: argparse.Namespace) -> tuple[int, ...] | None:
 
 def check_args(a: argparse.Namespace) -> None:
     """Every configuration error, before any work."""
-    unknown = [s for s in a.strategies if s not in STRATEGIES]
+    from bpromp_jax.strategies import STRATEGIES as KNOWN
+
+    unknown = [s for s in a.strategies if s not in KNOWN]
     if unknown or not a.strategies:
-        raise SystemExit(f"error: unknown strategy {unknown or a.strategies}; choose {STRATEGIES}")
+        raise SystemExit(
+            f"error: unknown strategy {unknown or a.strategies}; choose from {tuple(KNOWN)}"
+        )
     if len(set(a.strategies)) != len(a.strategies):
         raise SystemExit(f"error: --strategies repeats a strategy: {','.join(a.strategies)}")
     if a.stop_after is not None and a.stop_after < 1:
@@ -193,6 +205,8 @@ def check_args(a: argparse.Namespace) -> None:
             raise SystemExit(f"error: --eval-at: {e}") from None
     if a.mean_precision_prior is not None and not a.mean_precision_prior > 0:
         raise SystemExit("error: --mean-precision-prior must be > 0")
+    if a.density_weight is not None and not a.density_weight >= 0:
+        raise SystemExit("error: --density-weight must be >= 0")
     for name in ("repetitions", "test_contexts"):
         if getattr(a, name) < 1:
             raise SystemExit(f"error: --{name.replace('_', '-')} must be >= 1")
@@ -609,6 +623,7 @@ def main(argv=None) -> dict:
         predictions=a.prediction,
         eval_at=_eval_at(a),
         mean_precision_prior=a.mean_precision_prior,
+        density_weight=a.density_weight,
     )
     out = Path(a.out)
     t0 = time.perf_counter()

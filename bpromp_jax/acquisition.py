@@ -105,9 +105,40 @@ def select_from_grid(
     return index, grid[index], values
 
 
+@functools.partial(jax.jit, static_argnames=("density_weight", "alpha", "bound", "dof_margin"))
+def information_density(
+    model: ConditionalModel,
+    contexts: Array,
+    density_weight: float = 1.0,
+    alpha: float = 0.5,
+    bound: str = "lower",
+    dof_margin: float = DOF_MARGIN,
+) -> Array:
+    """H(c) + lambda log p(c) at contexts (M, D_c); (M,) (docs/method.md, Sec. 11).
+
+    The paper's remedy for requests at the border (Sec. V-B), after Settles & Craven's
+    information density: the epistemic entropy bound weighted by the density p(c) of the
+    demonstrated contexts (:func:`bpromp_jax.predictive.context_log_density`, Eq. 6), in nats both;
+    lambda = ``density_weight`` = 0 is the paper's acquisition.
+    """
+    h = entropy.epistemic_entropy(model, contexts, alpha, bound, dof_margin)
+    if density_weight:
+        log_p = jax.vmap(predictive.context_log_density, in_axes=(None, 0))(model, contexts)
+        h = h + density_weight * log_p
+    return h
+
+
 @functools.partial(
     jax.jit,
-    static_argnames=("n_starts", "n_steps", "learning_rate", "alpha", "bound", "dof_margin"),
+    static_argnames=(
+        "n_starts",
+        "n_steps",
+        "learning_rate",
+        "alpha",
+        "bound",
+        "dof_margin",
+        "density_weight",
+    ),
 )
 def continuous_search(
     key: Array,
@@ -120,8 +151,11 @@ def continuous_search(
     bound: str = "lower",
     dof_margin: float = DOF_MARGIN,
     initial: Array | None = None,
+    density_weight: float = 0.0,
 ) -> tuple[Array, Array]:
-    """Maximise H(c) in the box ``bounds`` (D_c, 2) by projected gradient ascent.
+    """Maximise H(c) in the box ``bounds`` (D_c, 2) by projected gradient ascent; with
+    ``density_weight`` lambda > 0, the information-density score H(c) + lambda log p(c)
+    (:func:`information_density`).
 
     ``n_starts`` uniform random starts (plus optional ``initial`` (S, D_c) starts, e.g. the best
     grid point) run Adam on -H in a box-normalised coordinate, each step followed by a
@@ -135,7 +169,11 @@ def continuous_search(
     width = hi - lo
 
     def value(u):  # u in [0, 1]^D_c
-        return entropy.entropy_at(model, geom, lo + u * width, alpha, bound, dof_margin)
+        c = lo + u * width
+        h = entropy.entropy_at(model, geom, c, alpha, bound, dof_margin)
+        if density_weight:  # static: lambda = 0 is the paper's objective, term and all
+            h = h + density_weight * predictive.context_log_density(model, c)
+        return h
 
     starts = jax.random.uniform(key, (n_starts, bounds.shape[0]), dtype=bounds.dtype)
     if initial is not None:

@@ -69,6 +69,8 @@ class ExperimentConfig:
             distinct, in [n_initial, n_initial + n_iterations]); None: at every one. The
             entropy and the trajectory error are measured at every number regardless.
         mean_precision_prior: beta_0 of every BGMM of the run (None: scikit-learn's 1).
+        density_weight: lambda of the information-density strategy ``"ours_density"``
+            (None: its default; docs/method.md, Sec. 11).
     """
 
     strategies: tuple[str, ...] = ("ours", "random", "gp", "conkey19")
@@ -81,6 +83,7 @@ class ExperimentConfig:
     predictions: tuple[str, ...] = ("mixture_mean",)
     eval_at: tuple[int, ...] | None = None
     mean_precision_prior: float | None = None
+    density_weight: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "strategies", tuple(self.strategies))
@@ -128,6 +131,8 @@ class ExperimentConfig:
         d = {**dataclasses.asdict(self), "strategies": list(self.strategies)}
         d["predictions"] = list(self.predictions)
         d["eval_at"] = None if self.eval_at is None else list(self.eval_at)
+        if d["density_weight"] is None:  # records of runs without it stay as they were
+            del d["density_weight"]
         return d
 
 
@@ -623,6 +628,8 @@ def run(
             strategy = dataclasses.replace(
                 strategy, mean_precision_prior=config.mean_precision_prior
             )
+        if hasattr(strategy, "density_weight") and config.density_weight is not None:
+            strategy = dataclasses.replace(strategy, density_weight=config.density_weight)
         strategies.append(strategy)
     strategies = tuple(strategies)
     out = Path(out_dir)

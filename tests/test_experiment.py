@@ -364,6 +364,7 @@ def cli(*args):
         (["--strategies", "ours,ours"], "--strategies repeats a strategy: ours,ours"),
         (["--initial", "200"], "database holds 100 contexts, fewer than --initial"),
         (["--stop-after", "-1"], "--stop-after must be >= 1"),
+        (["--density-weight", "-1"], "--density-weight must be >= 0"),
     ],
 )
 def test_cli_rejects_bad_configuration_before_any_work(tmp_path, args, match):
@@ -514,3 +515,15 @@ def test_supervisor_restarts_a_hung_run_from_its_checkpoint(tmp_path):
         )
         == 1
     )
+
+
+def test_the_density_weight_is_recorded_only_where_it_is_set():
+    """``density_weight`` is part of a run's recorded configuration (so a resume with another
+    lambda is refused) and absent from the records of runs without it."""
+    plain = experiment.ExperimentConfig().to_dict()
+    assert "density_weight" not in plain
+    with_density = experiment.ExperimentConfig(
+        strategies=("ours", "ours_density"), density_weight=0.3
+    ).to_dict()
+    assert with_density["density_weight"] == 0.3
+    assert with_density["strategies"] == ["ours", "ours_density"]

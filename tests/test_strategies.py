@@ -22,6 +22,7 @@ SMALL = {
     "random": {},
     "gp": {"n_box_samples": 256},
     "conkey19": {"n_box_samples": 256},
+    "ours_density": {"n_box_samples": 64, "n_starts": 4, "n_steps": 10},
 }
 
 
@@ -80,8 +81,9 @@ def test_jit_vmap_over_repetitions_equals_one_by_one(x64, name):
     keys = jax.random.split(jax.random.key(5), 3)
     sizes = jnp.asarray(SIZES, jnp.int32)
 
-    # The compiled fit: shared by Ours and Random (keyed on the BGMM settings), else per class.
-    fit = strategies.bgmm_fit if name in ("ours", "random") else type(strategy)._fit
+    # The compiled fit: shared by the BGMM strategies (keyed on its settings), else per class.
+    bgmm_based = name in ("ours", "random", "ours_density")
+    fit = strategies.bgmm_fit if bgmm_based else type(strategy)._fit
     before = fit._cache_size()
     singles = [
         _one(strategy, keys[r], X[r], sizes[r], prior, grid, exclude[r], bounds) for r in range(3)

@@ -10,6 +10,8 @@ static settings (usable as a ``jax.jit`` static argument) with the same four pur
 * :class:`GP` -- an adaptation of Maeda et al. (CoRL 2017): a Gaussian process from contexts to
   the whole weight vector (squared-exponential kernel, length scale 1, output variance 0.1^2),
   querying the context of largest predictive variance.
+* :class:`OursDensity` -- beyond the paper: Ours' entropy plus lambda times the log density
+  of the demonstrated contexts (information density; docs/method.md, Sec. 11).
 * :class:`Conkey19` -- an adaptation of Conkey & Hermans (Humanoids 2019): an incrementally
   grown library of joint Gaussians over ``[c, w]``, querying the context farthest (in
   Mahalanobis distance on the context block) from every component.
@@ -37,7 +39,7 @@ One module per family: ``_base`` (the interface), ``bayesian`` (Ours, Random), `
 """
 
 from bpromp_jax.strategies._base import Strategy, uniform_in_box
-from bpromp_jax.strategies.bayesian import Ours, Random, bgmm_fit, bgmm_predict
+from bpromp_jax.strategies.bayesian import Ours, OursDensity, Random, bgmm_fit, bgmm_predict
 from bpromp_jax.strategies.conkey19 import (
     Conkey19,
     Conkey19Model,
@@ -65,6 +67,7 @@ __all__ = [
     "Conkey19Model",
     "GPModel",
     "Ours",
+    "OursDensity",
     "Random",
     "Strategy",
     "bgmm_fit",

@@ -144,6 +144,9 @@ class Ours(_BGMMStrategy):
         """H_lower at each context (M, D_c); (M,)."""
         return entropy.epistemic_entropy(model, contexts, self.alpha, self.bound, self.dof_margin)
 
+    def _density_weight(self) -> float:
+        return 0.0
+
     @_method_jit
     def _select(
         self, key: Array, model: ConditionalModel, candidates: Array, exclude: Array
@@ -169,8 +172,42 @@ class Ours(_BGMMStrategy):
             bound=self.bound,
             dof_margin=self.dof_margin,
             initial=best[None],
+            density_weight=self._density_weight(),
         )
         return jnp.clip(context, bounds[:, 0], bounds[:, 1])
+
+
+@dataclasses.dataclass(frozen=True)
+class OursDensity(Ours):
+    """Beyond the paper: information density, argmax of H_lower(c) + lambda log p(c).
+
+    p(c) is the BGMM's posterior predictive density of the demonstrated contexts
+    (:func:`bpromp_jax.predictive.context_log_density`), so requests stay near the
+    demonstrations instead of at the border of the box (the remedy the paper names in Sec. V-B;
+    docs/method.md, Sec. 11). Grid and box search as :class:`Ours`, whose score it is at
+    ``density_weight`` = 0.
+
+    Attributes (besides :class:`Ours`'s):
+        density_weight: lambda >= 0, in nats of entropy per nat of log density (default 1:
+            equal weight, fixed before any experiment).
+    """
+
+    name: ClassVar[str] = "ours_density"
+    density_weight: float = 1.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not (isinstance(self.density_weight, (int, float)) and self.density_weight >= 0.0):
+            raise ValueError(f"density_weight must be a number >= 0, got {self.density_weight!r}")
+
+    def score(self, model: ConditionalModel, contexts: Array) -> Array:
+        """H_lower(c) + lambda log p(c) at each context (M, D_c); (M,)."""
+        return acquisition.information_density(
+            model, contexts, float(self.density_weight), self.alpha, self.bound, self.dof_margin
+        )
+
+    def _density_weight(self) -> float:
+        return float(self.density_weight)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from bpromp_jax.strategies._base import Strategy
-from bpromp_jax.strategies.bayesian import Ours, Random
+from bpromp_jax.strategies.bayesian import Ours, OursDensity, Random
 from bpromp_jax.strategies.conkey19 import Conkey19
 from bpromp_jax.strategies.gp import GP
 
@@ -14,7 +14,13 @@ from bpromp_jax.strategies.gp import GP
 # ----------------------------------------------------------------------------------------------
 
 #: The strategies by name.
-STRATEGIES: dict[str, type] = {"ours": Ours, "random": Random, "gp": GP, "conkey19": Conkey19}
+STRATEGIES: dict[str, type] = {
+    "ours": Ours,
+    "random": Random,
+    "gp": GP,
+    "conkey19": Conkey19,
+    "ours_density": OursDensity,  # beyond the paper (docs/method.md, Sec. 11)
+}
 
 
 def make_strategy(name: str, n_context: int, **options) -> Strategy:

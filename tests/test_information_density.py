@@ -1,0 +1,101 @@
+"""Information-density acquisition (beyond the paper; docs/method.md, Sec. 11)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+from bpromp_jax import BayesianProMP, acquisition, predictive, strategies
+from tests.helpers import paper_covariance_prior, paper_like_data
+
+
+def _demonstrations(n=8, seed=0):
+    """1-D contexts in [0.3, 0.5] of the box [0.05, 1], trajectories (n, 30, 1)."""
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(0.3, 0.5, (n, 1))
+    t = np.linspace(0, 1, 30)
+    tr = (c[:, :, None] * np.sin(np.pi * t)[None, :, None]) + 0.01 * rng.normal(size=(n, 30, 1))
+    return c, tr
+
+
+def test_context_density_is_the_predictive_mixtures_context_marginal(x64):
+    """log p(c) equals sum_k pi_k St(c | m_k^c, scale_k^cc, nu_k + 1 - d) built with SciPy from
+    the fitted mixture's attributes (Bishop Eq. 10.81-10.82 in covariance form)."""
+    c, tr = _demonstrations()
+    model = BayesianProMP(random_state=0).fit(c, tr)
+    mix = model.mixture_
+    d = mix.means_.shape[1]
+    dof = mix.degrees_of_freedom_ + 1 - d
+    scale = ((1 + mix.mean_precision_) * mix.degrees_of_freedom_ / (dof * mix.mean_precision_))[
+        :, None, None
+    ] * mix.covariances_
+    grid = np.linspace(0.0, 1.2, 13)[:, None]
+    ref = np.log(
+        sum(
+            w * stats.multivariate_t(m[:1], s[:1, :1], df=v).pdf(grid)
+            for w, m, s, v in zip(mix.weights_, mix.means_, scale, dof, strict=True)
+        )
+    )
+    got = jax.vmap(predictive.context_log_density, in_axes=(None, 0))(model.model_, grid)
+    np.testing.assert_allclose(got, ref, rtol=1e-9)
+
+
+def _fitted(name, **options):
+    X = paper_like_data(9, 1, 4, seed=4)
+    X[:, 0] = np.linspace(0.3, 0.5, 9)  # demonstrated contexts in the middle of the box
+    strategy = strategies.make_strategy(name, 1, **options)
+    prior = jnp.asarray(paper_covariance_prior(1, 4))
+    model = strategy.fit(jax.random.key(0), jnp.asarray(X), jnp.asarray(9), prior)
+    return strategy, model
+
+
+GRID = jnp.linspace(0.05, 1.0, 96)[:, None]
+BOX = jnp.array([[0.05, 1.0]])
+
+
+def test_density_weight_zero_is_ours_exactly(x64):
+    ours, model = _fitted("ours", n_box_samples=64, n_starts=4, n_steps=10)
+    dens, model_d = _fitted(
+        "ours_density", density_weight=0.0, n_box_samples=64, n_starts=4, n_steps=10
+    )
+    exclude = jnp.zeros(len(GRID), bool).at[3].set(True)
+    key = jax.random.key(5)
+    i, s = ours.select(key, model, GRID, exclude)
+    j, t = dens.select(key, model_d, GRID, exclude)
+    assert int(i) == int(j)
+    np.testing.assert_array_equal(s, t)
+    np.testing.assert_array_equal(
+        ours.select_in_box(key, model, BOX), dens.select_in_box(key, model_d, BOX)
+    )
+
+
+def test_a_larger_density_weight_asks_nearer_the_demonstrations(x64):
+    """Ours asks at the border, far from the demonstrations in [0.3, 0.5]; the log density at
+    the chosen context never falls as lambda grows (argmax of H + lambda log p), and a large
+    lambda asks inside the demonstrated range. The box search agrees with the grid."""
+    _, model = _fitted("ours")
+    log_p = np.asarray(jax.vmap(predictive.context_log_density, in_axes=(None, 0))(model, GRID))
+    chosen = []
+    for lam in (0.0, 0.1, 0.3, 1.0, 3.0, 10.0):
+        strategy, _ = _fitted("ours_density", density_weight=lam)
+        index, scores = strategy.select(jax.random.key(0), model, GRID, jnp.zeros(len(GRID), bool))
+        chosen.append(int(index))
+        h = np.asarray(strategies.make_strategy("ours", 1).score(model, GRID))
+        np.testing.assert_allclose(scores, h + lam * log_p, rtol=1e-10, atol=1e-10)
+    densities = log_p[chosen]
+    assert np.all(np.diff(densities) >= -1e-12), densities
+    first, last = float(GRID[chosen[0], 0]), float(GRID[chosen[-1], 0])
+    assert first < 0.2 or first > 0.7, first  # the paper's acquisition: the border
+    assert 0.25 <= last <= 0.55, last
+    strategy, _ = _fitted("ours_density", density_weight=10.0, n_starts=8, n_steps=50)
+    box = float(strategy.select_in_box(jax.random.key(1), model, BOX)[0])
+    assert 0.25 <= box <= 0.55, box
+    value = acquisition.information_density(model, jnp.array([[box]]), 10.0)[0]
+    assert value >= np.asarray(scores).max() - 1e-3 * abs(float(value))  # the grid's best
+
+
+@pytest.mark.parametrize("bad", [-0.5, float("nan"), "1"])
+def test_a_bad_density_weight_is_refused(bad):
+    with pytest.raises(ValueError, match="density_weight"):
+        strategies.make_strategy("ours_density", 1, density_weight=bad)
