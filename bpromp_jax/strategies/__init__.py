@@ -22,6 +22,7 @@ Interface (:class:`Strategy`)::
     predict(model, contexts (M, D_c)) -> (M, D_w)        mean weights E[w | c]
     select(key, model, candidates (G, D_c), exclude (G,)) -> (index () int32, scores (G,))
     select_in_box(key, model, bounds (D_c, 2)) -> context (D_c,)
+    select_batch(key, X, n_demos, covariance_prior, candidates, exclude, q) -> (q,) indices
 
 Only the first ``n_demos`` rows of ``X`` are demonstrations; the rest is padding and may hold
 anything (NaN included): every strategy masks it, so one compiled function serves every

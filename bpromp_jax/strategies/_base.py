@@ -175,6 +175,72 @@ class _Interface:
         _check_shapes(self.n_context, bounds=bounds)
         return self._select_in_box(key, model, bounds)
 
+    def select_batch(
+        self,
+        key: Array,
+        X: Array,
+        n_demos: Array,
+        covariance_prior: Array,
+        candidates: Array,
+        exclude: Array,
+        q: int,
+    ) -> Array:
+        """``q`` distinct candidates for one round of demonstrations (beyond the paper).
+
+        The greedy "kriging believer" rule (docs/method.md, Sec. 12): fit the model, pick the
+        next candidate as :meth:`select` does, believe its prediction -- add the row
+        ``[c, predict(c)]`` as a pseudo-demonstration -- and repeat ``q`` times, never picking a
+        candidate twice or an excluded one. Round j uses ``jax.random.split(key, q)[j]``, split
+        again into the fit's and the selection's key, so ``q = 1`` is ``select`` on ``fit``
+        with those keys. One jitted call; vmaps over repetitions like the other methods.
+
+        Args:
+            X, n_demos, covariance_prior: as for :meth:`fit`.
+            candidates, exclude: (G, D_c), (G,) bool, as for :meth:`select`.
+            q: static int >= 1, at most the number of allowed candidates.
+        Returns:
+            (q,) int32 indices into ``candidates``, in the order they were picked.
+        """
+        if isinstance(q, bool) or not isinstance(q, int | np.integer) or q < 1:
+            raise ValueError(f"q must be an integer >= 1, got {q!r}")
+        if _concrete(X, n_demos, covariance_prior):
+            validate_data(X, n_demos, self.n_context, covariance_prior)
+        if _concrete(candidates, exclude):
+            validate_candidates(candidates, self.n_context, exclude)
+            allowed = int(np.sum(~np.asarray(exclude, bool)))
+            if q > allowed:
+                raise ValueError(f"q = {q} exceeds the {allowed} candidates not excluded")
+        X = _float(X)
+        prior = jnp.asarray(covariance_prior, X.dtype)
+        candidates = _float(candidates)
+        exclude = jnp.asarray(exclude, bool)
+        _check_shapes(
+            self.n_context, X=X, covariance_prior=prior, candidates=candidates, exclude=exclude
+        )
+        return _believer(
+            self, key, X, jnp.asarray(n_demos, jnp.int32), prior, candidates, exclude, int(q)
+        )
+
+
+@functools.partial(jax.jit, static_argnums=(0, 7))
+def _believer(strategy, key, X, n_demos, prior, candidates, exclude, q):
+    """The kriging-believer rounds of :meth:`_Interface.select_batch`; (q,) int32."""
+    if q > 1:  # room for the q - 1 pseudo-demonstrations (padding rows are masked)
+        X = jnp.concatenate([X, jnp.full((q - 1, X.shape[1]), jnp.nan, X.dtype)])
+
+    def round_(carry, k):
+        X, n, excluded = carry
+        k_fit, k_select = jax.random.split(k)
+        model = strategy._fit(k_fit, X, n, prior)
+        index, _ = strategy._select(k_select, model, candidates, excluded)
+        c = candidates[index]
+        row = jnp.concatenate([c, strategy._predict(model, c[None])[0]]).astype(X.dtype)
+        X = jax.lax.dynamic_update_slice(X, row[None], (n, jnp.zeros((), n.dtype)))
+        return (X, n + 1, excluded.at[index].set(True)), index
+
+    _, indices = jax.lax.scan(round_, (X, n_demos, exclude), jax.random.split(key, q))
+    return indices.astype(jnp.int32)
+
 
 class _ScoreArgmax(_Interface):
     """Selection by the largest ``score`` (GP: predictive variance; Conkey19: distance to the
