@@ -16,7 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from sklearn.base import BaseEstimator
+from sklearn.base import BaseEstimator, clone
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
@@ -265,6 +265,11 @@ class BayesianProMP(BaseEstimator):
             n_steps, self.n_basis, n_dims, normalize=self.normalize_basis, dtype=dtype
         )
         w = np.asarray(promp.fit_weights(basis, jnp.asarray(tr, dtype), self.ridge), dtype=dtype)
+        return self._fit_joint(c, w, basis, n_steps, n_dims, dtype)
+
+    def _fit_joint(self, c, w, basis, n_steps, n_dims, dtype):
+        """The mixture over rows [c, w] (N, D_c + D_w) and everything derived from it."""
+        n = c.shape[0]
         dc, dw = c.shape[1], w.shape[1]
         k = (
             self.n_components
@@ -447,6 +452,61 @@ class BayesianProMP(BaseEstimator):
             alpha=float(self.alpha),
         )
         return np.asarray(context, dtype=float)
+
+    @_in_model_precision
+    def next_contexts(
+        self,
+        q: int,
+        grid=None,
+        bounds=None,
+        exclude=None,
+        n_starts: int = 32,
+        n_steps: int = 100,
+        random_state=None,
+    ) -> np.ndarray:
+        """``q`` contexts for one round of demonstrations (beyond the paper); (q, D_c).
+
+        The kriging-believer rule (docs/method.md, Sec. 12): :meth:`next_context`, then the
+        predicted weights there are believed as a pseudo-demonstration, the mixture is refitted
+        and the next context chosen, ``q`` times. On a ``grid`` the contexts are distinct grid
+        points (chosen ones are excluded from later rounds); ``q = 1`` is :meth:`next_context`.
+        This estimator is left as it is.
+        """
+        check_is_fitted(self)
+        if isinstance(q, bool) or not isinstance(q, int | np.integer) or q < 1:
+            raise ValueError(f"q must be an integer >= 1, got {q!r}")
+        ex = None
+        if grid is not None:
+            g = self._check_contexts(grid, self.n_context_)
+            ex = np.zeros(len(g), bool) if exclude is None else np.array(exclude, dtype=bool)
+            if ex.shape == (len(g),) and q > int(np.sum(~ex)):
+                raise ValueError(f"q = {q} exceeds the {int(np.sum(~ex))} grid points not excluded")
+        dtype = self._dtype()
+        believer, c, w = self, self.contexts_, self.weights_
+        picks = []
+        for j in range(int(q)):
+            if j:
+                row = np.asarray(picks[-1], dtype=dtype)[None]
+                mom = _moments(
+                    believer.model_, jnp.asarray(row), predictive.check_prediction(self.prediction)
+                )
+                c = np.concatenate([c, row])
+                w = np.concatenate([w, np.asarray(mom.mean, dtype=dtype)])
+                believer = clone(self)._fit_joint(
+                    c, w, self.basis_, self.n_steps_, self.n_dims_, dtype
+                )
+            context = believer.next_context(
+                grid=grid,
+                bounds=bounds,
+                exclude=ex,
+                n_starts=n_starts,
+                n_steps=n_steps,
+                random_state=random_state,
+            )
+            if ex is not None:
+                ex[int(np.argmin(np.abs(g - context).sum(axis=1)))] = True
+            picks.append(context)
+        return np.stack(picks)
 
     @_in_model_precision
     def condition_via_points(self, context, times, positions, noise=1e-6) -> ConditionedProMP:

@@ -90,6 +90,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--starts", type=int, default=32, help="random starts (continuous)")
     p.add_argument("--no-plot", action="store_true", help="do not write figures/next_<N>.png")
     p.add_argument(
+        "--count",
+        type=int,
+        default=1,
+        help="contexts for one round of demonstrations (kriging believer; default 1)",
+    )
+    p.add_argument(
         "-q", "--quiet", action="store_true", help="print only the context values (for scripts)"
     )
 
@@ -155,9 +161,19 @@ def _next(a: argparse.Namespace) -> None:
     from bpromp_jax.session import Session, describe_context
 
     s = Session.open(a.session)
-    context = s.next(
-        method=a.method, grid_size=a.grid_size, seed=a.seed, n_starts=a.starts, plot=not a.no_plot
+    found = s.next(
+        method=a.method,
+        grid_size=a.grid_size,
+        seed=a.seed,
+        n_starts=a.starts,
+        plot=not a.no_plot,
+        count=a.count,
     )
+    if a.count > 1:  # one line per context, in the order they were chosen
+        for context in found:
+            print(_format(context) if a.quiet else describe_context(s.context_names, context))
+        return
+    context = found
     if a.quiet:
         print(_format(context))
         return

@@ -757,9 +757,12 @@ class Session:
         seed: int | None = None,
         n_starts: int = 32,
         plot: bool = True,
+        count: int = 1,
     ) -> np.ndarray:
         """Fit and choose the context to demonstrate next (Algorithm 1): the argmax of the
-        epistemic entropy H_lower over the grid, or by continuous search in the box.
+        epistemic entropy H_lower over the grid, or by continuous search in the box. With
+        ``count`` q > 1, q contexts for one round of demonstrations (beyond the paper:
+        :meth:`BayesianProMP.next_contexts`, the kriging-believer rule, distinct grid points).
 
         Also records the uncertainty metrics in history.json (one entry per data state and
         seed: a second ``next`` on the same demonstrations replaces it) and, with ``plot``, writes
@@ -773,7 +776,8 @@ class Session:
             seed: None for the session's.
 
         Returns:
-            the context (D_c,), inside the box.
+            the context (D_c,), inside the box; with ``count`` > 1 the contexts (q, D_c) in the
+            order they were chosen (history.json records them, the figure the first).
 
         Raises:
             ValueError: fewer than 2 demonstrations or a bad argument; nothing is written.
@@ -781,19 +785,23 @@ class Session:
         if method not in ("grid", "continuous"):
             raise ValueError(f"method must be 'grid' or 'continuous', got {method!r}")
         _count("n_starts", n_starts, 1)
+        _count("count", count, 1)
         seed = self._seed(seed)
         grid = self.grid(grid_size)
         demos = self._load()
         model = self._fit(demos, seed)
         values, metrics = self._metrics(model, grid)
         if method == "grid":
-            found = model.next_context(grid=grid)
-            # the grid point itself in float64 (the model computes in float32, whose rounding
-            # could step outside the box)
-            context = grid[int(np.argmin(np.sum((grid - found) ** 2, axis=1)))]
+            found = model.next_contexts(count, grid=grid)
+            # the grid points themselves in float64 (the model computes in float32, whose
+            # rounding could step outside the box)
+            contexts = grid[[int(np.argmin(np.sum((grid - f) ** 2, axis=1))) for f in found]]
         else:
-            found = model.next_context(bounds=self.bounds, n_starts=n_starts, random_state=seed)
-            context = np.clip(found, self.bounds[:, 0], self.bounds[:, 1])
+            found = model.next_contexts(
+                count, bounds=self.bounds, n_starts=n_starts, random_state=seed
+            )
+            contexts = np.clip(found, self.bounds[:, 0], self.bounds[:, 1])
+        context = contexts[0]
         n = len(model.contexts_)
         entry = {
             "n_demonstrations": n,
@@ -806,6 +814,8 @@ class Session:
             **metrics,
             "fingerprint": self._fingerprint(demos, seed),
         }
+        if count > 1:
+            entry["next_contexts"] = contexts.tolist()
         if plot:
             figure = self.path / FIGURE_DIR / f"next_{n:04d}"
             _save_png(self._next_figure(model, grid, values, context), figure)
@@ -813,7 +823,7 @@ class Session:
         with self._locked():
             history = [h for h in self.history() if h.get("fingerprint") != entry["fingerprint"]]
             io.save_json(self.path / HISTORY_FILE, [*history, entry])
-        return context
+        return context if count == 1 else contexts
 
     def _next_figure(self, model: BayesianProMP, grid, values, query):
         """Fig. 7 for this session: H_lower over the box, demonstrations, the next query."""

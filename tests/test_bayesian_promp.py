@@ -190,3 +190,32 @@ def test_one_compiled_fit_serves_every_number_of_demonstrations():
                 getattr(fitted, name), getattr(ref, name), rtol=1e-6, atol=1e-8, err_msg=name
             )
         assert np.all(np.isfinite(model.epistemic_entropy(grid)))
+
+
+def test_next_contexts_are_distinct_believed_requests():
+    """q = 1 is next_context; q = 4 gives distinct, non-excluded grid points spread over the box
+    (each believed request lowers the entropy around it), and the estimator is unchanged."""
+    rng = np.random.default_rng(5)
+    c = rng.uniform(0.3, 0.6, (6, 1))
+    tr = np.sin(np.linspace(0, 3, 30))[None, :, None] * c[:, :, None] + 0.01 * rng.normal(
+        size=(6, 30, 1)
+    )
+    model = BayesianProMP(random_state=0).fit(c, tr)
+    grid = np.linspace(0.05, 1.0, 40)[:, None]
+    exclude = np.zeros(40, bool)
+    exclude[[0, 39]] = True
+    np.testing.assert_array_equal(
+        model.next_contexts(1, grid=grid, exclude=exclude)[0],
+        model.next_context(grid=grid, exclude=exclude),
+    )
+    before = model.weights_.copy()
+    picks = model.next_contexts(4, grid=grid, exclude=exclude)
+    assert picks.shape == (4, 1) and len(np.unique(picks)) == 4
+    assert not np.isin(picks[:, 0], grid[exclude, 0]).any()
+    assert np.isin(picks[:, 0], grid[:, 0]).all()
+    assert np.ptp(picks) > 0.3  # not four neighbours of the first pick
+    np.testing.assert_array_equal(model.weights_, before)
+    with pytest.raises(ValueError, match="exceeds the 38 grid points"):
+        model.next_contexts(39, grid=grid, exclude=exclude)
+    with pytest.raises(ValueError, match="q must be an integer"):
+        model.next_contexts(0, grid=grid)

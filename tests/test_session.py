@@ -520,3 +520,19 @@ def test_an_atomic_write_flushes_the_folder_after_the_rename(tmp_path, monkeypat
     io.save_json(tmp_path / "x.json", {"a": 1})
     assert events == [("fsync", "file"), ("replace", "x.json"), ("fsync", "folder")], events
     assert json.loads((tmp_path / "x.json").read_text()) == {"a": 1}
+
+
+def test_next_count_prints_a_round_of_distinct_contexts(tmp_path, capsys):
+    s = make_session(tmp_path / "s", 4)
+    rc, out, _ = run_cli(capsys, "next", s.path, "--count", 3, "--no-plot", "-q")
+    assert rc == 0, out
+    rows = [tuple(map(float, line.split())) for line in out.strip().splitlines()]
+    assert len(rows) == 3 and len(set(rows)) == 3
+    assert all(s.check_context(r) is not None for r in rows)
+    entry = s.history()[-1]
+    assert [tuple(c) for c in entry["next_contexts"]] == rows
+    assert tuple(entry["next_context"]) == rows[0]
+    single = Session.open(s.path).next(plot=False)
+    np.testing.assert_array_equal(single, rows[0])  # the round starts where one request goes
+    rc, _, err = run_cli(capsys, "next", s.path, "--count", 0, "--no-plot")
+    assert rc == 1 and "count" in err and len(err.strip().splitlines()) == 1
