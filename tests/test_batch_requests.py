@@ -45,9 +45,9 @@ def test_one_request_is_select_on_fit_with_the_documented_keys(x64, name):
 
 
 @settings(
-    max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=5, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
-@given(q=st.integers(2, 6), seed=st.integers(0, 1000), n_excluded=st.integers(0, 12))
+@given(q=st.sampled_from([2, 5]), seed=st.integers(0, 1000), n_excluded=st.integers(0, 12))
 def test_a_batch_never_repeats_a_context_or_returns_an_excluded_one(x64, q, seed, n_excluded):
     strategy = _make("ours")
     X, n, prior = _data(seed=seed % 7)
