@@ -72,3 +72,9 @@ def x64():
     """Run the test body with ``jax_enable_x64`` on (parity tests run in float64)."""
     with jax.enable_x64(True):
         yield
+
+
+def pytest_collection_modifyitems(config, items):
+    """The ``slow`` tests (one to three minutes each) first: spread over both workers from the
+    start instead of one of them running them alone at the end."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
