@@ -142,9 +142,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument(
         "--stall-timeout",
         type=float,
-        default=900.0,
+        default=None,
         help="run in a child process and restart it from the checkpoint when no evaluation "
-        "finishes for this many seconds (a known XLA CPU hang, see README); 0: in-process",
+        "finishes for this many seconds (a known XLA CPU hang, see README); default: "
+        f"{STALL_S_PER_POUR:g} s per pour of an evaluation, at least {STALL_MIN_S:g} s; "
+        "0: in-process",
     )
     a = ap.parse_args(argv)
     if a.quick:
@@ -557,6 +559,38 @@ def _mtime(path: Path) -> float | None:
         return None
 
 
+#: the watchdog's allowance per pour of one evaluation: 4x the ~2 pours/s that 2 MuJoCo C
+#: threads pour (benchmarks/RESULTS.md), so that only a hang, never a large evaluation, trips it
+STALL_S_PER_POUR = 2.0
+STALL_MIN_S = 900.0
+#: pours the scripted demonstrator makes per requested demonstration of the 3-D task (its
+#: search over tilt profiles), counted into the allowance
+DEMO_POURS = 10
+
+
+def pours_per_evaluation(a: argparse.Namespace) -> int:
+    """Pours of one poured evaluation: arms x repetitions x test contexts, plus the 3-D
+    task's requested demonstrations."""
+    from bpromp_jax.experiment import uses_predictions
+    from bpromp_jax.strategies import make_strategy
+
+    dc = int(a.task[0])
+    arms = sum(
+        len(a.prediction) if uses_predictions(make_strategy(name, dc)) else 1
+        for name in a.strategies
+    )
+    n_test = a.test_contexts if a.test_set == "heldout" else a.test_contexts**dc
+    demos = DEMO_POURS * len(a.strategies) * a.repetitions if a.task == "3d" else 0
+    return arms * a.repetitions * n_test + demos
+
+
+def stall_seconds(a: argparse.Namespace) -> float:
+    """The watchdog's timeout: ``--stall-timeout``, or the allowance for one evaluation."""
+    if a.stall_timeout is not None:
+        return float(a.stall_timeout)
+    return max(STALL_MIN_S, STALL_S_PER_POUR * pours_per_evaluation(a))
+
+
 def supervise(
     cmd: list[str],
     checkpoint: Path,
@@ -595,10 +629,11 @@ def main(argv=None) -> dict:
     """Run (or resume) the experiment and write results and figures; returns the summary."""
     a = parse_args(argv)
     check_args(a)
-    if a.stall_timeout > 0:  # the work runs in a child process, restarted if it hangs
+    stall_s = stall_seconds(a)
+    if stall_s > 0:  # the work runs in a child process, restarted if it hangs
         args = list(sys.argv[1:] if argv is None else argv)
         cmd = [sys.executable, str(Path(__file__).resolve()), *args, "--stall-timeout", "0"]
-        status = supervise([*cmd, "--resume"], Path(a.out) / "checkpoint.npz", a.stall_timeout)
+        status = supervise([*cmd, "--resume"], Path(a.out) / "checkpoint.npz", stall_s)
         summary_path = Path(a.out) / "summary.json"
         if status != 0:
             raise SystemExit(status)

@@ -527,3 +527,22 @@ def test_the_density_weight_is_recorded_only_where_it_is_set():
     ).to_dict()
     assert with_density["density_weight"] == 0.3
     assert with_density["strategies"] == ["ours", "ours_density"]
+
+
+def test_the_watchdog_allows_each_evaluation_its_pours():
+    """The default stall timeout is 2 s per pour of one evaluation (at least 900 s), so that a
+    large evaluation on 2 cores is never taken for a hang: 2-D, 4 strategies x 2 rules of the
+    BGMM ones = 6 arms x 20 repetitions x 16 held-out contexts = 1,920 pours -> 3,840 s; 3-D on
+    the 2 x 2 x 2 grid with Random and GP only: (2 + 1) x 5 x 8 pours + 10 x 2 x 5 demonstrator
+    pours = 220 -> 900 s; an explicit --stall-timeout wins."""
+    from benchmarks import active_learning
+
+    def allowance(*argv):
+        a = active_learning.parse_args(list(argv))
+        active_learning.check_args(a)
+        return active_learning.pours_per_evaluation(a), active_learning.stall_seconds(a)
+
+    assert allowance("--task", "2d", "--prediction", "mixture_mean,top_component") == (1920, 3840)
+    argv = ["--task", "3d", "--strategies", "random,gp", "--repetitions", "5"]
+    assert allowance(*argv, "--test-set", "grid", "--test-contexts", "2") == (220, 900)
+    assert allowance("--task", "1d", "--stall-timeout", "60")[1] == 60
