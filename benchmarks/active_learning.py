@@ -98,6 +98,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="beta_0 of every BGMM (default: scikit-learn's 1, the paper's setting)",
     )
     ap.add_argument(
+        "--batch",
+        type=int,
+        default=1,
+        help="requests per round, planned by the kriging-believer rule (beyond the paper; "
+        "1-D / 2-D; default 1: one at a time)",
+    )
+    ap.add_argument(
         "--density-weight",
         type=float,
         default=None,
@@ -209,6 +216,10 @@ def check_args(a: argparse.Namespace) -> None:
         raise SystemExit("error: --mean-precision-prior must be > 0")
     if a.density_weight is not None and not a.density_weight >= 0:
         raise SystemExit("error: --density-weight must be >= 0")
+    if a.batch < 1:
+        raise SystemExit(f"error: --batch must be >= 1, got {a.batch}")
+    if a.batch > 1 and a.task == "3d":
+        raise SystemExit("error: --batch needs a database task (1d or 2d)")
     for name in ("repetitions", "test_contexts"):
         if getattr(a, name) < 1:
             raise SystemExit(f"error: --{name.replace('_', '-')} must be >= 1")
@@ -659,6 +670,7 @@ def main(argv=None) -> dict:
         eval_at=_eval_at(a),
         mean_precision_prior=a.mean_precision_prior,
         density_weight=a.density_weight,
+        batch=a.batch,
     )
     out = Path(a.out)
     t0 = time.perf_counter()

@@ -71,6 +71,9 @@ class ExperimentConfig:
         mean_precision_prior: beta_0 of every BGMM of the run (None: scikit-learn's 1).
         density_weight: lambda of the information-density strategy ``"ours_density"``
             (None: its default; docs/method.md, Sec. 11).
+        batch: q, requests per round (beyond the paper; database tasks): every q-th
+            evaluation plans the next q demonstrations by the kriging-believer rule
+            (``Strategy.select_batch``, docs/method.md Sec. 12); 1: one request at a time.
     """
 
     strategies: tuple[str, ...] = ("ours", "random", "gp", "conkey19")
@@ -84,6 +87,7 @@ class ExperimentConfig:
     eval_at: tuple[int, ...] | None = None
     mean_precision_prior: float | None = None
     density_weight: float | None = None
+    batch: int = 1
 
     def __post_init__(self):
         object.__setattr__(self, "strategies", tuple(self.strategies))
@@ -104,6 +108,8 @@ class ExperimentConfig:
             raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
         if self.max_components < 1:
             raise ValueError("max_components must be >= 1")
+        if isinstance(self.batch, bool) or not isinstance(self.batch, int) or self.batch < 1:
+            raise ValueError(f"batch must be an integer >= 1, got {self.batch!r}")
         if not self.predictions:
             raise ValueError("at least one prediction is needed")
         for name in self.predictions:
@@ -133,6 +139,8 @@ class ExperimentConfig:
         d["eval_at"] = None if self.eval_at is None else list(self.eval_at)
         if d["density_weight"] is None:  # records of runs without it stay as they were
             del d["density_weight"]
+        if d["batch"] == 1:
+            del d["batch"]
         return d
 
 
@@ -230,6 +238,8 @@ class Task:
                 )
         elif self.demonstrate is None:
             raise ValueError("a task without a database needs a demonstrate callback")
+        if config.batch > 1 and not self.uses_database:
+            raise ValueError("batch requests need a database task (candidates to choose from)")
 
 
 def heldout_contexts(
@@ -285,6 +295,8 @@ class StepOutput(NamedTuple):
         entropy_map: (E,) H_lower over the entropy grid.
         marginal_weights, marginal_means, marginal_scales: (K,), (K, D_c), (K, D_c, D_c): the
             BGMM's context marginal (Student-t components; for the Fig. 7 ellipses).
+        batch_indices: (q,) the round of requests planned from these demonstrations (``batch``
+            q > 1 only; else None).
     """
 
     next_index: Array
@@ -295,6 +307,7 @@ class StepOutput(NamedTuple):
     marginal_weights: Array
     marginal_means: Array
     marginal_scales: Array
+    batch_indices: Array | None = None
 
 
 def uses_predictions(strategy) -> bool:
@@ -304,7 +317,7 @@ def uses_predictions(strategy) -> bool:
     )
 
 
-@functools.partial(jax.jit, static_argnames=("strategies", "acq", "predictions"))
+@functools.partial(jax.jit, static_argnames=("strategies", "acq", "predictions", "batch"))
 def model_step(
     root_key: Array,
     evaluation: Array,
@@ -320,6 +333,7 @@ def model_step(
     strategies: tuple,
     acq: acquisition.AcquisitionConfig,
     predictions: tuple = ("mixture_mean",),
+    batch: int = 1,
 ) -> StepOutput:
     """Fit, predict, select and measure for every strategy and repetition in one call.
 
@@ -335,6 +349,8 @@ def model_step(
         test_contexts: (M, D_c). entropy_grid: (E, D_c).
         strategies: static tuple of strategy objects. acq: the BGMM/entropy settings of the
             entropy measurement. predictions: static tuple of prediction rules.
+        batch: static q; q > 1 also plans a round of q requests (``batch_indices``) with
+            ``select_batch`` from the same keys (database tasks).
     """
     box = exclude.shape[-1] == 0
     key = jax.random.fold_in(root_key, evaluation)
@@ -343,7 +359,8 @@ def model_step(
         key_s = jax.random.fold_in(key, s)
 
         def one(rep, x, excl, strategy=strategy, key_s=key_s):
-            k_fit, k_select = jax.random.split(jax.random.fold_in(key_s, rep))
+            key_round = jax.random.fold_in(key_s, rep)
+            k_fit, k_select = jax.random.split(key_round)
             model = strategy.fit(k_fit, x, n_demos, covariance_prior)
             if uses_predictions(strategy):  # every rule from the same fit
                 predicted = jnp.stack(
@@ -362,6 +379,11 @@ def model_step(
                 index, _ = strategy.select(k_select, model, candidates, excl)
                 index = index.astype(jnp.int32)
                 nxt = candidates[index]
+            planned = None
+            if batch > 1:  # the round's requests, planned from these demonstrations
+                planned = strategy.select_batch(
+                    key_round, x, n_demos, covariance_prior, candidates, excl, batch
+                )
             # the BGMM on the same demonstrations, for every strategy (same fit key as Ours);
             # Ours and Random fitted exactly this model already
             if getattr(strategy, "acquisition_config", None) == acq:
@@ -381,6 +403,7 @@ def model_step(
                 marginal_weights=jnp.exp(marginal.log_weights),
                 marginal_means=marginal.locations,
                 marginal_scales=marginal.scales,
+                batch_indices=planned,
             )
 
         outs.append(jax.vmap(one)(repetition_ids, X[s], exclude[s]))
@@ -524,6 +547,7 @@ def evaluate_once(
         strategies=strategies,
         acq=acq,
         predictions=config.predictions,
+        batch=config.batch,
         **args,
     )
     return jax.tree.map(np.asarray, out)
@@ -564,8 +588,15 @@ def advance(
         contexts = task.test_contexts[test_index]
         scatter(state.cost, np.asarray(task.evaluate(contexts, flat)))
     state.mean_entropy[:, :, e] = out.mean_entropy
-    state.next_context[:, :, e] = out.next_context
-    state.next_index[:, :, e] = out.next_index
+    round_start = e % config.batch == 0  # inside a round the request planned at its start stands
+    if config.batch > 1 and round_start and e < config.n_iterations:
+        q = min(config.batch, config.n_iterations - e)
+        planned = out.batch_indices[:, :, :q]  # the round's requests (S, R, q)
+        state.next_index[:, :, e : e + q] = planned
+        state.next_context[:, :, e : e + q] = task.candidates[planned]
+    elif round_start:
+        state.next_context[:, :, e] = out.next_context
+        state.next_index[:, :, e] = out.next_index
     state.entropy_map[:, e] = out.entropy_map[:, 0]
     state.marginal_weights[:, e] = out.marginal_weights[:, 0]
     state.marginal_means[:, e] = out.marginal_means[:, 0]
@@ -573,7 +604,7 @@ def advance(
     if e < config.n_iterations:  # add the requested demonstrations
         n = config.n_initial + e
         if task.uses_database:
-            idx = out.next_index
+            idx = state.next_index[:, :, e]
             if np.any(np.take_along_axis(state.exclude, idx[..., None], -1)):
                 raise RuntimeError("a strategy requested a context demonstrated already")
             w = task.candidate_weights[idx]

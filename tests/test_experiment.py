@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -365,6 +366,8 @@ def cli(*args):
         (["--initial", "200"], "database holds 100 contexts, fewer than --initial"),
         (["--stop-after", "-1"], "--stop-after must be >= 1"),
         (["--density-weight", "-1"], "--density-weight must be >= 0"),
+        (["--batch", "0"], "--batch must be >= 1"),
+        (["--task", "3d", "--batch", "2"], "--batch needs a database task"),
     ],
 )
 def test_cli_rejects_bad_configuration_before_any_work(tmp_path, args, match):
@@ -546,3 +549,53 @@ def test_the_watchdog_allows_each_evaluation_its_pours():
     argv = ["--task", "3d", "--strategies", "random,gp", "--repetitions", "5"]
     assert allowance(*argv, "--test-set", "grid", "--test-contexts", "2") == (220, 900)
     assert allowance("--task", "1d", "--stall-timeout", "60")[1] == 60
+
+
+def test_batch_rounds_request_the_believers_picks(tmp_path):
+    """batch = 2: each round's two requests are ``select_batch``'s picks on the demonstrations
+    at the round's start (with the per-repetition key the runner folds in), distinct and never
+    demonstrated before; batch = 1 records no plan; a box task refuses batches."""
+    config = experiment.ExperimentConfig(
+        strategies=("ours", "random"), n_repetitions=2, n_iterations=4, seed=5, batch=2
+    )
+    with jax.enable_x64(True):
+        state = run(tmp_path, "b", config)
+        task = synthetic_task()
+        strategies = [experiment.make_strategy(n, 1) for n in config.strategies]
+        key = jax.random.key(config.seed)
+        for e in (0, 2):  # the round starts
+            n = config.n_initial + e
+            for s, strategy in enumerate(strategies):
+                for r in range(config.n_repetitions):
+                    x = state.X[s, r].copy()
+                    x[n:] = 0.0  # what the round's start saw: later rows are padding
+                    demonstrated = np.isin(task.candidates[:, 0], x[:n, 0])
+                    k = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(key, e), s), r)
+                    picks = strategy.select_batch(
+                        k,
+                        jnp.asarray(x),
+                        n,
+                        jnp.asarray(task.covariance_prior),
+                        jnp.asarray(task.candidates),
+                        jnp.asarray(demonstrated),
+                        2,
+                    )
+                    np.testing.assert_array_equal(state.next_index[s, r, e : e + 2], picks)
+    requested = state.next_index[:, :, :4]
+    for s in range(2):
+        for r in range(2):
+            assert len(set(requested[s, r].tolist())) == 4
+    assert "batch" in experiment.ExperimentConfig(batch=2).to_dict()
+    assert "batch" not in experiment.ExperimentConfig().to_dict()
+    with pytest.raises(ValueError, match="batch must be an integer"):
+        experiment.ExperimentConfig(batch=0)
+    box = experiment.Task(
+        bounds=np.array([[0.0, 1.0]]),
+        covariance_prior=np.diag([0.1**2] + [1.0] * 3),
+        entropy_grid=TEST_CONTEXTS,
+        test_contexts=TEST_CONTEXTS,
+        evaluate=lambda c, w: np.zeros(len(c)),
+        demonstrate=lambda c, seed: truth(c),
+    )
+    with pytest.raises(ValueError, match="batch requests need a database task"):
+        box.validate(config)
