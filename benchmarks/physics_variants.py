@@ -92,8 +92,7 @@ def main(argv=None) -> dict:
 
     data = datasets.load_file(datasets.path_for(a.task, a.data_dir))
     n = len(data["contexts"])
-    idx = np.unique(np.linspace(0, n - 1, min(a.contexts, n)).round().astype(int))
-    contexts, trajectories = data["contexts"][idx], data["trajectories"][idx]
+    idx, contexts, trajectories = datasets.evenly_spaced_entries(data, a.contexts)
     print(f"{a.task}: replaying {len(idx)} of {n} demonstrations on {a.backend}")
 
     rows, ref = [], None

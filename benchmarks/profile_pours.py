@@ -151,9 +151,7 @@ def main(argv=None) -> dict:
     from envs.pouring import PouringEnv
 
     data = datasets.load_file(datasets.path_for(a.task, a.data_dir))
-    n = len(data["contexts"])
-    idx = np.unique(np.linspace(0, n - 1, min(a.pours, n)).round().astype(int))
-    contexts, trajectories = data["contexts"][idx], data["trajectories"][idx]
+    idx, contexts, trajectories = datasets.evenly_spaced_entries(data, a.pours)
     report = {
         "task": a.task,
         "database_indices": idx.tolist(),

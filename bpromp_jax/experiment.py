@@ -515,6 +515,12 @@ def _sharding(n_repetitions: int, devices):
     }
 
 
+def _plans_a_round(config: ExperimentConfig, e: int) -> bool:
+    """Whether evaluation ``e`` plans the next round of ``config.batch`` > 1 requests (the
+    evaluations inside a round demonstrate what its start planned)."""
+    return config.batch > 1 and e % config.batch == 0 and e < config.n_iterations
+
+
 def evaluate_once(
     config: ExperimentConfig, task: Task, state: RunState, strategies: tuple, devices=None
 ) -> StepOutput:
@@ -547,7 +553,7 @@ def evaluate_once(
         strategies=strategies,
         acq=acq,
         predictions=config.predictions,
-        batch=config.batch,
+        batch=config.batch if _plans_a_round(config, state.completed) else 1,
         **args,
     )
     return jax.tree.map(np.asarray, out)
@@ -588,13 +594,12 @@ def advance(
         contexts = task.test_contexts[test_index]
         scatter(state.cost, np.asarray(task.evaluate(contexts, flat)))
     state.mean_entropy[:, :, e] = out.mean_entropy
-    round_start = e % config.batch == 0  # inside a round the request planned at its start stands
-    if config.batch > 1 and round_start and e < config.n_iterations:
+    if _plans_a_round(config, e):
         q = min(config.batch, config.n_iterations - e)
         planned = out.batch_indices[:, :, :q]  # the round's requests (S, R, q)
         state.next_index[:, :, e : e + q] = planned
         state.next_context[:, :, e : e + q] = task.candidates[planned]
-    elif round_start:
+    elif e % config.batch == 0:  # inside a round the request planned at its start stands
         state.next_context[:, :, e] = out.next_context
         state.next_index[:, :, e] = out.next_index
     state.entropy_map[:, e] = out.entropy_map[:, 0]

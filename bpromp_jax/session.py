@@ -465,7 +465,7 @@ class Session:
                 continue
             if c.shape != (self.n_context,) or tr.ndim != 2 or tr.shape[1] != self.n_dims:
                 reason = (
-                    f"demonstration file {p} does not fit the session: context {c.shape}, "
+                    f"demonstration file {p} does not match session.json: context {c.shape}, "
                     f"trajectory {tr.shape}; {remedy}"
                 )
                 damaged.append({"id": i, "file": str(p), "reason": reason})
@@ -826,7 +826,7 @@ class Session:
         return context if count == 1 else contexts
 
     def _next_figure(self, model: BayesianProMP, grid, values, query):
-        """Fig. 7 for this session: H_lower over the box, demonstrations, the next query."""
+        """Fig. 7 of the fitted model: H_lower over the box, demonstrations, the next query."""
         from matplotlib.figure import Figure
 
         from bpromp_jax.predictive import context_marginal

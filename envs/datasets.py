@@ -169,6 +169,14 @@ def load(task: str, data_dir: Path | str | None = None) -> tuple[np.ndarray, np.
     return data["contexts"], data["trajectories"]
 
 
+def evenly_spaced_entries(data: dict, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` evenly spaced entries of a loaded database (all, if it holds fewer): their indices
+    (n,), contexts (n, D_c) and recorded trajectories (n, T, D)."""
+    total = len(data["contexts"])
+    idx = np.unique(np.linspace(0, total - 1, min(n, total)).round().astype(int))
+    return idx, data["contexts"][idx], data["trajectories"][idx]
+
+
 def main(argv: list[str] | None = None) -> None:
     """``python -m envs.datasets 1d 2d``: generate and write the databases."""
     import argparse
