@@ -72,8 +72,8 @@ def _seed(random_state) -> int:
 
 
 @functools.partial(jax.jit, static_argnames=("prediction",))
-def _moments(model, contexts, prediction="mixture_mean"):
-    cond = predictive.conditional(model, contexts)
+def _moments(model, cond, prediction="mixture_mean"):
+    """Weight moments for conditionals ``cond`` (batched over contexts)."""
     return jax.vmap(lambda c: predictive.weight_moments(model, c, prediction=prediction))(cond)
 
 
@@ -309,13 +309,15 @@ class BayesianProMP(BaseEstimator):
     def _dtype(self):
         return self.model_.schur.dtype
 
-    def _contexts_in(self, contexts) -> jax.Array:
-        """Validated contexts in the model's dtype; ValueError for a context so far from the
-        data that its distance to a component overflows (the predictive would be NaN)."""
+    def _conditioned(self, contexts) -> tuple[jax.Array, predictive.Conditional]:
+        """Validated contexts (B, D_c) in the model's dtype and the model conditioned on them
+        (Eqs. 6-10, batched); ValueError for a context so far from the data that its distance
+        to a component overflows (the predictive would be NaN)."""
         check_is_fitted(self)
         c = self._check_contexts(contexts, self.n_context_)
         cj = jnp.asarray(c, self._dtype())
-        maha = np.asarray(predictive.conditional(self.model_, cj).mahalanobis)
+        cond = predictive.conditional(self.model_, cj)
+        maha = np.asarray(cond.mahalanobis)
         far = ~np.all(np.isfinite(maha), axis=-1)
         if np.any(far):
             i = int(np.argmax(far))
@@ -324,7 +326,7 @@ class BayesianProMP(BaseEstimator):
                 f"to the mixture overflows in {np.dtype(self._dtype()).name}; declare "
                 "context_bounds or query nearer the data"
             )
-        return cj
+        return cj, cond
 
     def predict(self, contexts) -> np.ndarray:
         """Predicted trajectories for contexts (B, D_c); (B, T, D): E[tau | c] (the default
@@ -340,8 +342,8 @@ class BayesianProMP(BaseEstimator):
         Under ``prediction="top_component"`` these are the moments of the component of largest
         conditional weight at each context.
         """
-        c = self._contexts_in(contexts)
-        mom = _moments(self.model_, c, predictive.check_prediction(self.prediction))
+        c, cond = self._conditioned(contexts)
+        mom = _moments(self.model_, cond, predictive.check_prediction(self.prediction))
         phi = promp.block_basis(self.basis_).astype(mom.mean.dtype)  # (T*D, M*D)
         shape = (c.shape[0], self.n_steps_, self.n_dims_)
 
@@ -378,16 +380,16 @@ class BayesianProMP(BaseEstimator):
             raise ValueError(f"n_samples must be an integer >= 1, got {n_samples!r}")
         if n_samples < 1:
             raise ValueError(f"n_samples must be an integer >= 1, got {n_samples}")
-        c = self._contexts_in(np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1))
+        _, conds = self._conditioned(np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1))
         seed = _seed(self.random_state if random_state is None else random_state)
-        cond = predictive.condition(self.model_, c[0])
+        cond = jax.tree.map(lambda a: a[0], conds)
         w = predictive.sample_weights(jax.random.key(seed), self.model_, cond, int(n_samples))
         return np.asarray(promp.reconstruct(self.basis_, w), dtype=float)
 
     @_in_model_precision
     def epistemic_entropy(self, contexts, bound: str = "lower") -> np.ndarray:
         """H_lower (or the KL upper bound) of the epistemic part at contexts (B, D_c); (B,)."""
-        c = self._contexts_in(contexts)
+        c, _ = self._conditioned(contexts)
         h = entropy.epistemic_entropy(
             self.model_, c, alpha=float(self.alpha), bound=bound, geometry=self.geometry_
         )
@@ -413,7 +415,7 @@ class BayesianProMP(BaseEstimator):
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
         if grid is not None:
-            g = self._contexts_in(grid)
+            g, _ = self._conditioned(grid)
             ex = None
             if exclude is not None:
                 ex = np.asarray(exclude, dtype=bool)
@@ -488,7 +490,9 @@ class BayesianProMP(BaseEstimator):
             if j:
                 row = np.asarray(picks[-1], dtype=dtype)[None]
                 mom = _moments(
-                    believer.model_, jnp.asarray(row), predictive.check_prediction(self.prediction)
+                    believer.model_,
+                    predictive.conditional(believer.model_, jnp.asarray(row)),
+                    predictive.check_prediction(self.prediction),
                 )
                 c = np.concatenate([c, row])
                 w = np.concatenate([w, np.asarray(mom.mean, dtype=dtype)])
@@ -516,8 +520,8 @@ class BayesianProMP(BaseEstimator):
         dof'/(dof' - 2) times its scale; the dof rule of :mod:`bpromp_jax.predictive`) and then
         conditioned on ``positions`` (V, D) at integer ``times`` (V,) with ``noise`` variance.
         """
-        c = self._contexts_in(np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1))
-        cond = predictive.condition(self.model_, c[0])
+        _, conds = self._conditioned(np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1))
+        cond = jax.tree.map(lambda a: a[0], conds)
         log_w = predictive.moment_log_weights(cond)
         w = jnp.exp(log_w)
         dof = jnp.where(w > 0, cond.dofs, 3.0)
