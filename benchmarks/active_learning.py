@@ -40,6 +40,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bpromp_jax.acquisition import box_grid
 from envs.pouring import PHYSICS_PRESETS
 
 #: the paper's strategies, run by default (``--strategies`` also takes "ours_density")
@@ -267,12 +268,6 @@ def check_args(a: argparse.Namespace) -> None:
             ) from None
 
 
-def context_grid(bounds: np.ndarray, n: int) -> np.ndarray:
-    """(n^D_c, D_c) tensor grid of ``n`` evenly spaced values per axis of ``bounds``."""
-    axes = [np.linspace(lo, hi, n) for lo, hi in bounds]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes))
-
-
 def cpu_repetitions(backend: str, n_repetitions: int, cpu_share: float) -> np.ndarray:
     """The repetitions whose evaluation pours MuJoCo C runs: all (cpu backend), none (mjx) or
     the last round(cpu_share * n_repetitions) (hybrid; MJX pours the others)."""
@@ -284,7 +279,7 @@ def test_contexts_for(a: argparse.Namespace, env) -> np.ndarray:
     """The test contexts of ``a.test_set``: held-out interior contexts (off the database grid
     of the 1-D / 2-D tasks) or the evenly spaced grid."""
     if a.test_set == "grid":
-        return context_grid(env.context_bounds, a.test_contexts)
+        return box_grid(env.context_bounds, a.test_contexts)
     from bpromp_jax.experiment import heldout_contexts
 
     grid_axes = None
@@ -399,7 +394,7 @@ def build_task(a: argparse.Namespace):
                 trajectories = demonstrate(demo_env, contexts, seed=seed).trajectories
             return to_weights(trajectories)
 
-        return Task(entropy_grid=context_grid(env.context_bounds, 10), demonstrate=demo, **kw)
+        return Task(entropy_grid=box_grid(env.context_bounds, 10), demonstrate=demo, **kw)
     data = datasets.load_file(datasets.path_for(a.task, a.data_dir))
     meta["database"] = data["metadata"]
     contexts = data["contexts"]

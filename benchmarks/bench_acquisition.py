@@ -55,10 +55,7 @@ def run_case(dw: int, seed: int, dtype, tpe_evals: int) -> dict:
     model = fitted_model(12, dw, seed)
     model = jax.tree_util.tree_map(lambda a: a.astype(dtype) if a.dtype.kind == "f" else a, model)
     bounds = jnp.asarray([[0.0, 1.0]] * 3, dtype)
-    axis = np.linspace(0.0, 1.0, 20)
-    grid = jnp.asarray(
-        np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3), dtype
-    )
+    grid = jnp.asarray(acquisition.box_grid([[0.0, 1.0]] * 3, 20), dtype)
     row: dict = {"weight_dim": dw, "seed": seed}
 
     select = jax.jit(lambda m, g: acquisition.select_from_grid(m, g)[1:])

@@ -55,6 +55,7 @@ if __package__ in (None, ""):  # run as a script: make the repository root impor
 from benchmarks import provenance
 from benchmarks import reference_entropy as ref
 from bpromp_jax import BayesianGaussianMixture, entropy, predictive
+from bpromp_jax.acquisition import box_grid
 from bpromp_jax.io import save_json
 
 N_COMPONENTS = 5
@@ -83,9 +84,8 @@ def covariance_prior(dc: int, dw: int) -> np.ndarray:
 
 
 def context_grid(dc: int) -> np.ndarray:
-    axis = np.linspace(0.0, 1.0, GRID_POINTS[dc])
-    mesh = np.meshgrid(*([axis] * dc), indexing="ij")
-    return np.stack([m.ravel() for m in mesh], axis=1)
+    """The benchmark's grid over the unit box [0, 1]^dc."""
+    return box_grid([[0.0, 1.0]] * dc, GRID_POINTS[dc])
 
 
 def fit_model(dc: int, dw: int, n: int, seed: int):

@@ -1,5 +1,6 @@
 """Choosing the next demonstration's context (paper Algorithm 1), jitted and vmappable.
 
+* :func:`box_grid` -- the tensor grid of candidate contexts over a box.
 * :func:`grid_entropy` / :func:`select_from_grid` -- H_lower(c) over a whole grid of contexts in
   one vmapped call and its argmax, optionally excluding contexts already demonstrated (a
   database holds one demonstration per context).
@@ -21,12 +22,21 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from bpromp_jax import bgmm, entropy, predictive
 from bpromp_jax.predictive import DOF_MARGIN, ConditionalModel
 
 Array = jax.Array
+
+
+def box_grid(bounds, grid_size: int) -> np.ndarray:
+    """A tensor grid of candidate contexts over the box ``bounds`` (D_c, 2), ``grid_size``
+    evenly spaced values per axis, corners included; (grid_size ** D_c, D_c), last axis
+    fastest (NumPy: grids are built once, on the host)."""
+    axes = [np.linspace(lo, hi, grid_size) for lo, hi in np.asarray(bounds, dtype=float)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -157,11 +157,6 @@ def default_masks(n_samples: int, n_components: int) -> tuple[Array, Array]:
     return jnp.ones(n_samples, dtype=bool), jnp.ones(n_components, dtype=bool)
 
 
-def prefix_mask(n_active: Array | int, size: int) -> Array:
-    """Boolean mask ``(size,)`` with the first ``n_active`` entries true (traceable)."""
-    return jnp.arange(size) < n_active
-
-
 def _clean(X: Array, sample_mask: Array) -> Array:
     # Padding rows may hold NaN: zero them so that 0 * NaN never reaches a reduction.
     return jnp.where(sample_mask[:, None], X, 0.0)

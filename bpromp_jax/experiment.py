@@ -196,7 +196,8 @@ class Task:
         return int(self.bounds.shape[0])
 
     @property
-    def dim(self) -> int:
+    def joint_dim(self) -> int:
+        """d = D_c + D_w, the dimension of the joint rows [c, w]."""
         return int(self.covariance_prior.shape[0])
 
     @property
@@ -208,7 +209,7 @@ class Task:
         b = np.asarray(self.bounds)
         if b.ndim != 2 or b.shape[1] != 2 or not np.all(b[:, 0] < b[:, 1]):
             raise ValueError(f"bounds must be (D_c, 2) with low < high, got {b.tolist()}")
-        dc, d = self.n_context, self.dim
+        dc, d = self.n_context, self.joint_dim
         if self.covariance_prior.shape != (d, d) or d <= dc:
             raise ValueError(f"covariance_prior must be (d, d) with d > D_c = {dc}")
         for name in ("entropy_grid", "test_contexts"):
@@ -459,7 +460,7 @@ class RunState:
 def initial_state(config: ExperimentConfig, task: Task) -> RunState:
     """The n_initial random demonstrations of every repetition (shared by all strategies)."""
     n_s, n_r, n_i = len(config.strategies), config.n_repetitions, config.n_iterations
-    dc, d, k = task.n_context, task.dim, config.max_components
+    dc, d, k = task.n_context, task.joint_dim, config.max_components
     rng = np.random.default_rng([config.seed, 0])
     X = np.zeros((n_s, n_r, config.n_max, d))
     if task.uses_database:

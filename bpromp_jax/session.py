@@ -43,6 +43,7 @@ import numpy as np
 from sklearn.utils import check_array
 
 from bpromp_jax import io, plotting, promp
+from bpromp_jax.acquisition import box_grid
 from bpromp_jax.bayesian_promp import BayesianProMP
 from bpromp_jax.predictive import check_prediction
 
@@ -169,13 +170,6 @@ def _seed_value(seed: Any) -> int:
 def default_grid_size(n_context: int) -> int:
     """Grid points per context axis: the paper's 100 (1-D) and 20 x 20 (2-D); 10 / 5 above."""
     return {1: 100, 2: 20, 3: 10}.get(n_context, 5)
-
-
-def box_grid(bounds: np.ndarray, grid_size: int) -> np.ndarray:
-    """A tensor grid over the box (D_c, 2) with ``grid_size`` points per axis, corners
-    included; (grid_size ** D_c, D_c), last axis fastest."""
-    axes = [np.linspace(lo, hi, grid_size) for lo, hi in bounds]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes))
 
 
 def load_trajectory_file(path: str | os.PathLike, dim_names: Sequence[str]) -> np.ndarray:

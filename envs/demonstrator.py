@@ -39,12 +39,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import kinematics as K
-from envs import scene as S
+from envs import kinematics, scene
 from envs.pouring import PouringEnv
 
 FLOW_WINDOW = 0.2  # s over which the outflow rate is measured
-NOTCH_Z = S.PITCHER_HEIGHT - S.SPOUT_NOTCH_DEPTH
+NOTCH_Z = scene.PITCHER_HEIGHT - scene.SPOUT_NOTCH_DEPTH
 
 
 @dataclass
@@ -98,14 +97,14 @@ _WAIT, _APPROACH, _POUR, _BACK, _HOLD = range(5)
 def _heading_to_mug(pos, vel, tau):
     """(B, n) True for particles above the rim whose drag-limited flight lands in the mug."""
     g = 9.81
-    dz = pos[..., 2] - S.MUG_RIM_Z
+    dz = pos[..., 2] - scene.MUG_RIM_Z
     vz = vel[..., 2]
     # fall time to the rim height, ignoring drag on the vertical motion (an underestimate)
     t_f = (vz + np.sqrt(np.maximum(vz * vz + 2 * g * np.maximum(dz, 0.0), 0.0))) / g
     reach = tau * (1.0 - np.exp(-t_f / tau))
-    x = pos[..., 0] + vel[..., 0] * reach - S.MUG_POS[0]
-    y = pos[..., 1] + vel[..., 1] * reach - S.MUG_POS[1]
-    inside = x * x + y * y < (S.MUG_INNER_RADIUS - 0.5 * S.PARTICLE_RADIUS) ** 2
+    x = pos[..., 0] + vel[..., 0] * reach - scene.MUG_POS[0]
+    y = pos[..., 1] + vel[..., 1] * reach - scene.MUG_POS[1]
+    inside = x * x + y * y < (scene.MUG_INNER_RADIUS - 0.5 * scene.PARTICLE_RADIUS) ** 2
     return (dz > 0.0) & inside
 
 
@@ -134,7 +133,7 @@ def demonstrate(
     stepper = env.cpu_stepper(h)
     n = env.n_particles
     active = np.arange(n)[None] < n_active[:, None]
-    tau = (4.0 / 3.0 * np.pi * S.PARTICLE_RADIUS**3 * S.PARTICLE_DENSITY) / max(
+    tau = (4.0 / 3.0 * np.pi * scene.PARTICLE_RADIUS**3 * scene.PARTICLE_DENSITY) / max(
         env.particle_damping, 1e-9
     )
     dt = env.control_dt
@@ -154,13 +153,14 @@ def demonstrate(
             # --- observe (pitcher pose from the command: the servos track within mm)
             qpos = stepper.qpos(state)
             qvel = stepper.qvel(state)
-            pos = qpos[:, S.N_ARM :].reshape(b, n, 3)
-            vel = qvel[:, S.N_ARM :].reshape(b, n, 3)
-            ppos, pmat = (np.asarray(a, float) for a in K.pitcher_pose_from_tilt(theta))
+            pos = qpos[:, scene.N_ARM :].reshape(b, n, 3)
+            vel = qvel[:, scene.N_ARM :].reshape(b, n, 3)
+            ppos, pmat = (np.asarray(a, float) for a in kinematics.pitcher_pose_from_tilt(theta))
             in_p = (
-                np.stack([S.in_pitcher_frame(pos[i], ppos[i], pmat[i]) for i in range(b)]) & active
+                np.stack([scene.in_pitcher_frame(pos[i], ppos[i], pmat[i]) for i in range(b)])
+                & active
             )
-            mug = S.in_mug(pos) & active
+            mug = scene.in_mug(pos) & active
             left = active.sum(1) - in_p.sum(1)  # left the pitcher (mug, flight, spilled)
             left_hist.append(left.astype(float))
             rate = (left_hist[-1] - left_hist[max(0, len(left_hist) - 1 - window)]) / (window * dt)
@@ -224,4 +224,4 @@ def demonstrate(
 @functools.cache
 def _ik_step_fn(n_iter: int):
     """jit(vmap(ik_solve)) with ``n_iter`` iterations (one per value)."""
-    return jax.jit(jax.vmap(functools.partial(K.ik_solve, n_iter=n_iter)))
+    return jax.jit(jax.vmap(functools.partial(kinematics.ik_solve, n_iter=n_iter)))

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import scene as S
+from envs import scene
 
 DH_A = (0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088)
 DH_D = (0.333, 0.0, 0.316, 0.0, 0.384, 0.0, 0.0)
@@ -44,7 +44,7 @@ JOINT_MARGIN = 0.01
 #: pitcher frame rotation in the TCP frame (pi about x: the hand points down at the handle).
 PITCHER_MAT_IN_TCP = np.diag([1.0, -1.0, -1.0])
 #: TCP orientation when the pitcher stands upright at home (the same for every grasp height).
-TCP_HOME_MAT = S.PITCHER_HOME_MAT @ PITCHER_MAT_IN_TCP.T
+TCP_HOME_MAT = scene.PITCHER_HOME_MAT @ PITCHER_MAT_IN_TCP.T
 
 
 def _rot_x(a):
@@ -92,7 +92,7 @@ def fk_tcp(q: jax.Array) -> tuple[jax.Array, jax.Array]:
         pos = pos + rot @ jnp.array([DH_A[i], 0.0, 0.0], q.dtype)
         rot = rot @ ra @ _rot_z(q[i])
         pos = pos + rot[:, 2] * DH_D[i]
-    pos = pos + rot[:, 2] * (FLANGE_D + S.TCP_OFFSET)
+    pos = pos + rot[:, 2] * (FLANGE_D + scene.TCP_OFFSET)
     rot = rot @ _rot_z(jnp.asarray(HAND_YAW, q.dtype))
     return pos, rot
 
@@ -103,8 +103,8 @@ def pitcher_in_tcp(grasp_height) -> tuple[np.ndarray, np.ndarray]:
     The TCP holds the handle (``scene.HANDLE_OFFSET`` behind the outer wall) at height
     ``grasp_height * PITCHER_HEIGHT`` above the pitcher's inner bottom.
     """
-    x = S.PITCHER_INNER_RADIUS + S.WALL_THICKNESS + S.HANDLE_OFFSET
-    z = grasp_height * S.PITCHER_HEIGHT
+    x = scene.PITCHER_INNER_RADIUS + scene.WALL_THICKNESS + scene.HANDLE_OFFSET
+    z = grasp_height * scene.PITCHER_HEIGHT
     off = jnp.stack(
         [jnp.full_like(jnp.asarray(z, float), x), jnp.zeros_like(jnp.asarray(z, float)), z]
     )
@@ -113,8 +113,8 @@ def pitcher_in_tcp(grasp_height) -> tuple[np.ndarray, np.ndarray]:
 
 def pitcher_body_pos(grasp_height: float) -> np.ndarray:
     """``model.body_pos`` of the pitcher (in the hand frame) for a grasp height (3,)."""
-    x = S.PITCHER_INNER_RADIUS + S.WALL_THICKNESS + S.HANDLE_OFFSET
-    return np.array([x, 0.0, S.TCP_OFFSET + grasp_height * S.PITCHER_HEIGHT])
+    x = scene.PITCHER_INNER_RADIUS + scene.WALL_THICKNESS + scene.HANDLE_OFFSET
+    return np.array([x, 0.0, scene.TCP_OFFSET + grasp_height * scene.PITCHER_HEIGHT])
 
 
 def pitcher_pose_from_tilt(theta: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -125,10 +125,10 @@ def pitcher_pose_from_tilt(theta: jax.Array) -> tuple[jax.Array, jax.Array]:
     th = jnp.asarray(theta)
     flat = th.reshape(-1)
     rx = jax.vmap(_rot_x)(flat)
-    edge = jnp.asarray(S.POUR_EDGE_HOME, flat.dtype)
-    home = jnp.asarray(S.PITCHER_HOME_POS, flat.dtype)
+    edge = jnp.asarray(scene.POUR_EDGE_HOME, flat.dtype)
+    home = jnp.asarray(scene.PITCHER_HOME_POS, flat.dtype)
     pos = edge + jnp.einsum("nij,j->ni", rx, home - edge)
-    mat = jnp.einsum("nij,jk->nik", rx, jnp.asarray(S.PITCHER_HOME_MAT, flat.dtype))
+    mat = jnp.einsum("nij,jk->nik", rx, jnp.asarray(scene.PITCHER_HOME_MAT, flat.dtype))
     return pos.reshape(*th.shape, 3), mat.reshape(*th.shape, 3, 3)
 
 
@@ -215,21 +215,15 @@ def ik_trajectory(
 
 
 @jax.jit
-def ik_trajectory_batch(target_pos, target_mat, q_init):
-    """Batched ``ik_trajectory``: (B, T, 3), (B, T, 3, 3), (B, 7) -> (B, T, 7)."""
-    return jax.vmap(ik_trajectory)(target_pos, target_mat, q_init)
-
-
-@jax.jit
 def ik_home_batch(grasp_height: jax.Array) -> jax.Array:
     """Arm configurations (B, 7) holding the pitcher upright at home for grasp heights (B,).
 
     Starts from ``scene.HOME_QPOS`` (the solution for grasp height 0.5).
     """
     h = jnp.asarray(grasp_height)
-    q0 = jnp.asarray(S.HOME_QPOS, h.dtype)
-    p_home = jnp.asarray(S.PITCHER_HOME_POS, h.dtype)
-    r_home = jnp.asarray(S.PITCHER_HOME_MAT, h.dtype)
+    q0 = jnp.asarray(scene.HOME_QPOS, h.dtype)
+    p_home = jnp.asarray(scene.PITCHER_HOME_POS, h.dtype)
+    r_home = jnp.asarray(scene.PITCHER_HOME_MAT, h.dtype)
 
     def one(hi):
         p, r = tcp_from_pitcher(p_home, r_home, hi)

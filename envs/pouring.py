@@ -65,8 +65,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from envs import kinematics as K
-from envs import scene as S
+from envs import kinematics, scene
 
 TASKS = ("1d", "2d", "3d")
 BACKENDS = ("cpu", "mjx", "hybrid")
@@ -142,8 +141,8 @@ def count_masked(positions, pitcher_pos, pitcher_mat, n_active):
     """
     xp = jnp if isinstance(positions, jax.Array) else np
     active = xp.arange(positions.shape[0]) < n_active
-    mug = S.in_mug(positions) & active
-    pit = S.in_pitcher_frame(positions, pitcher_pos, pitcher_mat) & active & ~mug
+    mug = scene.in_mug(positions) & active
+    pit = scene.in_pitcher_frame(positions, pitcher_pos, pitcher_mat) & active & ~mug
     n_mug = mug.sum()
     n_pit = pit.sum()
     return n_mug, n_pit, n_active - n_mug - n_pit
@@ -191,8 +190,8 @@ class PouringEnv:
             raise ValueError(f"task must be one of {TASKS}, got {task!r}")
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-        if not 1 <= n_particles <= len(S.pitcher_lattice()):
-            raise ValueError(f"n_particles must lie in [1, {len(S.pitcher_lattice())}]")
+        if not 1 <= n_particles <= len(scene.pitcher_lattice()):
+            raise ValueError(f"n_particles must lie in [1, {len(scene.pitcher_lattice())}]")
         if impl not in MJX_IMPLS:
             raise ValueError(f"impl must be one of {MJX_IMPLS}, got {impl!r}")
         if not 0.0 <= cpu_share <= 1.0:
@@ -204,10 +203,10 @@ class PouringEnv:
         self.n_particles = int(n_particles)
         self.mug_capacity = int(mug_capacity)
         if backend != "cpu":  # the caps only matter to MJX; MuJoCo C's MJCF stays unchanged
-            scene_kwargs = {**S.mjx_numerics(self.n_particles), **scene_kwargs}
+            scene_kwargs = {**scene.mjx_numerics(self.n_particles), **scene_kwargs}
         self.scene_kwargs = dict(scene_kwargs, particle_damping=particle_damping)
         self.particle_damping = float(particle_damping)
-        self.xml = S.build_scene_xml(
+        self.xml = scene.build_scene_xml(
             n_particles=self.n_particles, grasp_height=DEFAULT_GRASP_HEIGHT, **self.scene_kwargs
         )
         self.model = mujoco.MjModel.from_xml_string(self.xml)
@@ -304,17 +303,11 @@ class PouringEnv:
     def home_arm_qpos(self, grasp_height) -> np.ndarray:
         """(B, 7) arm configurations holding the pitcher upright at home."""
         h = np.asarray(grasp_height, dtype=float).reshape(-1)
-        out = np.tile(S.HOME_QPOS, (len(h), 1))
+        out = np.tile(scene.HOME_QPOS, (len(h), 1))
         other = np.abs(h - DEFAULT_GRASP_HEIGHT) > 1e-12
         if other.any():
-            out[other] = np.asarray(K.ik_home_batch(jnp.asarray(h[other], jnp.float32)))
+            out[other] = np.asarray(kinematics.ik_home_batch(jnp.asarray(h[other], jnp.float32)))
         return out
-
-    def home_command(self, grasp_height: float = DEFAULT_GRASP_HEIGHT) -> np.ndarray:
-        """(D,) command of the upright home pose (tilt 0, or the home TCP pose)."""
-        if self.task != "3d":
-            return np.zeros(1)
-        return np.asarray(K.tilt_to_pose6(jnp.zeros(()), grasp_height), dtype=float)
 
     def tilt_to_command(self, theta, grasp_height) -> np.ndarray:
         """Tilt angles (B, T) -> trajectories (B, T, D) of this task (3-D: TCP poses)."""
@@ -330,9 +323,9 @@ class PouringEnv:
         x = jnp.asarray(trajectories, jnp.float32)
         h = jnp.asarray(grasp_height, jnp.float32)
         if self.task == "3d":
-            return K.tcp_from_pose6(x)
-        pos, mat = K.pitcher_pose_from_tilt(x[..., 0])
-        return jax.vmap(K.tcp_from_pitcher)(pos, mat, h)
+            return kinematics.tcp_from_pose6(x)
+        pos, mat = kinematics.pitcher_pose_from_tilt(x[..., 0])
+        return jax.vmap(kinematics.tcp_from_pitcher)(pos, mat, h)
 
     def joint_targets(self, trajectories, grasp_height, q_init) -> np.ndarray:
         """IK joint targets (B, T, 7) of validated trajectories (B, T, D)."""
@@ -346,15 +339,15 @@ class PouringEnv:
         """(B, nq): arm at ``q_init`` (B, 7), particles in the upright pitcher's lattice
         (first n_active) or parked (the same places in every environment)."""
         n_active = np.asarray(n_active).reshape(-1)
-        lattice = S.pitcher_lattice()[: self.n_particles]
-        inside = lattice @ S.PITCHER_HOME_MAT.T + np.asarray(S.PITCHER_HOME_POS)
-        park = S.park_positions(self.n_particles)
+        lattice = scene.pitcher_lattice()[: self.n_particles]
+        inside = lattice @ scene.PITCHER_HOME_MAT.T + np.asarray(scene.PITCHER_HOME_POS)
+        park = scene.park_positions(self.n_particles)
         out = np.empty((len(n_active), self.nq))
-        out[:, : S.N_ARM] = q_init
+        out[:, : scene.N_ARM] = q_init
         for b, n in enumerate(n_active):
             p = park.copy()
             p[:n] = inside[:n]
-            out[b, S.N_ARM :] = p.ravel()
+            out[b, scene.N_ARM :] = p.ravel()
         return out
 
     def model_for(self, grasp_height: float) -> mujoco.MjModel:
@@ -362,7 +355,7 @@ class PouringEnv:
         key = float(grasp_height)
         if key not in self._models:
             m = copy.deepcopy(self.model)
-            m.body_pos[S.PITCHER_BODY_ID] = K.pitcher_body_pos(key)
+            m.body_pos[scene.PITCHER_BODY_ID] = kinematics.pitcher_body_pos(key)
             self._models[key] = m
         return self._models[key]
 
@@ -436,8 +429,8 @@ class PouringEnv:
             m = self.model_for(grasp_height[b])
             d.qpos[:] = qpos[b]
             mujoco.mj_kinematics(m, d)
-            pos, mat = S.pitcher_pose(d)
-            out[b] = count_masked(S.particle_positions(qpos[b]), pos, mat, n_active[b])
+            pos, mat = scene.pitcher_pose(d)
+            out[b] = count_masked(scene.particle_positions(qpos[b]), pos, mat, n_active[b])
         return out
 
     def ctrl_schedule(self, q_prev, q_next) -> np.ndarray:
@@ -498,10 +491,10 @@ class PouringEnv:
         one condim-3 contact (table / floor) per particle, 4 rows each (pyramidal cone),
         plus 2 rows per arm joint for its limits.
         """
-        caps = S.mjx_numerics(self.n_particles)
+        caps = scene.mjx_numerics(self.n_particles)
         ncon1 = self.scene_kwargs.get("max_contact_points") or caps["max_contact_points"]
         ncon = ncon1 + self.n_particles
-        return {"naconmax": batch * ncon, "njmax": ncon1 + 4 * self.n_particles + 2 * S.N_ARM}
+        return {"naconmax": batch * ncon, "njmax": ncon1 + 4 * self.n_particles + 2 * scene.N_ARM}
 
     def mjx_episode_fn(self, record: bool, batch: int | None = None):
         """jit(vmap(episode)): (body_pos (B, 3), qpos0 (B, nq), q_init (B, 7),
@@ -525,7 +518,7 @@ class PouringEnv:
             kw = {} if self.impl is None else {"impl": self.impl}
             d_template = mjx.make_data(mx, **kw)
         n_sub = self.n_substeps
-        pid = S.PITCHER_BODY_ID
+        pid = scene.PITCHER_BODY_ID
 
         def episode(body_pos, qpos0, q_init, targets, n_active):
             m = mx.replace(body_pos=mx.body_pos.at[pid].set(body_pos))
@@ -544,8 +537,8 @@ class PouringEnv:
 
             (d, _), rec = jax.lax.scan(control_step, (d, q_init), targets)
             d = mjx.kinematics(m, d)
-            pos, mat = S.pitcher_pose(d, pid)
-            counts = count_masked(S.particle_positions(d.qpos), pos, mat, n_active)
+            pos, mat = scene.pitcher_pose(d, pid)
+            counts = count_masked(scene.particle_positions(d.qpos), pos, mat, n_active)
             return jnp.stack(counts), rec
 
         fn = jax.jit(jax.vmap(episode))
@@ -555,7 +548,7 @@ class PouringEnv:
     def mjx_inputs(self, n_active, h, q_init, targets, qpos0):
         """Device arrays for ``mjx_episode_fn`` (float32 unless x64 is on)."""
         f = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-        bp = np.stack([K.pitcher_body_pos(x) for x in h])
+        bp = np.stack([kinematics.pitcher_body_pos(x) for x in h])
         return (
             jnp.asarray(bp, f),
             jnp.asarray(qpos0, f),
@@ -707,10 +700,10 @@ class CpuStepper:
 
 #: (B, T) tilts, (B,) grasp heights -> (B, T, 6) commands; jitted: the demonstrator calls
 #: it every control step, and op-by-op dispatch of the vmapped kinematics cost ~25 ms each.
-_tilt_to_pose6_batch = jax.jit(jax.vmap(K.tilt_to_pose6))
+_tilt_to_pose6_batch = jax.jit(jax.vmap(kinematics.tilt_to_pose6))
 
 
 @functools.cache
 def _ik_fn(n_iter: int):
     """jit(vmap(ik_trajectory)) with ``n_iter`` iterations per step (one per value)."""
-    return jax.jit(jax.vmap(functools.partial(K.ik_trajectory, n_iter=n_iter)))
+    return jax.jit(jax.vmap(functools.partial(kinematics.ik_trajectory, n_iter=n_iter)))

@@ -21,23 +21,22 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from envs import kinematics as K
-from envs import scene as S
+from envs import kinematics, scene
 
 
 def pitcher_pose_from_qpos(arm_qpos, grasp_height: float) -> tuple[np.ndarray, np.ndarray]:
     """Pitcher frame (pos (3,), mat (3, 3)) of an arm configuration (7,)."""
-    p, r = K.fk_tcp(jnp.asarray(arm_qpos, jnp.float32))
-    off, r_pt = K.pitcher_in_tcp(grasp_height)
+    p, r = kinematics.fk_tcp(jnp.asarray(arm_qpos, jnp.float32))
+    off, r_pt = kinematics.pitcher_in_tcp(grasp_height)
     return np.asarray(p + r @ off, float), np.asarray(r @ r_pt, float)
 
 
 def _pitcher_outline(pos, mat):
     """(k, 2) (y, z) polyline of the pitcher's section through its axis (walls + bottom)."""
-    ri = S.PITCHER_INNER_RADIUS
-    h = S.PITCHER_HEIGHT
-    notch = h - S.SPOUT_NOTCH_DEPTH
-    lip = np.asarray(S.POUR_EDGE_IN_PITCHER)
+    ri = scene.PITCHER_INNER_RADIUS
+    h = scene.PITCHER_HEIGHT
+    notch = h - scene.SPOUT_NOTCH_DEPTH
+    lip = np.asarray(scene.POUR_EDGE_IN_PITCHER)
     # local (x, z) points: back wall top -> bottom -> spout wall -> spout lip
     pts = np.array([[-ri, 0, h], [-ri, 0, 0], [ri, 0, 0], [ri, 0, notch], [lip[0], 0, lip[2]]])
     world = pts @ mat.T + pos
@@ -45,14 +44,14 @@ def _pitcher_outline(pos, mat):
 
 
 def _mug_outline():
-    y0 = S.MUG_POS[1]
-    r = S.MUG_INNER_RADIUS
+    y0 = scene.MUG_POS[1]
+    r = scene.MUG_INNER_RADIUS
     return np.array(
         [
-            [y0 - r, S.MUG_RIM_Z],
-            [y0 - r, S.MUG_FLOOR_Z],
-            [y0 + r, S.MUG_FLOOR_Z],
-            [y0 + r, S.MUG_RIM_Z],
+            [y0 - r, scene.MUG_RIM_Z],
+            [y0 - r, scene.MUG_FLOOR_Z],
+            [y0 + r, scene.MUG_FLOOR_Z],
+            [y0 + r, scene.MUG_RIM_Z],
         ]
     )
 
@@ -88,23 +87,23 @@ def plot_states(
     if q.ndim != 2:
         raise ValueError(f"qpos must have shape (R, nq), got {q.shape}")
     sel = np.unique(np.linspace(0, len(q) - 1, min(max_panels, len(q))).round().astype(int))
-    n = (q.shape[1] - S.N_ARM) // 3 if n_active is None else int(n_active)
+    n = (q.shape[1] - scene.N_ARM) // 3 if n_active is None else int(n_active)
     fig, axes = plt.subplots(1, len(sel), figsize=(2.6 * len(sel), 3.0), squeeze=False)
     mug = _mug_outline()
     for ax, i in zip(axes[0], sel, strict=True):
-        pos, mat = pitcher_pose_from_qpos(q[i, : S.N_ARM], grasp_height)
-        parts = S.particle_positions(q[i])[:n]
+        pos, mat = pitcher_pose_from_qpos(q[i, : scene.N_ARM], grasp_height)
+        parts = scene.particle_positions(q[i])[:n]
         ax.plot(*_pitcher_outline(pos, mat).T, color="0.3", lw=2)
         ax.plot(mug[:, 0], mug[:, 1], color="tab:brown", lw=2)
-        ax.axhline(S.TABLE_TOP_Z, color="0.6", lw=1)
-        colors = np.where(S.in_mug(parts), "tab:green", "tab:blue")
+        ax.axhline(scene.TABLE_TOP_Z, color="0.6", lw=1)
+        colors = np.where(scene.in_mug(parts), "tab:green", "tab:blue")
         ax.scatter(parts[:, 1], parts[:, 2], s=12, c=colors)
         ax.set_xlim(-0.25, 0.2)
         ax.set_ylim(-0.02, 0.32)
         ax.set_aspect("equal")
         ax.set_xlabel("y (m)")
         title = f"t = {times[i]:.2f} s" if times is not None else f"state {i}"
-        ax.set_title(f"{title}\nmug {int(S.in_mug(parts).sum())}", fontsize=9)
+        ax.set_title(f"{title}\nmug {int(scene.in_mug(parts).sum())}", fontsize=9)
     axes[0, 0].set_ylabel("z (m)")
     fig.tight_layout()
     if path is not None:
@@ -173,11 +172,11 @@ def render_frames(
         return None
     try:
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
-        scene = mujoco.MjvScene(model, maxgeom=10000)
+        mjv_scene = mujoco.MjvScene(model, maxgeom=10000)
         option = mujoco.MjvOption()
         cam = mujoco.MjvCamera()
         if camera is None:
-            cam.lookat[:] = [S.MUG_POS[0], -0.02, 0.1]
+            cam.lookat[:] = [scene.MUG_POS[0], -0.02, 0.1]
             cam.distance, cam.azimuth, cam.elevation = 0.6, 0.0, -15.0
         else:
             cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
@@ -193,9 +192,9 @@ def render_frames(
             data.qpos[:] = q
             mujoco.mj_forward(model, data)
             mujoco.mjv_updateScene(
-                model, data, option, None, cam, mujoco.mjtCatBit.mjCAT_ALL, scene
+                model, data, option, None, cam, mujoco.mjtCatBit.mjCAT_ALL, mjv_scene
             )
-            mujoco.mjr_render(rect, scene, con)
+            mujoco.mjr_render(rect, mjv_scene, con)
             mujoco.mjr_readPixels(frames[i], None, rect, con)
         return frames[:, ::-1].copy()  # OpenGL rows run bottom-up
     finally:

@@ -46,7 +46,8 @@ Home pose
     bottom 1.5 cm above the table. Tilting about the pouring edge (a rotation about the world
     x axis through ``POUR_EDGE_HOME``) stays inside the joint limits up to at least 135
     degrees (checked with 7-DoF inverse kinematics in 5 degree steps) and pours into the
-    mug. ``home_qpos(grasp_height)`` recomputes the pose for other grasp heights.
+    mug. Other grasp heights start from the same pitcher pose, solved by the JAX inverse
+    kinematics (``kinematics.ik_home_batch``).
 Time step and solver
     2 ms (500 Hz; the original PyBullet simulation ran at 240 Hz). A falling particle moves
     at most ~3 mm per step at pouring speeds, far less than wall thickness + radius (18 mm),
@@ -220,7 +221,7 @@ PITCHER_HOME_POS = tuple(
     float(v) for v in np.asarray(POUR_EDGE_HOME) - PITCHER_HOME_MAT @ POUR_EDGE_IN_PITCHER
 )
 #: joint configuration placing the pitcher at PITCHER_HOME_POS / PITCHER_HOME_MAT for the default
-#: grasp_height 0.5 (``home_qpos(0.5)``; other grasp heights: ``home_qpos(h)``).
+#: grasp_height 0.5 (other grasp heights: ``kinematics.ik_home_batch``).
 HOME_QPOS = np.array(
     [
         0.23177216573860518,
@@ -636,64 +637,3 @@ def spilled(positions, data, n_active: int, body_id: int = PITCHER_BODY_ID):
     n = positions.shape[0]
     active = np.arange(n) < n_active
     return active & ~in_mug(positions) & ~in_pitcher(positions, data, body_id)
-
-
-# ======================================================================================
-# home configuration
-# ======================================================================================
-def home_qpos(
-    grasp_height: float = 0.5,
-    q_init: np.ndarray | None = None,
-    target_pos=None,
-    target_mat=None,
-) -> np.ndarray:
-    """Arm configuration putting the pitcher frame at ``target_pos`` / ``target_mat``
-    (default PITCHER_HOME_POS / PITCHER_HOME_MAT: upright) for a given grasp height.
-
-    Bounded least squares on the pitcher frame's pose from ``q_init`` (default HOME_QPOS).
-    It first tries q3 = q5 = 0 (the arm in a vertical plane through the base, reachable
-    when the hand points straight down, as at HOME), then all seven joints.
-    """
-    from scipy.optimize import least_squares
-
-    model = load_model(n_particles=0, grasp_height=grasp_height)
-    data = mujoco.MjData(model)
-    q0 = np.array(HOME_QPOS if q_init is None else q_init, dtype=float)
-    lo, hi = model.jnt_range[:N_ARM, 0], model.jnt_range[:N_ARM, 1]
-    target = np.asarray(PITCHER_HOME_POS if target_pos is None else target_pos)
-    target_mat = PITCHER_HOME_MAT if target_mat is None else np.asarray(target_mat)
-
-    def pose_error(q):
-        data.qpos[:N_ARM] = q
-        mujoco.mj_kinematics(model, data)
-        mat = data.xmat[PITCHER_BODY_ID].reshape(3, 3)
-        return np.concatenate([data.xpos[PITCHER_BODY_ID] - target, (mat - target_mat).ravel()])
-
-    best = None
-    for free in ((0, 1, 3, 5, 6), tuple(range(N_ARM))):
-        idx = np.array(free)
-        base = q0.copy()
-        if len(free) < N_ARM:
-            base[[2, 4]] = 0.0
-
-        def residual(x, idx=idx, base=base):
-            q = base.copy()
-            q[idx] = x
-            return pose_error(q)
-
-        sol = least_squares(
-            residual,
-            np.clip(base[idx], lo[idx], hi[idx]),
-            bounds=(lo[idx], hi[idx]),
-            xtol=1e-15,
-            ftol=1e-15,
-            gtol=1e-15,
-        )
-        q = base.copy()
-        q[idx] = sol.x
-        err = np.abs(pose_error(q)).max()
-        if best is None or err < best[0]:
-            best = (err, q)
-        if err < 1e-9:
-            break
-    return best[1]

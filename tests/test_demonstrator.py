@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs import scene as S
+from envs import scene
 from envs.demonstrator import DemoParams, demonstrate
 from envs.pouring import PouringEnv
 
@@ -82,14 +82,14 @@ def test_3d_demonstrations_reach_desired_count_and_replay(demos_3d):
     d = mujoco.MjData(env.model)
     for b, h in enumerate(CONTEXTS_3D[:, 2]):
         m = env.model_for(h)
-        d.qpos[: S.N_ARM] = env.home_arm_qpos([h])[0]
+        d.qpos[: scene.N_ARM] = env.home_arm_qpos([h])[0]
         mujoco.mj_kinematics(m, d)
         tcp = d.site("tcp").xpos
         assert np.abs(r.trajectories[b, -1, :3] - tcp).max() < 1e-3  # back home
         assert np.abs(r.trajectories[b, r.tilt[b] == 0.0, :3] - tcp).max() < 1e-3
     # the grasp height moves the TCP along the upright handle: 0 -> 1 is the pitcher height
     dz = r.trajectories[1, -1, 2] - r.trajectories[0, -1, 2]
-    assert dz == pytest.approx(S.PITCHER_HEIGHT, abs=1e-3)
+    assert dz == pytest.approx(scene.PITCHER_HEIGHT, abs=1e-3)
     res = env.rollout(CONTEXTS_3D, r.trajectories)
     np.testing.assert_array_equal(res.in_mug, r.in_mug)
     np.testing.assert_array_equal(res.in_pitcher, r.in_pitcher)

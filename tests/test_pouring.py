@@ -9,9 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs import datasets
-from envs import kinematics as K
-from envs import scene as S
+from envs import datasets, kinematics, scene
 from envs.pouring import PHYSICS_PRESETS, PouringEnv, count_masked
 
 
@@ -62,29 +60,31 @@ def test_full_tilt_empties_pitcher_and_counts_are_conserved(env20):
     assert 0 < res.in_pitcher[2] < 20
     assert res.qpos.shape == (3, 1 + env20.n_steps // 50, env20.nq)
     # every recorded state conserves particles; parked ones stay parked
-    park = S.park_positions(20)
+    park = scene.park_positions(20)
     for b in (1,):  # the half-full pitcher: particles 10..19 are parked
         n = res.n_poured[b]
         for q in res.qpos[b]:
-            pos = S.particle_positions(q)
+            pos = scene.particle_positions(q)
             assert np.abs(pos[n:] - park[n:]).max() < 2e-3
 
 
 def test_count_masked_rules():
-    pos = S.park_positions(5)
-    pos[0] = [S.MUG_POS[0], S.MUG_POS[1], S.MUG_FLOOR_Z + 0.02]  # in the mug
-    pos[1] = np.asarray(S.PITCHER_HOME_POS) + np.array([0.0, 0.0, 0.02])  # in the pitcher
+    pos = scene.park_positions(5)
+    pos[0] = [scene.MUG_POS[0], scene.MUG_POS[1], scene.MUG_FLOOR_Z + 0.02]  # in the mug
+    pos[1] = np.asarray(scene.PITCHER_HOME_POS) + np.array([0.0, 0.0, 0.02])  # in the pitcher
     pos[2] = [0.3, 0.3, 0.5]  # in flight
-    c = count_masked(pos, np.asarray(S.PITCHER_HOME_POS), S.PITCHER_HOME_MAT, 3)
+    c = count_masked(pos, np.asarray(scene.PITCHER_HOME_POS), scene.PITCHER_HOME_MAT, 3)
     assert tuple(int(v) for v in c) == (1, 1, 1)
-    c = count_masked(jnp.asarray(pos), jnp.asarray(S.PITCHER_HOME_POS), S.PITCHER_HOME_MAT, 2)
+    c = count_masked(
+        jnp.asarray(pos), jnp.asarray(scene.PITCHER_HOME_POS), scene.PITCHER_HOME_MAT, 2
+    )
     assert tuple(int(v) for v in c) == (1, 1, 0)
 
 
-def _pose_errors(model, q, pos, mat, body=S.PITCHER_BODY_ID):
+def _pose_errors(model, q, pos, mat, body=scene.PITCHER_BODY_ID):
     """Position (mm) and angle (deg) errors of ``body`` vs. (pos, mat), MuJoCo C FK."""
     d = mujoco.MjData(model)
-    d.qpos[: S.N_ARM] = q
+    d.qpos[: scene.N_ARM] = q
     mujoco.mj_kinematics(model, d)
     dp = 1e3 * np.linalg.norm(d.xpos[body] - pos)
     r = d.xmat[body].reshape(3, 3).T @ np.asarray(mat, dtype=float)
@@ -100,34 +100,38 @@ def test_ik_tracks_tilt_within_tolerance(grasp_height):
     model = env.model_for(grasp_height)
     th = np.linspace(0.0, np.deg2rad(140.0), env.n_steps)
     q0 = env.home_arm_qpos([grasp_height])
-    pos, mat = K.pitcher_pose_from_tilt(jnp.asarray(th, jnp.float32))
-    tp, tm = K.tcp_from_pitcher(pos, mat, grasp_height)
+    pos, mat = kinematics.pitcher_pose_from_tilt(jnp.asarray(th, jnp.float32))
+    tp, tm = kinematics.tcp_from_pitcher(pos, mat, grasp_height)
     q = env.joint_targets(env.tilt_to_command(th[None], [grasp_height]), [grasp_height], q0)[0]
     # ... the same as IK of the TCP poses directly, and the home pose is exact
     assert (
-        np.abs(q - np.asarray(K.ik_trajectory(tp, tm, jnp.asarray(q0[0], jnp.float32)))).max()
+        np.abs(
+            q - np.asarray(kinematics.ik_trajectory(tp, tm, jnp.asarray(q0[0], jnp.float32)))
+        ).max()
         < 1e-3
     )
-    assert max(_pose_errors(model, q0[0], S.PITCHER_HOME_POS, S.PITCHER_HOME_MAT)) < 0.05
+    assert max(_pose_errors(model, q0[0], scene.PITCHER_HOME_POS, scene.PITCHER_HOME_MAT)) < 0.05
     errs = np.array([_pose_errors(model, q[t], pos[t], mat[t]) for t in range(0, env.n_steps, 5)])
     assert errs[:, 0].max() < 0.5 and errs[:, 1].max() < 0.05, errs.max(axis=0)
-    assert np.all(q >= K.JOINT_LOWER) and np.all(q <= K.JOINT_UPPER)
+    assert np.all(q >= kinematics.JOINT_LOWER) and np.all(q <= kinematics.JOINT_UPPER)
     assert np.abs(np.diff(q, axis=0)).max() < 0.05  # smooth: no branch switches
 
 
 def test_fk_matches_mujoco():
-    model = S.load_model(n_particles=0)
+    model = scene.load_model(n_particles=0)
     d = mujoco.MjData(model)
     rng = np.random.default_rng(0)
     for _ in range(5):
-        q = rng.uniform(K.JOINT_LOWER, K.JOINT_UPPER)
+        q = rng.uniform(kinematics.JOINT_LOWER, kinematics.JOINT_UPPER)
         d.qpos[:7] = q
         mujoco.mj_kinematics(model, d)
-        p, r = K.fk_tcp(jnp.asarray(q, jnp.float32))
+        p, r = kinematics.fk_tcp(jnp.asarray(q, jnp.float32))
         assert np.abs(np.asarray(p) - d.site("tcp").xpos).max() < 1e-5
         assert np.abs(np.asarray(r) - d.site("tcp").xmat.reshape(3, 3)).max() < 1e-5
     e = np.array([0.3, -0.2, 1.1])
-    np.testing.assert_allclose(K.mat_to_euler(K.euler_to_mat(jnp.asarray(e))), e, atol=1e-5)
+    np.testing.assert_allclose(
+        kinematics.mat_to_euler(kinematics.euler_to_mat(jnp.asarray(e))), e, atol=1e-5
+    )
 
 
 def test_3d_arm_follows_commanded_pose():
@@ -142,7 +146,7 @@ def test_3d_arm_follows_commanded_pose():
     res = env.rollout(c, x, record_every=env.n_steps)
     for b in range(2):
         m = env.model_for(c[b, 2])
-        pos, mat = K.pitcher_pose_from_tilt(jnp.asarray(th[-1]))
+        pos, mat = kinematics.pitcher_pose_from_tilt(jnp.asarray(th[-1]))
         pos = np.asarray(pos) + np.array([0.0, 0.0, 0.03])
         dp, da = _pose_errors(m, res.qpos[b, -1, :7], pos, mat)
         assert dp < 3.0 and da < 1.0, (dp, da)
@@ -266,11 +270,11 @@ def _numerics(model: mujoco.MjModel) -> dict[str, float]:
 def test_mjx_caps_defaults_and_overrides():
     """MJX backend: caps from ``scene.mjx_numerics`` (scaled above 100 particles), keyword
     overrides win (None drops a cap); the MuJoCo C backend's scene has none."""
-    assert S.MJX_NUMERICS == {"max_geom_pairs": 1000, "max_contact_points": 500}
-    assert S.mjx_numerics(8) == S.mjx_numerics(100) == S.MJX_NUMERICS
-    assert S.mjx_numerics(111) == {"max_geom_pairs": 1110, "max_contact_points": 555}
+    assert scene.MJX_NUMERICS == {"max_geom_pairs": 1000, "max_contact_points": 500}
+    assert scene.mjx_numerics(8) == scene.mjx_numerics(100) == scene.MJX_NUMERICS
+    assert scene.mjx_numerics(111) == {"max_geom_pairs": 1110, "max_contact_points": 555}
     kw = dict(n_particles=2, duration=0.1)
-    assert _numerics(PouringEnv("1d", "mjx", **kw).model) == S.MJX_NUMERICS
+    assert _numerics(PouringEnv("1d", "mjx", **kw).model) == scene.MJX_NUMERICS
     env = PouringEnv("1d", "mjx", max_geom_pairs=77, max_contact_points=None, **kw)
     assert _numerics(env.model) == {"max_geom_pairs": 77}
     assert PouringEnv("1d", "cpu", **kw).model.nnumeric == 0
@@ -283,7 +287,7 @@ def test_mjx_contact_caps_drop_no_penetrating_contact(full_pour_states):
     and invent none; caps that are too small (300 pairs, 300 contacts) are caught."""
     model_c, qpos = full_pour_states
     env = PouringEnv("1d", "mjx")
-    assert _numerics(env.model) == S.MJX_NUMERICS
+    assert _numerics(env.model) == scene.MJX_NUMERICS
     assert model_c.nnumeric == 0  # the MuJoCo C backend's scene is uncapped
     missing, phantom, n = _compare_contacts(env.model, qpos)
     assert n > 2000, n  # ~300-390 penetrating contacts per state
@@ -291,7 +295,7 @@ def test_mjx_contact_caps_drop_no_penetrating_contact(full_pour_states):
     assert not phantom, phantom[:5]
     # the same check fails for caps below the observed needs (condim-1 contacts ~390,
     # pre-selection rank of container pairs up to ~700)
-    small = S.load_model(
+    small = scene.load_model(
         n_particles=100,
         particle_damping=env.particle_damping,
         max_geom_pairs=300,

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from envs import scene as S
+from envs import scene
 from envs.pouring import PouringEnv
 from envs.render import gl_backend, pitcher_pose_from_qpos, plot_states, render_frames
 
@@ -27,8 +27,8 @@ def test_plot_states_writes_png(tmp_path):
     assert path.exists() and path.stat().st_size > 1000
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert len(fig.axes) == res.qpos.shape[1]
-    pos, _ = pitcher_pose_from_qpos(S.HOME_QPOS, 0.5)
-    assert np.abs(pos - S.PITCHER_HOME_POS).max() < 1e-5
+    pos, _ = pitcher_pose_from_qpos(scene.HOME_QPOS, 0.5)
+    assert np.abs(pos - scene.PITCHER_HOME_POS).max() < 1e-5
 
 
 #: MuJoCo's own ``mujoco.Renderer`` in a fresh process with MUJOCO_GL set (it reads the
@@ -57,7 +57,7 @@ def _reference_frames(tmp_path, xml: str, qpos: np.ndarray, backend: str):
     (tmp_path / "scene.xml").write_text(xml)
     np.save(tmp_path / "states.npy", qpos)
     out = tmp_path / f"frames_{backend}.npy"
-    lookat = [S.MUG_POS[0], -0.02, 0.1]
+    lookat = [scene.MUG_POS[0], -0.02, 0.1]
     cmd = [sys.executable, "-c", _REFERENCE, str(tmp_path / "scene.xml")]
     cmd += [str(tmp_path / "states.npy"), str(out), *map(str, lookat)]
     env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}

@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs import scene as S
+from envs import scene
 
 # --- Franka datasheet (Craig / modified DH) ---------------------------------------------
 DH_A = [0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088]
@@ -47,7 +47,7 @@ def dh_flange(q) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def model100():
-    return S.load_model(n_particles=100)
+    return scene.load_model(n_particles=100)
 
 
 def _body_of_geom(model, g):
@@ -70,37 +70,37 @@ def _category(model, g) -> str:
 
 def test_model_compiles_and_sizes():
     for n in (0, 8, 100):
-        m = S.load_model(n_particles=n)
+        m = scene.load_model(n_particles=n)
         assert m.nq == 7 + 3 * n
         assert m.nv == 7 + 3 * n
         assert m.nu == 7
         assert m.njnt == 7 + 3 * n
-        assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pitcher") == S.PITCHER_BODY_ID
+        assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pitcher") == scene.PITCHER_BODY_ID
         # the particles' qpos is their world position and qpos0 parks them
-        assert np.allclose(m.qpos0[7:].reshape(-1, 3), S.park_positions(n))
+        assert np.allclose(m.qpos0[7:].reshape(-1, 3), scene.park_positions(n))
     # no meshes anywhere
-    assert S.load_model(n_particles=4).nmesh == 0
-    assert mujoco.MjModel.from_xml_path(str(S.PANDA_XML)).nmesh == 0
+    assert scene.load_model(n_particles=4).nmesh == 0
+    assert mujoco.MjModel.from_xml_path(str(scene.PANDA_XML)).nmesh == 0
 
 
 def test_mjcf_options_and_numerics():
-    m = S.load_model(n_particles=4, max_contact_points=77, max_geom_pairs=55)
+    m = scene.load_model(n_particles=4, max_contact_points=77, max_geom_pairs=55)
     assert m.opt.timestep == pytest.approx(0.002)
     assert m.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
     names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_NUMERIC, i) for i in range(m.nnumeric)]
     vals = dict(zip(names, m.numeric_data, strict=True))
     assert vals == {"max_contact_points": 77, "max_geom_pairs": 55}
-    assert S.load_model(n_particles=4).nnumeric == 0
+    assert scene.load_model(n_particles=4).nnumeric == 0
     with pytest.raises(ValueError):
-        S.build_scene_xml(n_particles=4, grasp_height=1.5)
+        scene.build_scene_xml(n_particles=4, grasp_height=1.5)
 
 
 @pytest.mark.parametrize(
     "q",
-    [np.zeros(7), np.array([0.3, -0.5, 0.7, -2.0, 0.4, 1.9, -0.8]), S.HOME_QPOS],
+    [np.zeros(7), np.array([0.3, -0.5, 0.7, -2.0, 0.4, 1.9, -0.8]), scene.HOME_QPOS],
 )
 def test_forward_kinematics_matches_dh(q):
-    m = S.load_model(n_particles=0)
+    m = scene.load_model(n_particles=0)
     d = mujoco.MjData(m)
     d.qpos[:7] = q
     mujoco.mj_kinematics(m, d)
@@ -122,7 +122,7 @@ def test_forward_kinematics_known_values():
 
 def test_joint_ranges_and_actuators(model100):
     m = model100
-    for i, name in enumerate(S.ARM_JOINTS):
+    for i, name in enumerate(scene.ARM_JOINTS):
         j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
         assert j == i
         assert m.jnt_limited[j]
@@ -131,7 +131,7 @@ def test_joint_ranges_and_actuators(model100):
         kp = m.actuator_gainprm[i, 0]
         assert kp >= 2000
         assert m.actuator_biasprm[i, 1] == -kp and m.actuator_biasprm[i, 2] < 0  # damping
-    assert np.all((S.HOME_QPOS > JOINT_RANGES[:, 0]) & (S.HOME_QPOS < JOINT_RANGES[:, 1]))
+    assert np.all((scene.HOME_QPOS > JOINT_RANGES[:, 0]) & (scene.HOME_QPOS < JOINT_RANGES[:, 1]))
 
 
 def test_collision_filtering(model100):
@@ -168,86 +168,89 @@ def test_collision_filtering(model100):
 
 def test_home_places_pitcher_upright_next_to_mug(model100):
     d = mujoco.MjData(model100)
-    d.qpos[:7] = S.HOME_QPOS
+    d.qpos[:7] = scene.HOME_QPOS
     mujoco.mj_kinematics(model100, d)
-    pos, mat = S.pitcher_pose(d)
-    assert np.abs(pos - S.PITCHER_HOME_POS).max() < 1e-6
-    assert np.abs(mat - S.PITCHER_HOME_MAT).max() < 1e-6
+    pos, mat = scene.pitcher_pose(d)
+    assert np.abs(pos - scene.PITCHER_HOME_POS).max() < 1e-6
+    assert np.abs(mat - scene.PITCHER_HOME_MAT).max() < 1e-6
     assert mat[2, 2] > 0.999999  # upright
     edge = d.site("pour_edge").xpos
-    assert np.allclose(edge, S.POUR_EDGE_HOME, atol=1e-6)
+    assert np.allclose(edge, scene.POUR_EDGE_HOME, atol=1e-6)
     # the pouring edge is above the mug's opening, above its rim
-    assert S.in_mug(np.array([[edge[0], edge[1], S.MUG_RIM_Z - 1e-3]]))[0]
-    assert edge[2] > S.MUG_RIM_Z
+    assert scene.in_mug(np.array([[edge[0], edge[1], scene.MUG_RIM_Z - 1e-3]]))[0]
+    assert edge[2] > scene.MUG_RIM_Z
     # the pitcher's body stays outside the mug's footprint and above the table
-    wall = pos[:2] - mat[:2, 0] * (S.PITCHER_INNER_RADIUS + S.WALL_THICKNESS)
-    assert np.linalg.norm(wall - np.asarray(S.MUG_POS)) > S.MUG_INNER_RADIUS + S.WALL_THICKNESS
-    assert pos[2] - S.WALL_THICKNESS > S.TABLE_TOP_Z
+    wall = pos[:2] - mat[:2, 0] * (scene.PITCHER_INNER_RADIUS + scene.WALL_THICKNESS)
+    assert (
+        np.linalg.norm(wall - np.asarray(scene.MUG_POS))
+        > scene.MUG_INNER_RADIUS + scene.WALL_THICKNESS
+    )
+    assert pos[2] - scene.WALL_THICKNESS > scene.TABLE_TOP_Z
 
 
 def test_predicates_and_counts(model100):
     d = mujoco.MjData(model100)
-    S.reset(model100, d, 30)
-    pos = S.particle_positions(d.qpos)
+    scene.reset(model100, d, 30)
+    pos = scene.particle_positions(d.qpos)
     assert pos.shape == (100, 3)
-    assert S.in_pitcher(pos[:30], d).all() and not S.in_mug(pos[:30]).any()
-    assert not S.in_pitcher(pos[30:], d).any() and not S.in_mug(pos[30:]).any()
-    assert tuple(int(c) for c in S.count_particles(pos, d, 30)) == (0, 30, 0)
-    assert not S.spilled(pos, d, 30).any()
+    assert scene.in_pitcher(pos[:30], d).all() and not scene.in_mug(pos[:30]).any()
+    assert not scene.in_pitcher(pos[30:], d).any() and not scene.in_mug(pos[30:]).any()
+    assert tuple(int(c) for c in scene.count_particles(pos, d, 30)) == (0, 30, 0)
+    assert not scene.spilled(pos, d, 30).any()
     moved = pos.copy()
-    moved[0] = [S.MUG_POS[0], S.MUG_POS[1], S.MUG_FLOOR_Z + 0.02]
-    moved[1] = [2.0, 2.0, S.FLOOR_Z + 0.01]
-    n = tuple(int(c) for c in S.count_particles(moved, d, 30))
+    moved[0] = [scene.MUG_POS[0], scene.MUG_POS[1], scene.MUG_FLOOR_Z + 0.02]
+    moved[1] = [2.0, 2.0, scene.FLOOR_Z + 0.01]
+    n = tuple(int(c) for c in scene.count_particles(moved, d, 30))
     assert n == (1, 28, 1) and sum(n) == 30
-    assert S.spilled(moved, d, 30).sum() == 1
+    assert scene.spilled(moved, d, 30).sum() == 1
     with pytest.raises(ValueError):
-        S.initial_particle_positions(101, model100)
+        scene.initial_particle_positions(101, model100)
 
 
 def test_particles_rest_in_upright_pitcher_for_one_second(model100):
     m = model100
     d = mujoco.MjData(m)
-    S.reset(m, d, 100)
-    start = S.particle_positions(d.qpos).copy()
+    scene.reset(m, d, 100)
+    start = scene.particle_positions(d.qpos).copy()
     assert (
         np.linalg.norm(start[:100, None] - start[None, :100], axis=-1)[
             ~np.eye(100, dtype=bool)
         ].min()
-        >= 2 * S.PARTICLE_RADIUS
+        >= 2 * scene.PARTICLE_RADIUS
     )
     for _ in range(int(1.0 / m.opt.timestep)):
         mujoco.mj_step(m, d)
-    pos = S.particle_positions(d.qpos)
+    pos = scene.particle_positions(d.qpos)
     assert np.isfinite(d.qpos).all()
-    assert tuple(int(c) for c in S.count_particles(pos, d, 100)) == (0, 100, 0)
+    assert tuple(int(c) for c in scene.count_particles(pos, d, 100)) == (0, 100, 0)
     assert np.abs(d.qvel[7:]).max() < 0.5  # settled, no explosion
-    assert np.abs(d.qpos[:7] - S.HOME_QPOS).max() < 5e-3  # the arm holds the pitcher
+    assert np.abs(d.qpos[:7] - scene.HOME_QPOS).max() < 5e-3  # the arm holds the pitcher
     # parked particles (none here) / the pitcher frame did not drift
-    assert np.abs(d.xpos[S.PITCHER_BODY_ID] - S.PITCHER_HOME_POS).max() < 5e-3
+    assert np.abs(d.xpos[scene.PITCHER_BODY_ID] - scene.PITCHER_HOME_POS).max() < 5e-3
 
 
 def test_parked_particles_are_inert():
-    m = S.load_model(n_particles=12)
+    m = scene.load_model(n_particles=12)
     d = mujoco.MjData(m)
-    S.reset(m, d, 2)
-    park = S.park_positions(12)
+    scene.reset(m, d, 2)
+    park = scene.park_positions(12)
     for _ in range(150):
         mujoco.mj_step(m, d)
-    pos = S.particle_positions(d.qpos)
+    pos = scene.particle_positions(d.qpos)
     assert np.abs(pos[2:] - park[2:]).max() < 2e-3
-    assert tuple(int(c) for c in S.count_particles(pos, d, 2)) == (0, 2, 0)
+    assert tuple(int(c) for c in scene.count_particles(pos, d, 2)) == (0, 2, 0)
 
 
 def _drop_into_mug(n: int, seconds: float):
-    m = S.load_model(n_particles=n)
+    m = scene.load_model(n_particles=n)
     d = mujoco.MjData(m)
-    S.reset(m, d, 0)
-    lattice = S.cylinder_lattice(S.MUG_INNER_RADIUS, 1.0, n)
+    scene.reset(m, d, 0)
+    lattice = scene.cylinder_lattice(scene.MUG_INNER_RADIUS, 1.0, n)
     assert len(lattice) == n
-    lattice += [S.MUG_POS[0], S.MUG_POS[1], S.MUG_RIM_Z + 0.01]  # column above the rim
+    lattice += [scene.MUG_POS[0], scene.MUG_POS[1], scene.MUG_RIM_Z + 0.01]  # column above the rim
     d.qpos[7:] = lattice.ravel()
     mujoco.mj_forward(m, d)
-    assert not S.in_mug(S.particle_positions(d.qpos)).any()
+    assert not scene.in_mug(scene.particle_positions(d.qpos)).any()
     for _ in range(int(seconds / m.opt.timestep)):
         mujoco.mj_step(m, d)
     assert np.isfinite(d.qpos).all()
@@ -256,15 +259,15 @@ def _drop_into_mug(n: int, seconds: float):
 
 def test_particle_dropped_above_mug_lands_in_it():
     _, d = _drop_into_mug(1, 0.4)
-    pos = S.particle_positions(d.qpos)
-    assert S.in_mug(pos)[0]
-    assert pos[0, 2] == pytest.approx(S.MUG_FLOOR_Z + S.PARTICLE_RADIUS, abs=2e-3)
+    pos = scene.particle_positions(d.qpos)
+    assert scene.in_mug(pos)[0]
+    assert pos[0, 2] == pytest.approx(scene.MUG_FLOOR_Z + scene.PARTICLE_RADIUS, abs=2e-3)
 
 
 def test_mug_holds_about_fifty():
     _, d = _drop_into_mug(55, 0.8)
-    pos = S.particle_positions(d.qpos)
-    inside = int(S.in_mug(pos).sum())
+    pos = scene.particle_positions(d.qpos)
+    inside = int(scene.in_mug(pos).sum())
     assert 45 <= inside <= 55, inside  # ~52 fit below the rim, the rest overflow
     assert np.abs(d.qvel[7:]).max() < 0.5
 
@@ -272,6 +275,6 @@ def test_mug_holds_about_fifty():
 def test_mjx_put_model_small_scene():
     from mujoco import mjx
 
-    m = S.load_model(n_particles=8, max_contact_points=64, max_geom_pairs=64)
+    m = scene.load_model(n_particles=8, max_contact_points=64, max_geom_pairs=64)
     mx = mjx.put_model(m)
     assert mx.nq == 7 + 24 and mx.nv == 7 + 24

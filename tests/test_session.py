@@ -17,6 +17,7 @@ import pytest
 
 from bpromp_jax import BayesianProMP, Session, cli, io, promp
 from bpromp_jax import session as session_module
+from bpromp_jax.acquisition import box_grid
 
 BOUNDS = [[0.1, 1.0], [0.1, 1.0]]
 SETTINGS = dict(n_steps=30, n_basis=5, n_components=2, grid_size=8, seed=3)
@@ -110,7 +111,7 @@ def test_scripted_session_through_the_console_script(tmp_path, capsys):
     first = np.array(out.split(), dtype=float)
     assert first.shape == (2,) and np.all((first >= 0.1) & (first <= 1.0))
     model, _, _ = reference_model(s)
-    grid = session_module.box_grid(np.array(BOUNDS), 8)
+    grid = box_grid(np.array(BOUNDS), 8)
     np.testing.assert_allclose(first, model.next_context(grid=grid), atol=1e-6)
     assert_png(s / "figures" / "next_0002.png")
 

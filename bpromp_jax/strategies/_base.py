@@ -52,7 +52,7 @@ def _pick(scores: Array, exclude: Array) -> Array:
     )
 
 
-def _concrete(*arrays) -> bool:
+def _all_concrete(*arrays) -> bool:
     """True when no argument is a tracer (values can be checked on the host)."""
     return not any(isinstance(a, jax.core.Tracer) for a in arrays)
 
@@ -139,7 +139,7 @@ class _Interface:
             covariance_prior: (d, d) the BGMM's covariance prior (docs/method.md, Sec. 2; also
                 Conkey19's prior covariance; unused by GP).
         """
-        if _concrete(X, n_demos, covariance_prior):
+        if _all_concrete(X, n_demos, covariance_prior):
             validate_data(X, n_demos, self.n_context, covariance_prior)
         X = _float(X)
         prior = jnp.asarray(covariance_prior, X.dtype)
@@ -148,7 +148,7 @@ class _Interface:
 
     def predict(self, model, contexts: Array) -> Array:
         """Mean weights E[w | c] at contexts (M, D_c); (M, D_w)."""
-        if _concrete(contexts):
+        if _all_concrete(contexts):
             validate_contexts(contexts, self.n_context)
         contexts = _float(contexts)
         _check_shapes(self.n_context, contexts=contexts)
@@ -160,7 +160,7 @@ class _Interface:
         Returns:
             index () int32 and the raw acquisition scores (G,).
         """
-        if _concrete(candidates, exclude):
+        if _all_concrete(candidates, exclude):
             validate_candidates(candidates, self.n_context, exclude)
         candidates = _float(candidates)
         exclude = jnp.asarray(exclude, bool)
@@ -169,7 +169,7 @@ class _Interface:
 
     def select_in_box(self, key: Array, model, bounds: Array) -> Array:
         """The next context inside the box ``bounds`` (D_c, 2) [lower, upper]; (D_c,)."""
-        if _concrete(bounds):
+        if _all_concrete(bounds):
             validate_bounds(bounds, self.n_context)
         bounds = _float(bounds)
         _check_shapes(self.n_context, bounds=bounds)
@@ -203,9 +203,9 @@ class _Interface:
         """
         if isinstance(q, bool) or not isinstance(q, int | np.integer) or q < 1:
             raise ValueError(f"q must be an integer >= 1, got {q!r}")
-        if _concrete(X, n_demos, covariance_prior):
+        if _all_concrete(X, n_demos, covariance_prior):
             validate_data(X, n_demos, self.n_context, covariance_prior)
-        if _concrete(candidates, exclude):
+        if _all_concrete(candidates, exclude):
             validate_candidates(candidates, self.n_context, exclude)
             allowed = int(np.sum(~np.asarray(exclude, bool)))
             if q > allowed:
