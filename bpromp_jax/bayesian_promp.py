@@ -22,6 +22,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from bpromp_jax import acquisition, entropy, predictive, promp
 from bpromp_jax.mixture import BayesianGaussianMixture
+from bpromp_jax.validation import check_box, check_finite, check_int
 
 
 class TrajectoryDistribution(NamedTuple):
@@ -99,14 +100,6 @@ def _in_model_precision(method):
     return wrapper
 
 
-def _check_finite(name: str, a: np.ndarray) -> None:
-    if not np.all(np.isfinite(a)):
-        bad = np.argwhere(~np.isfinite(a))[0]
-        raise ValueError(
-            f"{name} contains NaN or inf (first at index {tuple(int(i) for i in bad)})"
-        )
-
-
 #: K_max of the paper's rule K = min(5, N - 1) (docs/method.md, Sec. 2).
 _PAPER_MAX_COMPONENTS = 5
 
@@ -181,16 +174,7 @@ class BayesianProMP(BaseEstimator):
     def _bounds(self, n_context: int) -> np.ndarray | None:
         if self.context_bounds is None:
             return None
-        b = np.asarray(self.context_bounds, dtype=float)
-        if b.ndim == 1 and n_context == 1:
-            b = b[None, :]
-        if b.shape != (n_context, 2) or not np.all(b[:, 0] < b[:, 1]):
-            raise ValueError(
-                f"context_bounds must have shape ({n_context}, 2) with low < high, got {b.tolist()}"
-            )
-        if not np.all(np.isfinite(b)):
-            raise ValueError(f"context_bounds must be finite, got {b.tolist()}")
-        return b
+        return check_box(self.context_bounds, n_context, name="context_bounds")
 
     def _check_contexts(self, contexts, n_context: int | None = None) -> np.ndarray:
         c = np.asarray(contexts, dtype=float)
@@ -204,7 +188,7 @@ class BayesianProMP(BaseEstimator):
             raise ValueError(
                 f"contexts have {c.shape[1]} dimensions, the model was fitted with {n_context}"
             )
-        _check_finite("contexts", c)
+        check_finite("contexts", c)
         bounds = self._bounds(c.shape[1])
         if bounds is not None:
             out = (c < bounds[:, 0]) | (c > bounds[:, 1])
@@ -223,7 +207,7 @@ class BayesianProMP(BaseEstimator):
                 tr = tr[:, :, None]
             if tr.shape[1] < 2:
                 raise ValueError(f"trajectories need at least 2 time steps, got {tr.shape[1]}")
-            _check_finite("trajectories", tr)
+            check_finite("trajectories", tr)
             if self.n_steps is not None and self.n_steps != tr.shape[1]:
                 tr = promp.align_trajectories(list(tr), self.n_steps)
             return tr
@@ -376,10 +360,7 @@ class BayesianProMP(BaseEstimator):
     @_in_model_precision
     def sample(self, context, n_samples: int = 1, random_state=None) -> np.ndarray:
         """Trajectories drawn from p(tau | c) at ONE context (D_c,); (n_samples, T, D)."""
-        if isinstance(n_samples, bool) or not isinstance(n_samples, int | np.integer):
-            raise ValueError(f"n_samples must be an integer >= 1, got {n_samples!r}")
-        if n_samples < 1:
-            raise ValueError(f"n_samples must be an integer >= 1, got {n_samples}")
+        check_int("n_samples", n_samples, 1)
         _, conds = self._conditioned(np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1))
         seed = _seed(self.random_state if random_state is None else random_state)
         cond = jax.tree.map(lambda a: a[0], conds)
@@ -411,9 +392,8 @@ class BayesianProMP(BaseEstimator):
         ``exclude`` (G,) bool marks grid points not to propose (e.g. already demonstrated).
         """
         check_is_fitted(self)
-        for name, value, low in (("n_starts", n_starts, 1), ("n_steps", n_steps, 0)):
-            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        check_int("n_starts", n_starts, 1)
+        check_int("n_steps", n_steps, 0)
         if grid is not None:
             g, _ = self._conditioned(grid)
             ex = None
@@ -428,14 +408,9 @@ class BayesianProMP(BaseEstimator):
                 self.model_, g, ex, alpha=float(self.alpha)
             )
             return np.asarray(context, dtype=float)
-        b = self._bounds(self.n_context_) if bounds is None else np.asarray(bounds, dtype=float)
+        b = self._bounds(self.n_context_) if bounds is None else check_box(bounds, self.n_context_)
         if b is None:
             raise ValueError("next_context needs a grid, bounds, or the context_bounds parameter")
-        b = np.atleast_2d(b)
-        if b.shape != (self.n_context_, 2) or not np.all(b[:, 0] < b[:, 1]):
-            raise ValueError(f"bounds must have shape ({self.n_context_}, 2) with low < high")
-        if not np.all(np.isfinite(b)):
-            raise ValueError(f"bounds must be finite, got {b.tolist()}")
         declared = self._bounds(self.n_context_)
         if declared is not None and (
             np.any(b[:, 0] < declared[:, 0]) or np.any(b[:, 1] > declared[:, 1])
@@ -475,8 +450,7 @@ class BayesianProMP(BaseEstimator):
         This estimator is left as it is.
         """
         check_is_fitted(self)
-        if isinstance(q, bool) or not isinstance(q, int | np.integer) or q < 1:
-            raise ValueError(f"q must be an integer >= 1, got {q!r}")
+        check_int("q", q, 1)
         ex = None
         if grid is not None:
             g = self._check_contexts(grid, self.n_context_)

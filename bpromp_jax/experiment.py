@@ -40,6 +40,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from bpromp_jax import acquisition, entropy, io, predictive
 from bpromp_jax.strategies import make_strategy
+from bpromp_jax.validation import check_box, check_int
 
 Array = jax.Array
 
@@ -108,8 +109,7 @@ class ExperimentConfig:
             raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
         if self.max_components < 1:
             raise ValueError("max_components must be >= 1")
-        if isinstance(self.batch, bool) or not isinstance(self.batch, int) or self.batch < 1:
-            raise ValueError(f"batch must be an integer >= 1, got {self.batch!r}")
+        check_int("batch", self.batch, 1)
         if not self.predictions:
             raise ValueError("at least one prediction is needed")
         for name in self.predictions:
@@ -206,9 +206,7 @@ class Task:
 
     def validate(self, config: ExperimentConfig) -> None:
         """Clear errors for inconsistent shapes, NaN or an impossible request count."""
-        b = np.asarray(self.bounds)
-        if b.ndim != 2 or b.shape[1] != 2 or not np.all(b[:, 0] < b[:, 1]):
-            raise ValueError(f"bounds must be (D_c, 2) with low < high, got {b.tolist()}")
+        check_box(self.bounds, self.n_context)
         dc, d = self.n_context, self.joint_dim
         if self.covariance_prior.shape != (d, d) or d <= dc:
             raise ValueError(f"covariance_prior must be (d, d) with d > D_c = {dc}")
@@ -258,11 +256,8 @@ def heldout_contexts(
     """
     from scipy.stats import qmc
 
-    b = np.asarray(bounds, dtype=float)
-    if b.ndim != 2 or b.shape[1] != 2 or not np.all(b[:, 0] < b[:, 1]):
-        raise ValueError(f"bounds must be (D_c, 2) with low < high, got {b.tolist()}")
-    if not isinstance(n, int | np.integer) or n < 1:
-        raise ValueError(f"the number of held-out contexts must be an int >= 1, got {n!r}")
+    b = check_box(bounds, len(np.atleast_2d(bounds)))
+    check_int("the number of held-out contexts", n, 1)
     if not 0.0 <= margin < 0.5:
         raise ValueError(f"margin must lie in [0, 0.5), got {margin}")
     width = b[:, 1] - b[:, 0]

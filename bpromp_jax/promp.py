@@ -32,6 +32,8 @@ import numpy as np
 from jax.scipy.linalg import cho_factor, cho_solve, solve_triangular
 from jax.scipy.special import logsumexp
 
+from bpromp_jax.validation import check_int
+
 __all__ = [
     "RBFBasis",
     "align_trajectories",
@@ -105,14 +107,6 @@ def _concrete(x: ArrayLike) -> np.ndarray | None:
         return np.asarray(x)
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
         return None
-
-
-def _check_int(name: str, value: int, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise ValueError(f"{name} must be a Python int, got {type(value).__name__} {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return int(value)
 
 
 def _check_basis(basis: RBFBasis) -> None:
@@ -204,9 +198,9 @@ def rbf_basis(
     Returns:
         RBFBasis with ``phi_1d`` (T, M), ``centres`` (M,), ``width`` (), ``dims`` (D,).
     """
-    T = _check_int("n_steps", n_steps, 2)
-    M = _check_int("n_basis", n_basis, 1)
-    D = _check_int("n_dims", n_dims, 1)
+    T = check_int("n_steps", n_steps, 2)
+    M = check_int("n_basis", n_basis, 1)
+    D = check_int("n_dims", n_dims, 1)
     dtype = jnp.result_type(float) if dtype is None else jnp.dtype(dtype)
     if not jnp.issubdtype(dtype, jnp.floating):
         raise ValueError(f"dtype must be a floating dtype, got {dtype}")
@@ -348,7 +342,7 @@ def align_trajectories(trajectories: Sequence[ArrayLike], n_steps: int) -> np.nd
             value, fewer than 2 steps, or a D differing from demonstration 0 (the message names
             the index of the offending demonstration).
     """
-    T = _check_int("n_steps", n_steps, 2)
+    T = check_int("n_steps", n_steps, 2)
     if isinstance(trajectories, np.ndarray | jax.Array) and np.ndim(trajectories) < 2:
         raise ValueError("trajectories must be a sequence of (T_i, D) or (T_i,) arrays")
     demos = list(trajectories)

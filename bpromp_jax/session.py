@@ -46,6 +46,7 @@ from bpromp_jax import io, plotting, promp
 from bpromp_jax.acquisition import box_grid
 from bpromp_jax.bayesian_promp import BayesianProMP
 from bpromp_jax.predictive import check_prediction
+from bpromp_jax.validation import check_box, check_int, check_positive, check_seed
 
 try:  # POSIX advisory locks keep a robot program and the console script from racing
     import fcntl
@@ -125,46 +126,6 @@ def _names(kind: str, names: Sequence[str]) -> list[str]:
     if len(set(out)) != len(out):
         raise ValueError(f"{kind} names must be unique, got {out}")
     return out
-
-
-def _check_bounds(bounds: Any, n_context: int) -> np.ndarray:
-    try:
-        b = np.asarray(bounds, dtype=float)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"bounds must be numbers, got {bounds!r}") from err
-    if b.size == 2 * n_context:
-        b = b.reshape(n_context, 2)  # a flat (lo1, hi1, lo2, hi2, ...) list is accepted
-    if b.shape != (n_context, 2):
-        raise ValueError(
-            f"bounds must be {n_context} (low, high) pairs for {n_context} context(s), "
-            f"got {b.size} number(s)"
-        )
-    if not np.all(np.isfinite(b)) or not np.all(b[:, 0] < b[:, 1]):
-        raise ValueError(f"bounds must be finite with low < high, got {b.tolist()}")
-    return b
-
-
-def _positive(name: str, value: float) -> float:
-    v = float(value)
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be a positive number, got {value!r}")
-    return v
-
-
-def _count(name: str, value: int | None, minimum: int, allow_none: bool = False) -> int | None:
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def _seed_value(seed: Any) -> int:
-    """A seed NumPy and scikit-learn accept: an integer in [0, 2^32 - 1]."""
-    seed = _count("seed", seed, 0)
-    if seed > 2**32 - 1:
-        raise ValueError(f"seed must be at most 2^32 - 1 = {2**32 - 1}, got {seed}")
-    return seed
 
 
 def default_grid_size(n_context: int) -> int:
@@ -288,7 +249,7 @@ class Session:
         path = Path(path)
         context_names = _names("context", context_names)
         dim_names = _names("dimension", dim_names)
-        b = _check_bounds(bounds, len(context_names))
+        b = check_box(bounds, len(context_names), flat=True)
         allowed = set(BayesianProMP().get_params()) - _MANAGED
         unknown = sorted(set(estimator_params) - allowed)
         if unknown:
@@ -302,14 +263,14 @@ class Session:
             "context_names": context_names,
             "bounds": b.tolist(),
             "dim_names": dim_names,
-            "n_steps": _count("n_steps", n_steps, 2, allow_none=True),
-            "min_samples": _count("min_samples", min_samples, 2),
-            "n_basis": _count("n_basis", n_basis, 1),
-            "n_components": _count("n_components", n_components, 1, allow_none=True),
-            "context_std": _positive("context_std", context_std),
-            "weight_std": _positive("weight_std", weight_std),
-            "seed": _seed_value(seed),
-            "grid_size": _count("grid_size", grid_size, 2, allow_none=True),
+            "n_steps": check_int("n_steps", n_steps, 2, allow_none=True),
+            "min_samples": check_int("min_samples", min_samples, 2),
+            "n_basis": check_int("n_basis", n_basis, 1),
+            "n_components": check_int("n_components", n_components, 1, allow_none=True),
+            "context_std": check_positive("context_std", context_std),
+            "weight_std": check_positive("weight_std", weight_std),
+            "seed": check_seed(seed),
+            "grid_size": check_int("grid_size", grid_size, 2, allow_none=True),
             "estimator_params": dict(estimator_params),
         }
         if settings["n_steps"] is not None and settings["n_steps"] < settings["n_basis"]:
@@ -365,7 +326,7 @@ class Session:
         try:
             names = _names("context", settings["context_names"])
             _names("dimension", settings["dim_names"])
-            _check_bounds(settings["bounds"], len(names))
+            check_box(settings["bounds"], len(names), flat=True)
         except (TypeError, ValueError) as err:
             raise ValueError(f"{path / SETTINGS_FILE}: {err}") from err
         return cls(path, settings)
@@ -396,7 +357,7 @@ class Session:
     def grid(self, grid_size: int | None = None) -> np.ndarray:
         """The entropy grid over the box; (G, D_c)."""
         n = grid_size if grid_size is not None else self.settings["grid_size"]
-        n = default_grid_size(self.n_context) if n is None else _count("grid_size", n, 2)
+        n = default_grid_size(self.n_context) if n is None else check_int("grid_size", n, 2)
         return box_grid(self.bounds, n)
 
     def estimator(self, seed: int | None = None, n_steps: int | None = None) -> BayesianProMP:
@@ -410,7 +371,7 @@ class Session:
             context_std=s["context_std"],
             weight_std=s["weight_std"],
             context_bounds=self.bounds,
-            random_state=s["seed"] if seed is None else _count("seed", seed, 0),
+            random_state=s["seed"] if seed is None else check_int("seed", seed, 0),
             **s["estimator_params"],
         )
 
@@ -670,7 +631,7 @@ class Session:
         Raises:
             ValueError: no demonstration has that id.
         """
-        demo_id = _count("demonstration id", demo_id, 0)
+        demo_id = check_int("demonstration id", demo_id, 0)
         with self._locked():
             files = dict(self._demo_files())
             if demo_id not in files:
@@ -708,7 +669,7 @@ class Session:
         return h.hexdigest()
 
     def _seed(self, seed: int | None) -> int:
-        return self.settings["seed"] if seed is None else _seed_value(seed)
+        return self.settings["seed"] if seed is None else check_seed(seed)
 
     def fit(self, seed: int | None = None) -> BayesianProMP:
         """The :class:`BayesianProMP` fitted to all demonstrations (cached while the data do not
@@ -778,8 +739,8 @@ class Session:
         """
         if method not in ("grid", "continuous"):
             raise ValueError(f"method must be 'grid' or 'continuous', got {method!r}")
-        _count("n_starts", n_starts, 1)
-        _count("count", count, 1)
+        check_int("n_starts", n_starts, 1)
+        check_int("count", count, 1)
         seed = self._seed(seed)
         grid = self.grid(grid_size)
         demos = self._load()

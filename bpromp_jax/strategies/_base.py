@@ -16,6 +16,7 @@ from bpromp_jax.strategies.validation import (
     validate_contexts,
     validate_data,
 )
+from bpromp_jax.validation import check_int, check_positive
 
 Array = jax.Array
 
@@ -77,14 +78,12 @@ def _check_n_context(n_context: int) -> None:
 
 def _check_positive(**values) -> None:
     for name, v in values.items():
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        check_positive(name, v)
 
 
 def _check_count(**values) -> None:
     for name, v in values.items():
-        if not isinstance(v, int | np.integer) or v < 1:
-            raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        check_int(name, v, 1)
 
 
 def _check_shapes(
@@ -201,8 +200,7 @@ class _Interface:
         Returns:
             (q,) int32 indices into ``candidates``, in the order they were picked.
         """
-        if isinstance(q, bool) or not isinstance(q, int | np.integer) or q < 1:
-            raise ValueError(f"q must be an integer >= 1, got {q!r}")
+        check_int("q", q, 1)
         if _all_concrete(X, n_demos, covariance_prior):
             validate_data(X, n_demos, self.n_context, covariance_prior)
         if _all_concrete(candidates, exclude):

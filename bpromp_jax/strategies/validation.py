@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from bpromp_jax.bayesian_promp import _check_finite
+from bpromp_jax.validation import check_box, check_finite
 
 if TYPE_CHECKING:
     from bpromp_jax.strategies._base import Strategy
@@ -27,7 +27,7 @@ def _check_context_array(name: str, a, n_context: int, letter: str) -> np.ndarra
         raise ValueError(f"{name} must have shape ({letter}, {n_context}), got {c.shape}")
     if c.shape[-2] == 0:
         raise ValueError(f"{name} is empty")
-    _check_finite(name, c)
+    check_finite(name, c)
     return c
 
 
@@ -53,13 +53,13 @@ def validate_data(X, n_demos, n_context: int, covariance_prior=None) -> None:
     if np.any(n < 2) or np.any(n > n_max):
         raise ValueError(f"n_demos must lie in [2, N_max = {n_max}], got {n.tolist()}")
     valid = np.arange(n_max) < n[..., None]  # (..., N_max)
-    _check_finite("X (valid rows)", np.where(valid[..., None], X, 0.0))
+    check_finite("X (valid rows)", np.where(valid[..., None], X, 0.0))
     if covariance_prior is not None:
         p = _as_float_array("covariance_prior", covariance_prior)
         d = X.shape[-1]
         if p.shape != (d, d):
             raise ValueError(f"covariance_prior must have shape {(d, d)}, got {p.shape}")
-        _check_finite("covariance_prior", p)
+        check_finite("covariance_prior", p)
         if not np.allclose(p, p.T) or np.any(np.linalg.eigvalsh(p) <= 0):
             raise ValueError("covariance_prior must be symmetric positive definite")
 
@@ -87,12 +87,7 @@ def validate_contexts(contexts, n_context: int) -> None:
 
 def validate_bounds(bounds, n_context: int) -> None:
     """Check a context box (D_c, 2): finite, lower < upper."""
-    b = _as_float_array("bounds", bounds)
-    if b.shape != (n_context, 2):
-        raise ValueError(f"bounds must have shape ({n_context}, 2), got {b.shape}")
-    _check_finite("bounds", b)
-    if np.any(b[:, 0] >= b[:, 1]):
-        raise ValueError(f"bounds need lower < upper in every dimension, got {b.tolist()}")
+    check_box(_as_float_array("bounds", bounds), n_context)
 
 
 def check_inputs(
