@@ -149,7 +149,8 @@ def _init(a: argparse.Namespace) -> None:
 
 
 def _add(a: argparse.Namespace) -> None:
-    from bpromp_jax.session import Session, load_trajectory_file
+    from bpromp_jax.session import Session
+    from bpromp_jax.trajectory_files import load_trajectory_file
 
     s = Session.open(a.session)
     trajectory = load_trajectory_file(a.file, s.dim_names)
@@ -158,7 +159,8 @@ def _add(a: argparse.Namespace) -> None:
 
 
 def _next(a: argparse.Namespace) -> None:
-    from bpromp_jax.session import Session, describe_context
+    from bpromp_jax.plotting import describe_context
+    from bpromp_jax.session import Session
 
     s = Session.open(a.session)
     found = s.next(
@@ -215,7 +217,8 @@ def _remove(a: argparse.Namespace) -> None:
 
 
 def _status(a: argparse.Namespace) -> None:
-    from bpromp_jax.session import Session, describe_context
+    from bpromp_jax.plotting import describe_context
+    from bpromp_jax.session import Session
 
     s = Session.open(a.session)
     st = s.status(grid_size=a.grid_size)

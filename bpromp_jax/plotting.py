@@ -173,3 +173,103 @@ def draw_entropy_curve(ax, grid, values, demos, query=None, label="c"):
         ax.plot([query[0]], [y0], "*", color="red", mec="k", mew=0.5, ms=14)
     ax.set_xlabel(label)
     ax.set_ylabel("H_lower")
+
+
+def draw_trajectory_band(ax, t, mean, std, color="C0", alpha=0.25, label=None, width=2.0):
+    """Shade mean +- ``width`` std of one trajectory dimension over time steps ``t`` (T,)."""
+    ax.fill_between(
+        t, mean - width * std, mean + width * std, color=color, alpha=alpha, lw=0, label=label
+    )
+
+
+def describe_context(names: Sequence[str], context: Sequence[float]) -> str:
+    """``"name = value, ..."`` for messages and titles."""
+    return ", ".join(f"{n} = {v:.4g}" for n, v in zip(names, context, strict=True))
+
+
+def plot_next_request(model, grid, values, query, bounds, names: Sequence[str]):
+    """Fig. 7 of a fitted :class:`bpromp_jax.BayesianProMP`: H_lower over the box (a curve for
+    D_c = 1, a map with the context marginal's components for D_c = 2, one slice per axis
+    through the query above), the demonstrated contexts and the next query.
+
+    Args:
+        model: the fitted estimator (``contexts_``, ``model_``, ``epistemic_entropy``).
+        grid: (G, D_c) contexts; values: (G,) H_lower there; query: (D_c,) the next context.
+        bounds: (D_c, 2) the box; names: D_c context names.
+    Returns:
+        the matplotlib figure.
+    """
+    import jax
+    from matplotlib.figure import Figure
+
+    from bpromp_jax.predictive import context_marginal
+
+    demos, dc = model.contexts_, len(names)
+    fig = Figure(figsize=(5.2, 4.2) if dc <= 2 else (4.0 * dc, 3.4), layout="constrained")
+    if dc == 1:
+        ax = fig.subplots()
+        draw_entropy_curve(ax, grid, values, demos, query, names[0])
+    elif dc == 2:
+        ax = fig.subplots()
+        with jax.enable_x64(model.model_.schur.dtype == np.float64):  # the fit's precision
+            marginal = jax.device_get(context_marginal(model.model_))
+        im = draw_entropy_map(
+            ax,
+            grid,
+            values,
+            demos,
+            query,
+            np.exp(np.asarray(marginal.log_weights, dtype=float)),
+            np.asarray(marginal.locations, dtype=float),
+            np.asarray(marginal.scales, dtype=float),
+            labels=names,
+        )
+        fig.colorbar(im, ax=ax, label="H_lower")
+    else:  # no map for D_c > 2: H_lower along each axis through the query
+        axes = fig.subplots(1, dc)
+        n = round(len(grid) ** (1 / dc))
+        for j, ax in enumerate(axes):
+            line = np.repeat(query[None], n, axis=0)
+            line[:, j] = np.linspace(*np.asarray(bounds, dtype=float)[j], n)
+            draw_entropy_curve(  # x: axis j of the slice; H: the full context
+                ax,
+                line[:, [j]],
+                model.epistemic_entropy(line),
+                demos[:, [j]],
+                query[[j]],
+                names[j],
+            )
+    fig.suptitle(f"{len(demos)} demonstrations; next: " + describe_context(names, query))
+    return fig
+
+
+def plot_prediction(pred, demos: np.ndarray, dim_names: Sequence[str], title: str = ""):
+    """A predicted trajectory distribution: the mean with +-2 std bands (total and aleatoric)
+    over the demonstrations, one panel per dimension.
+
+    Args:
+        pred: mean, aleatoric_std, epistemic_std, each (T, D).
+        demos: (N, T, D) the demonstrations, resampled to T.
+        dim_names: D names.
+    Returns:
+        the matplotlib figure.
+    """
+    from matplotlib.figure import Figure
+
+    n_dims = len(dim_names)
+    fig = Figure(figsize=(5.0, 2.6 * n_dims))
+    axes = np.atleast_1d(fig.subplots(n_dims, 1, sharex=True, squeeze=False)[:, 0])
+    t = np.arange(len(pred.mean))
+    total = np.hypot(pred.aleatoric_std, pred.epistemic_std)
+    for j, ax in enumerate(axes):
+        ax.plot(t, demos[:, :, j].T, color="0.75", lw=0.8)
+        draw_trajectory_band(ax, t, pred.mean[:, j], total[:, j], alpha=0.15, label="+-2 std total")
+        draw_trajectory_band(
+            ax, t, pred.mean[:, j], pred.aleatoric_std[:, j], alpha=0.3, label="+-2 std aleatoric"
+        )
+        ax.plot(t, pred.mean[:, j], color="C0", lw=1.8, label="mean")
+        ax.set_ylabel(dim_names[j])
+    axes[0].legend(frameon=False, fontsize=8)
+    axes[-1].set_xlabel("time step")
+    fig.suptitle(title)
+    return fig

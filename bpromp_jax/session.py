@@ -25,10 +25,8 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import csv
 import datetime as _dt
 import hashlib
-import io as _io
 import json
 import math
 import os
@@ -38,14 +36,15 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import jax
 import numpy as np
 from sklearn.utils import check_array
 
 from bpromp_jax import io, plotting, promp
 from bpromp_jax.acquisition import box_grid
 from bpromp_jax.bayesian_promp import BayesianProMP
+from bpromp_jax.plotting import describe_context
 from bpromp_jax.predictive import check_prediction
+from bpromp_jax.trajectory_files import write_prediction_csv
 from bpromp_jax.validation import check_box, check_int, check_positive, check_seed
 
 try:  # POSIX advisory locks keep a robot program and the console script from racing
@@ -131,59 +130,6 @@ def _names(kind: str, names: Sequence[str]) -> list[str]:
 def default_grid_size(n_context: int) -> int:
     """Grid points per context axis: the paper's 100 (1-D) and 20 x 20 (2-D); 10 / 5 above."""
     return {1: 100, 2: 20, 3: 10}.get(n_context, 5)
-
-
-def load_trajectory_file(path: str | os.PathLike, dim_names: Sequence[str]) -> np.ndarray:
-    """Read one demonstration from a CSV or NPY file; (T_i, D) float64.
-
-    CSV: comma-separated, one row per time step. A first row that is not all numbers is a
-    header and must hold exactly ``dim_names`` (in any order: columns are reordered by name);
-    without a header the columns are taken in the order of ``dim_names``. NPY: a (T_i, D)
-    array, or (T_i,) when D = 1. Shape and value checks are :meth:`Session.add`'s.
-
-    Raises:
-        ValueError: the file cannot be read or parsed, or its header does not name the
-            dimensions.
-    """
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in (".csv", ".npy"):
-        raise ValueError(f"{path}: unsupported file type {suffix!r} (use .csv or .npy)")
-    try:
-        if suffix == ".npy":
-            data = np.load(path, allow_pickle=False)
-        else:
-            text = path.read_text(encoding="utf-8-sig")  # spreadsheet programs write a BOM
-    except (OSError, ValueError, TypeError) as err:  # missing, unreadable, not an .npy
-        raise ValueError(f"cannot read {path}: {err}") from err
-    if suffix == ".npy":
-        if not (np.issubdtype(data.dtype, np.floating) or np.issubdtype(data.dtype, np.integer)):
-            raise ValueError(f"{path} holds {data.dtype} values; a trajectory is real numbers")
-        return np.asarray(data, dtype=float)
-    lines = [line for line in text.splitlines() if line.strip()]  # blank lines carry nothing
-    if not lines:
-        raise ValueError(f"{path} is empty")
-    cells = [c.strip() for c in next(csv.reader(lines[:1]))]  # csv: quoted header names
-    header = None
-    try:
-        [float(c) for c in cells]
-    except ValueError:
-        header = cells
-    rows = lines[0 if header is None else 1 :]
-    if not rows:  # a header alone: no samples (rejected by the length check)
-        return np.zeros((0, len(cells)))
-    try:
-        data = np.loadtxt(rows, delimiter=",", ndmin=2)
-    except ValueError as err:
-        raise ValueError(f"cannot parse {path}: {err}") from err
-    if header is None:
-        return data
-    names = list(dim_names)
-    if sorted(header) != sorted(names):
-        raise ValueError(
-            f"{path}: the header {header} must name the dimensions {names} (in any order)"
-        )
-    return data[:, [header.index(n) for n in names]]
 
 
 class Session:
@@ -773,56 +719,15 @@ class Session:
             entry["next_contexts"] = contexts.tolist()
         if plot:
             figure = self.path / FIGURE_DIR / f"next_{n:04d}"
-            _save_png(self._next_figure(model, grid, values, context), figure)
+            fig = plotting.plot_next_request(
+                model, grid, values, context, self.bounds, self.context_names
+            )
+            plotting.save_figure(fig, figure, formats=("png",))
             entry["figure"] = f"{FIGURE_DIR}/next_{n:04d}.png"
         with self._locked():
             history = [h for h in self.history() if h.get("fingerprint") != entry["fingerprint"]]
             io.save_json(self.path / HISTORY_FILE, [*history, entry])
         return context if count == 1 else contexts
-
-    def _next_figure(self, model: BayesianProMP, grid, values, query):
-        """Fig. 7 of the fitted model: H_lower over the box, demonstrations, the next query."""
-        from matplotlib.figure import Figure
-
-        from bpromp_jax.predictive import context_marginal
-
-        demos, names, dc = model.contexts_, self.context_names, self.n_context
-        fig = Figure(figsize=(5.2, 4.2) if dc <= 2 else (4.0 * dc, 3.4), layout="constrained")
-        if dc == 1:
-            ax = fig.subplots()
-            plotting.draw_entropy_curve(ax, grid, values, demos, query, names[0])
-        elif dc == 2:
-            ax = fig.subplots()
-            with jax.enable_x64(model.model_.schur.dtype == np.float64):  # the fit's precision
-                marginal = jax.device_get(context_marginal(model.model_))
-            im = plotting.draw_entropy_map(
-                ax,
-                grid,
-                values,
-                demos,
-                query,
-                np.exp(np.asarray(marginal.log_weights, dtype=float)),
-                np.asarray(marginal.locations, dtype=float),
-                np.asarray(marginal.scales, dtype=float),
-                labels=names,
-            )
-            fig.colorbar(im, ax=ax, label="H_lower")
-        else:  # no map for D_c > 2: H_lower along each axis through the query
-            axes = fig.subplots(1, dc)
-            n = round(len(grid) ** (1 / dc))
-            for j, ax in enumerate(axes):
-                line = np.repeat(query[None], n, axis=0)
-                line[:, j] = np.linspace(*self.bounds[j], n)
-                plotting.draw_entropy_curve(  # x: axis j of the slice; H: the full context
-                    ax,
-                    line[:, [j]],
-                    model.epistemic_entropy(line),
-                    demos[:, [j]],
-                    query[[j]],
-                    names[j],
-                )
-        fig.suptitle(f"{len(demos)} demonstrations; next: " + describe_context(names, query))
-        return fig
 
     def predict(
         self,
@@ -862,7 +767,10 @@ class Session:
             out = Path(out)
             write_prediction_csv(out, pred, self.dim_names)
             if plot:
-                _save_png(self._predict_figure(model, c, pred), out.with_suffix(""))
+                _, demos = self.demonstrations()
+                title = describe_context(self.context_names, c)
+                fig = plotting.plot_prediction(pred, demos, self.dim_names, title)
+                plotting.save_figure(fig, out.with_suffix(""), formats=("png",))
         return pred
 
     def _check_output(self, out: Path, plot: bool, overwrite: bool) -> None:
@@ -881,39 +789,6 @@ class Session:
                 )
             if t.exists() and not overwrite:
                 raise ValueError(f"{t} exists: pass --force (overwrite=True) to replace it")
-
-    def _predict_figure(self, model: BayesianProMP, context: np.ndarray, pred: Prediction):
-        from matplotlib.figure import Figure
-
-        fig = Figure(figsize=(5.0, 2.6 * self.n_dims))
-        axes = np.atleast_1d(fig.subplots(self.n_dims, 1, sharex=True, squeeze=False)[:, 0])
-        t = np.arange(len(pred.mean))
-        total = np.hypot(pred.aleatoric_std, pred.epistemic_std)
-        _, demos = self.demonstrations()
-        for j, ax in enumerate(axes):
-            ax.plot(t, demos[:, :, j].T, color="0.75", lw=0.8)
-            ax.fill_between(
-                t,
-                *(pred.mean[:, j] + s * 2 * total[:, j] for s in (-1, 1)),
-                color="C0",
-                alpha=0.15,
-                lw=0,
-                label="+-2 std total",
-            )
-            ax.fill_between(
-                t,
-                *(pred.mean[:, j] + s * 2 * pred.aleatoric_std[:, j] for s in (-1, 1)),
-                color="C0",
-                alpha=0.3,
-                lw=0,
-                label="+-2 std aleatoric",
-            )
-            ax.plot(t, pred.mean[:, j], color="C0", lw=1.8, label="mean")
-            ax.set_ylabel(self.dim_names[j])
-        axes[0].legend(frameon=False, fontsize=8)
-        axes[-1].set_xlabel("time step")
-        fig.suptitle(describe_context(self.context_names, context))
-        return fig
 
     # -- status --------------------------------------------------------------------------------
 
@@ -974,34 +849,3 @@ class Session:
                 metrics = self._metrics(self._fit(demos, seed), grid)[1]
             out.update(metrics)
         return out
-
-
-def describe_context(names: Sequence[str], context: Sequence[float]) -> str:
-    """``"name = value, ..."`` for messages and titles."""
-    return ", ".join(f"{n} = {v:.4g}" for n, v in zip(names, context, strict=True))
-
-
-def _save_png(fig, stem: Path) -> None:
-    plotting.save_figure(fig, stem, formats=("png",))
-
-
-def write_prediction_csv(path: str | os.PathLike, pred: Prediction, dim_names: Sequence[str]):
-    """A prediction as CSV (atomic): ``step`` and per dimension mean, aleatoric and epistemic
-    standard deviations, at full float64 precision."""
-    columns = [np.arange(len(pred.mean))]
-    header = ["step"]
-    for j, name in enumerate(dim_names):
-        columns += [pred.mean[:, j], pred.aleatoric_std[:, j], pred.epistemic_std[:, j]]
-        header += [name, f"{name}_aleatoric_std", f"{name}_epistemic_std"]
-    buffer = _io.StringIO()
-    fmt = ["%d"] + ["%.17g"] * (len(header) - 1)
-    np.savetxt(
-        buffer,
-        np.column_stack(columns),
-        fmt=fmt,
-        delimiter=",",
-        header=",".join(header),
-        comments="",
-    )
-    with io.atomic_write(path, "w") as f:
-        f.write(buffer.getvalue())

@@ -33,7 +33,7 @@ def main(out_dir: str | Path, n_demos: int = 12, n_steps: int = 100, seed: int =
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from bpromp_jax.plotting import save_figure
+    from bpromp_jax.plotting import draw_trajectory_band, save_figure
 
     rng = np.random.default_rng(seed)
     contexts, trajectories = demonstrations(n_demos, n_steps, rng)
@@ -49,22 +49,8 @@ def main(out_dir: str | Path, n_demos: int = 12, n_steps: int = 100, seed: int =
         for tr, cc in zip(trajectories, contexts[:, 0], strict=True):
             if abs(cc - c) < 0.05:
                 ax.plot(t, tr[:, 0], color="0.7", lw=0.8)
-        ax.fill_between(
-            t,
-            mean[:, 0] - 2 * ep[:, 0],
-            mean[:, 0] + 2 * ep[:, 0],
-            alpha=0.25,
-            color="C3",
-            label="2 epistemic std",
-        )
-        ax.fill_between(
-            t,
-            mean[:, 0] - 2 * al[:, 0],
-            mean[:, 0] + 2 * al[:, 0],
-            alpha=0.35,
-            color="C0",
-            label="2 aleatoric std",
-        )
+        draw_trajectory_band(ax, t, mean[:, 0], ep[:, 0], "C3", 0.25, "2 epistemic std")
+        draw_trajectory_band(ax, t, mean[:, 0], al[:, 0], "C0", 0.35, "2 aleatoric std")
         ax.plot(t, mean[:, 0], color="k", label="mean")
         ax.set_title(f"c = {c:.2f}")
         ax.set_xlabel("time step")

@@ -16,11 +16,6 @@ def paper_like_data(n: int, n_context: int, n_weights: int, seed: int = 0) -> np
     return np.concatenate([c, w], axis=1)
 
 
-def paper_covariance_prior(n_context: int, n_weights: int) -> np.ndarray:
-    """docs/method.md, Sec. 2: diag([0.1^2] * D_c + [1^2] * M*D)."""
-    return np.diag([0.1**2] * n_context + [1.0**2] * n_weights)
-
-
 def blobs(n: int = 120, d: int = 3, k: int = 3, seed: int = 0, spread: float = 6.0) -> np.ndarray:
     """A generic Gaussian mixture sample (n, d) with k well separated blobs."""
     rng = np.random.default_rng(seed)

@@ -219,3 +219,18 @@ def test_next_contexts_are_distinct_believed_requests():
         model.next_contexts(39, grid=grid, exclude=exclude)
     with pytest.raises(ValueError, match="q must be an integer"):
         model.next_contexts(0, grid=grid)
+
+
+def test_the_paper_prior_is_diagonal_with_its_standard_deviations():
+    """docs/method.md, Sec. 2: diag([0.1^2] * D_c + [1^2] * M D), written out by hand."""
+    from bpromp_jax.bayesian_promp import paper_covariance_prior
+
+    np.testing.assert_allclose(
+        paper_covariance_prior(2, 3), np.diag([0.01, 0.01, 1, 1, 1]), rtol=1e-15, atol=0
+    )
+    np.testing.assert_allclose(
+        paper_covariance_prior(1, 1, context_std=0.5, weight_std=2.0),
+        np.diag([0.25, 4.0]),
+        rtol=1e-15,
+        atol=0,
+    )

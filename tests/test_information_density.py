@@ -7,7 +7,8 @@ import pytest
 from scipy import stats
 
 from bpromp_jax import BayesianProMP, acquisition, predictive, strategies
-from tests.helpers import paper_covariance_prior, paper_like_data
+from bpromp_jax.bayesian_promp import paper_covariance_prior
+from tests.helpers import paper_like_data
 
 
 def _demonstrations(n=8, seed=0):

@@ -8,7 +8,8 @@ import pytest
 from sklearn.cluster import KMeans
 
 from bpromp_jax import BayesianGaussianMixture, BayesianProMP, mixture
-from tests.helpers import paper_covariance_prior, paper_like_data
+from bpromp_jax.bayesian_promp import paper_covariance_prior
+from tests.helpers import paper_like_data
 from tests.test_bgmm_parity import assert_same_fit, fit_both
 
 pytestmark = pytest.mark.filterwarnings("error::UserWarning")  # no dtype truncation warnings

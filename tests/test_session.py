@@ -15,9 +15,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from bpromp_jax import BayesianProMP, Session, cli, io, promp
+from bpromp_jax import BayesianProMP, Session, cli, io, plotting, promp
 from bpromp_jax import session as session_module
 from bpromp_jax.acquisition import box_grid
+from bpromp_jax.trajectory_files import load_trajectory_file
 
 BOUNDS = [[0.1, 1.0], [0.1, 1.0]]
 SETTINGS = dict(n_steps=30, n_basis=5, n_components=2, grid_size=8, seed=3)
@@ -440,7 +441,7 @@ def test_demonstrations_are_aligned_by_linear_interpolation(tmp_path):
 def test_load_trajectory_file_reads_csv_and_npy(tmp_path):
     tr = np.arange(12.0).reshape(6, 2)
     dims = ["angle", "height"]
-    read = session_module.load_trajectory_file
+    read = load_trajectory_file
     np.testing.assert_array_equal(read(write_csv(tmp_path / "a.csv", tr), dims), tr)
     swapped = write_csv(tmp_path / "b.csv", tr[:, ::-1], header='"height","angle"')
     np.testing.assert_array_equal(read(swapped, dims), tr)
@@ -459,11 +460,13 @@ def test_pictures_for_one_and_three_contexts(tmp_path):
         fake = SimpleNamespace(
             contexts_=demos, epistemic_entropy=lambda c: -np.sum((c - 0.8) ** 2, axis=1)
         )
-        fig = s._next_figure(fake, grid, fake.epistemic_entropy(grid), grid[-1])
+        fig = plotting.plot_next_request(
+            fake, grid, fake.epistemic_entropy(grid), grid[-1], s.bounds, s.context_names
+        )
         for j, ax in enumerate(fig.axes):  # each panel spans its own axis of the box
             np.testing.assert_allclose(np.sort(ax.lines[0].get_xdata()), np.linspace(0, 1, 6))
             assert ax.get_xlabel() == names[j]
-        session_module._save_png(fig, tmp_path / f"next{dc}")
+        plotting.save_figure(fig, tmp_path / f"next{dc}", formats=("png",))
         assert_png(tmp_path / f"next{dc}.png")
 
 

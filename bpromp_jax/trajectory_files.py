@@ -1,0 +1,93 @@
+"""Trajectory files a teacher hands to a session and the prediction files it writes.
+
+* :func:`load_trajectory_file` -- one demonstration from a CSV (optional header naming the
+  dimensions, in any order) or an NPY file.
+* :func:`write_prediction_csv` -- a predicted trajectory distribution as CSV, atomically.
+"""
+
+from __future__ import annotations
+
+import csv
+import io as _io
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from bpromp_jax import io
+
+
+def load_trajectory_file(path: str | os.PathLike, dim_names: Sequence[str]) -> np.ndarray:
+    """Read one demonstration from a CSV or NPY file; (T_i, D) float64.
+
+    CSV: comma-separated, one row per time step. A first row that is not all numbers is a
+    header and must hold exactly ``dim_names`` (in any order: columns are reordered by name);
+    without a header the columns are taken in the order of ``dim_names``. NPY: a (T_i, D)
+    array, or (T_i,) when D = 1. Shape and value checks are :meth:`Session.add`'s.
+
+    Raises:
+        ValueError: the file cannot be read or parsed, or its header does not name the
+            dimensions.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".csv", ".npy"):
+        raise ValueError(f"{path}: unsupported file type {suffix!r} (use .csv or .npy)")
+    try:
+        if suffix == ".npy":
+            data = np.load(path, allow_pickle=False)
+        else:
+            text = path.read_text(encoding="utf-8-sig")  # spreadsheet programs write a BOM
+    except (OSError, ValueError, TypeError) as err:  # missing, unreadable, not an .npy
+        raise ValueError(f"cannot read {path}: {err}") from err
+    if suffix == ".npy":
+        if not (np.issubdtype(data.dtype, np.floating) or np.issubdtype(data.dtype, np.integer)):
+            raise ValueError(f"{path} holds {data.dtype} values; a trajectory is real numbers")
+        return np.asarray(data, dtype=float)
+    lines = [line for line in text.splitlines() if line.strip()]  # blank lines carry nothing
+    if not lines:
+        raise ValueError(f"{path} is empty")
+    cells = [c.strip() for c in next(csv.reader(lines[:1]))]  # csv: quoted header names
+    header = None
+    try:
+        [float(c) for c in cells]
+    except ValueError:
+        header = cells
+    rows = lines[0 if header is None else 1 :]
+    if not rows:  # a header alone: no samples (rejected by the length check)
+        return np.zeros((0, len(cells)))
+    try:
+        data = np.loadtxt(rows, delimiter=",", ndmin=2)
+    except ValueError as err:
+        raise ValueError(f"cannot parse {path}: {err}") from err
+    if header is None:
+        return data
+    names = list(dim_names)
+    if sorted(header) != sorted(names):
+        raise ValueError(
+            f"{path}: the header {header} must name the dimensions {names} (in any order)"
+        )
+    return data[:, [header.index(n) for n in names]]
+
+
+def write_prediction_csv(path: str | os.PathLike, pred, dim_names: Sequence[str]):
+    """A prediction as CSV (atomic): ``step`` and per dimension mean, aleatoric and epistemic
+    standard deviations, at full float64 precision."""
+    columns = [np.arange(len(pred.mean))]
+    header = ["step"]
+    for j, name in enumerate(dim_names):
+        columns += [pred.mean[:, j], pred.aleatoric_std[:, j], pred.epistemic_std[:, j]]
+        header += [name, f"{name}_aleatoric_std", f"{name}_epistemic_std"]
+    buffer = _io.StringIO()
+    fmt = ["%d"] + ["%.17g"] * (len(header) - 1)
+    np.savetxt(
+        buffer,
+        np.column_stack(columns),
+        fmt=fmt,
+        delimiter=",",
+        header=",".join(header),
+        comments="",
+    )
+    with io.atomic_write(path, "w") as f:
+        f.write(buffer.getvalue())
