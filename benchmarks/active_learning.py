@@ -334,7 +334,7 @@ def build_task(a: argparse.Namespace):
     from envs import datasets
     from envs.pouring import PouringEnv
 
-    env = PouringEnv(a.task, a.backend, cpu_share=a.cpu_share, **PHYSICS_PRESETS[a.physics])
+    env = PouringEnv(a.task, a.backend, cpu_share=a.cpu_share, physics=a.physics)
     test_contexts = test_contexts_for(a, env)
     cpu_reps = cpu_repetitions(a.backend, a.repetitions, a.cpu_share)
     basis = promp.rbf_basis(env.n_steps, N_BASIS, env.control_dim, dtype=np.float64)

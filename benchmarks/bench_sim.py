@@ -139,6 +139,8 @@ def bench_cpu(a) -> dict:
 def bench_mjx(a) -> list[dict]:
     import jax
 
+    from envs.pouring import check_warp_overflow
+
     env = _env(a, "mjx")
     steps = env.n_steps * env.n_substeps
     out = []
@@ -153,9 +155,10 @@ def bench_mjx(a) -> list[dict]:
         times = []
         for _ in range(a.repeats):
             t0 = time.perf_counter()
-            counts, _ = compiled(*args)
+            counts, _, overflow = compiled(*args)
             jax.block_until_ready(counts)
             times.append(time.perf_counter() - t0)
+        check_warp_overflow(overflow)  # no throughput of pours that lost contacts
         best = min(times)
         out.append(
             {

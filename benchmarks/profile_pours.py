@@ -161,7 +161,7 @@ def main(argv=None) -> dict:
         "physics": {},
     }
     for name in a.physics:
-        env = PouringEnv(a.task, "cpu", nthread=1, **PHYSICS_PRESETS[name])
+        env = PouringEnv(a.task, "cpu", nthread=1, physics=name)
         row = profile(env, contexts, trajectories, a.control_steps)
         if a.control_steps is None:  # whole pours: how far the plain loop is from the database
             d_mug = np.abs(np.asarray(row["in_mug"]) - data["in_mug"][idx])

@@ -56,6 +56,7 @@ Backends
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import os
 from dataclasses import dataclass
@@ -66,30 +67,29 @@ import mujoco
 import numpy as np
 
 from envs import kinematics, scene
+from envs import physics as physics_config
 
 TASKS = ("1d", "2d", "3d")
 BACKENDS = ("cpu", "mjx", "hybrid")
 MJX_IMPLS = (None, "jax", "warp")
 CONTROL_DT = 0.02
 DURATION = 6.0
-# Scene settings of the evaluation pours (PouringEnv keyword arguments). "default" is the
-# physics the databases were recorded with; the others trade fidelity for speed, measured by
+# Physics presets of the evaluation pours (envs/physics.py). "default" is the physics the
+# databases were recorded with; the others trade fidelity for speed, measured by
 # benchmarks/physics_variants.py (envs/SCENE.md, "Cheaper physics"): on 24 database pours,
 # |in_mug - default| averages 0.7-0.9 (fast) and 1.2 (faster) balls against a chaos floor of
 # 0.6-0.8 (the default physics with commands moved by 1e-5 rad).
-PHYSICS_PRESETS = {
-    "default": {},  # Newton, 20 iterations, 10 line search, 2 ms
-    "fast": {"solver": "CG", "iterations": 4, "ls_iterations": 4},
-    "faster": {"solver": "CG", "iterations": 4, "ls_iterations": 4, "timestep": 0.004},
-}
+PHYSICS_PRESETS = physics_config.PRESETS
+#: PouringEnv keywords that name a PhysicsConfig field under the scene's MJCF name
+_CAP_KEYWORDS = {"max_geom_pairs": "mjx_geom_pairs", "max_contact_points": "mjx_contact_points"}
 PITCHER_CAPACITY = 100
 MUG_CAPACITY = 50
 DEFAULT_GRASP_HEIGHT = 0.5
-#: viscous drag (N s/m) on the particles' slide joints: time constant m / c = 84 ms,
-#: terminal speed 0.82 m/s. Without it the frictionless balls slide down the tilted
-#: pitcher wall, leave the edge at ~1 m/s and overshoot the mug (8.4 cm across, 5.9 cm
-#: below the edge); with it they drop into the mug like a viscous liquid.
-PARTICLE_DAMPING = 0.05
+#: viscous drag (N s/m) on the particles' slide joints (``PhysicsConfig.particle_damping``):
+#: without it the frictionless balls slide down the tilted pitcher wall, leave the edge at
+#: ~1 m/s and overshoot the mug (8.4 cm across, 5.9 cm below the edge); with it they drop into
+#: the mug like a viscous liquid.
+PARTICLE_DAMPING = physics_config.PhysicsConfig.particle_damping
 FILL_BOUNDS = (0.05, 1.0)
 #: the largest |command| a pour accepts: a tilt (1-D / 2-D tasks) within a full turn; the 3-D
 #: task's TCP position within 2 m of the base (the Panda reaches 0.86 m) and Euler angles
@@ -165,9 +165,12 @@ class PouringEnv:
       cpu_share: ``"hybrid"``: the fraction of a batch MuJoCo C pours (the last
         round(cpu_share * B) environments, unless ``rollout`` gets ``on_cpu``).
       ik_iterations: damped-least-squares iterations per control step.
-      **scene_kwargs: passed to ``scene.build_scene_xml`` (solver, iterations,
-        max_contact_points, max_geom_pairs, ...). The ``"mjx"`` backend defaults the two
-        MJX caps to ``scene.mjx_numerics(n_particles)``; None drops a cap.
+      physics: an ``envs.physics.PhysicsConfig`` or a preset name (``"default"``, ``"fast"``,
+        ``"faster"``: ``physics.default_config(name, n_particles)``).
+      **overrides: single fields of the physics config (``solver``, ``iterations``,
+        ``ls_iterations``, ``timestep``, ``tolerance``, ``particle_damping``, ...), with the MJX
+        caps also under their MJCF names ``max_geom_pairs`` / ``max_contact_points`` (None
+        drops a cap; only the ``"mjx"`` and ``"hybrid"`` backends put them in the MJCF).
     """
 
     def __init__(
@@ -182,9 +185,9 @@ class PouringEnv:
         nthread: int | None = None,
         impl: str | None = None,
         ik_iterations: int = 8,
-        particle_damping: float = PARTICLE_DAMPING,
         cpu_share: float = 0.5,
-        **scene_kwargs,
+        physics: physics_config.PhysicsConfig | str = "default",
+        **overrides,
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"task must be one of {TASKS}, got {task!r}")
@@ -202,10 +205,20 @@ class PouringEnv:
         self.backend = backend
         self.n_particles = int(n_particles)
         self.mug_capacity = int(mug_capacity)
-        if backend != "cpu":  # the caps only matter to MJX; MuJoCo C's MJCF stays unchanged
-            scene_kwargs = {**scene.mjx_numerics(self.n_particles), **scene_kwargs}
-        self.scene_kwargs = dict(scene_kwargs, particle_damping=particle_damping)
-        self.particle_damping = float(particle_damping)
+        config = (
+            physics_config.default_config(physics, self.n_particles)
+            if isinstance(physics, str)
+            else physics
+        )
+        fields = {f.name for f in dataclasses.fields(physics_config.PhysicsConfig)}
+        changes = {_CAP_KEYWORDS.get(k, k): v for k, v in overrides.items()}
+        unknown = sorted(set(changes) - fields)
+        if unknown:
+            raise ValueError(f"unknown physics settings {unknown}; known: {sorted(fields)}")
+        self.physics = config.replace(**changes)
+        # the caps only matter to MJX; MuJoCo C's MJCF stays unchanged
+        self.scene_kwargs = self.physics.scene_options(mjx_caps=backend != "cpu")
+        self.particle_damping = float(self.physics.particle_damping)
         self.xml = scene.build_scene_xml(
             n_particles=self.n_particles, grasp_height=DEFAULT_GRASP_HEIGHT, **self.scene_kwargs
         )
@@ -483,22 +496,19 @@ class PouringEnv:
         return self._mjx_model
 
     def warp_sizes(self, batch: int) -> dict[str, int]:
-        """``mjx.make_data`` sizes for MJX's Warp implementation and a batch of ``batch``.
+        """``mjx.make_data`` sizes for MJX's Warp implementation and a batch of ``batch``
+        (``PhysicsConfig.warp_sizes``: from the measured peaks, envs/physics.py).
 
         MuJoCo Warp ignores the MJX caps and keeps its own contact buffer, shared by all
         worlds (``naconmax``), and ``njmax`` constraint rows per world; its defaults (~64)
-        are far too small here. Per world: ``max_contact_points`` condim-1 contacts plus
-        one condim-3 contact (table / floor) per particle, 4 rows each (pyramidal cone),
-        plus 2 rows per arm joint for its limits.
+        are far too small here.
         """
-        caps = scene.mjx_numerics(self.n_particles)
-        ncon1 = self.scene_kwargs.get("max_contact_points") or caps["max_contact_points"]
-        ncon = ncon1 + self.n_particles
-        return {"naconmax": batch * ncon, "njmax": ncon1 + 4 * self.n_particles + 2 * scene.N_ARM}
+        return self.physics.warp_sizes(batch)
 
     def mjx_episode_fn(self, record: bool, batch: int | None = None):
         """jit(vmap(episode)): (body_pos (B, 3), qpos0 (B, nq), q_init (B, 7),
-        targets (B, T, 7), n_active (B,)) -> (counts (B, 3), qpos (B, T, nq) or None).
+        targets (B, T, 7), n_active (B,)) -> (counts (B, 3), qpos (B, T, nq) or None,
+        overflow (B, ...) int: MuJoCo Warp's overflow flags after the episode, 0 for JAX).
 
         ``batch`` = B is needed for ``impl="warp"`` only (its contact buffer spans the
         batch); the JAX implementation serves any B.
@@ -539,7 +549,9 @@ class PouringEnv:
             d = mjx.kinematics(m, d)
             pos, mat = scene.pitcher_pose(d, pid)
             counts = count_masked(scene.particle_positions(d.qpos), pos, mat, n_active)
-            return jnp.stack(counts), rec
+            # MuJoCo Warp ORs its overflow flags into d.overflow at every step (never cleared)
+            overflow = d._impl.overflow if warp else jnp.zeros((), jnp.int32)
+            return jnp.stack(counts), rec, overflow
 
         fn = jax.jit(jax.vmap(episode))
         self._mjx_fns[key] = fn
@@ -583,9 +595,10 @@ class PouringEnv:
         b = len(qpos0)
         inputs, pad = self.shard_batch(self.mjx_inputs(n_active, h, q_init, targets, qpos0))
         fn = self.mjx_episode_fn(bool(record_every), b + pad)
-        counts, rec = fn(*inputs)
+        counts, rec, overflow = fn(*inputs)
 
         def finish():
+            check_warp_overflow(np.asarray(overflow)[:b])
             out = np.asarray(counts, dtype=int)[:b]
             if not record_every:
                 return out, None
@@ -624,6 +637,38 @@ class PouringEnv:
                 rec = np.empty((len(qpos0), *part_rec.shape[1:])) if rec is None else rec
                 rec[mask] = part_rec
         return counts, rec
+
+
+#: MuJoCo Warp's overflow flags of a buffer that is too small (its ``OverflowType``; the
+#: solver's iteration-limit flags are not overflows), with the PhysicsConfig field to raise
+WARP_BUFFER_OVERFLOWS = {
+    1 << 0: "constraint rows (nefc > njmax): raise warp_rows_per_world",
+    1 << 1: "Jacobian entries (njmax_nnz): raise warp_rows_per_world",
+    1 << 2: "broad-phase pairs: raise warp_contacts_per_world",
+    1 << 3: "contacts (nacon > naconmax): raise warp_contacts_per_world",
+    1 << 4: "CCD buffer (naccdmax)",
+    1 << 7: "island dofs (nvmax)",
+    1 << 8: "EPA horizon buffer",
+}
+
+
+def check_warp_overflow(flags) -> None:
+    """RuntimeError naming every MuJoCo Warp buffer that overflowed in any environment of a
+    batch (``flags``: the episodes' overflow bit masks); contacts are never dropped silently."""
+    flags = np.asarray(flags, dtype=np.int64)
+    per_env = np.bitwise_or.reduce(flags.reshape(len(flags), -1), axis=1) & sum(
+        WARP_BUFFER_OVERFLOWS
+    )
+    bits = int(np.bitwise_or.reduce(per_env, initial=0))
+    hit = [(bit, why) for bit, why in WARP_BUFFER_OVERFLOWS.items() if bits & bit]
+    if hit:
+        worlds = np.flatnonzero(per_env)
+        raise RuntimeError(
+            "MuJoCo Warp ran out of buffer space in environments "
+            f"{worlds.tolist()} (the counts would miss contacts): "
+            + "; ".join(why for _, why in hit)
+            + " (envs/physics.py PhysicsConfig, PouringEnv(physics=...))"
+        )
 
 
 def check_warp_available() -> None:

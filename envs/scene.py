@@ -76,9 +76,9 @@ MJX
     ``max_geom_pairs`` pairs of each (geom type pair, condim) group whose bounding spheres
     are closest (groups with the floor plane are exempt), and at most
     ``max_contact_points`` contacts of each condim, the most penetrating, are kept. MuJoCo
-    C ignores them. ``MJX_NUMERICS`` holds the caps for the 100-particle scene, chosen from
-    the contacts MuJoCo C sees during full pours (``mjx_numerics`` scales them for more
-    particles; envs/SCENE.md gives the counts).
+    C ignores them. ``envs.physics`` holds the caps (``PhysicsConfig.mjx_geom_pairs`` /
+    ``mjx_contact_points``), chosen from the contacts MuJoCo C sees during full pours
+    (envs/SCENE.md gives the counts).
 """
 
 from __future__ import annotations
@@ -133,26 +133,6 @@ HANDLE_HALF_THICKNESS = 0.006
 #: pitcher y = -hand y, pitcher z (up) = -hand z. The hand points down onto the handle.
 PITCHER_QUAT_IN_HAND = (0.0, 1.0, 0.0, 0.0)
 TCP_OFFSET = 0.1034  # hand origin -> point between the fingertips, along hand z
-
-# --- MJX collision caps ------------------------------------------------------------------
-#: MJX custom numerics for the 100-particle scene. From MuJoCo C pours of a full pitcher
-#: (2107 states, envs/SCENE.md): at most 395 penetrating condim-1 contacts (309
-#: particle-particle + 112 particle-container) and 45 condim-3 ones (table; <= 1 per
-#: particle), and at most 831 particle-container pairs whose bounding spheres overlap (the
-#: worst-ranked penetrating pair of MJX's bounding-sphere pre-selection was number 705).
-#: Caps: every overlapping pair is checked (1000 > 831), and 500 > 395 contacts are kept.
-#: Without caps MJX would evaluate 8850 pairs and carry ~9450 constraint rows per step.
-MJX_NUMERICS = {"max_geom_pairs": 1000, "max_contact_points": 500}
-MJX_NUMERICS_PARTICLES = 100  # scene size MJX_NUMERICS was measured for
-
-
-def mjx_numerics(n_particles: int) -> dict[str, int]:
-    """MJX caps for a scene of ``n_particles``: ``MJX_NUMERICS``, scaled up in proportion
-    above 100 particles (pairs and contacts grow about linearly with the particle count;
-    caps larger than a group leave it whole, so smaller scenes need no scaling)."""
-    scale = max(1.0, n_particles / MJX_NUMERICS_PARTICLES)
-    return {k: math.ceil(v * scale) for k, v in MJX_NUMERICS.items()}
-
 
 # --- parking ---------------------------------------------------------------------------
 PARK_ORIGIN = (-1.0, -0.225)

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs import datasets, kinematics, scene
+from envs import datasets, kinematics, physics, scene
 from envs.pouring import PHYSICS_PRESETS, PouringEnv, count_masked
 
 
@@ -267,14 +267,17 @@ def _numerics(model: mujoco.MjModel) -> dict[str, float]:
     return dict(zip(names, model.numeric_data, strict=True))
 
 
+MJX_CAPS = {"max_geom_pairs": 1000, "max_contact_points": 500}
+
+
 def test_mjx_caps_defaults_and_overrides():
-    """MJX backend: caps from ``scene.mjx_numerics`` (scaled above 100 particles), keyword
+    """MJX backend: caps from ``physics.default_config`` (scaled above 100 particles), keyword
     overrides win (None drops a cap); the MuJoCo C backend's scene has none."""
-    assert scene.MJX_NUMERICS == {"max_geom_pairs": 1000, "max_contact_points": 500}
-    assert scene.mjx_numerics(8) == scene.mjx_numerics(100) == scene.MJX_NUMERICS
-    assert scene.mjx_numerics(111) == {"max_geom_pairs": 1110, "max_contact_points": 555}
+    for n, pairs, points in ((8, 1000, 500), (100, 1000, 500), (111, 1110, 555)):
+        config = physics.default_config("default", n_particles=n)
+        assert (config.mjx_geom_pairs, config.mjx_contact_points) == (pairs, points)
     kw = dict(n_particles=2, duration=0.1)
-    assert _numerics(PouringEnv("1d", "mjx", **kw).model) == scene.MJX_NUMERICS
+    assert _numerics(PouringEnv("1d", "mjx", **kw).model) == MJX_CAPS
     env = PouringEnv("1d", "mjx", max_geom_pairs=77, max_contact_points=None, **kw)
     assert _numerics(env.model) == {"max_geom_pairs": 77}
     assert PouringEnv("1d", "cpu", **kw).model.nnumeric == 0
@@ -282,12 +285,12 @@ def test_mjx_caps_defaults_and_overrides():
 
 @pytest.mark.slow
 def test_mjx_contact_caps_drop_no_penetrating_contact(full_pour_states):
-    """The default MJX caps (``scene.MJX_NUMERICS``) of ``PouringEnv(backend="mjx")`` keep
+    """The default MJX caps (``MJX_CAPS``) of ``PouringEnv(backend="mjx")`` keep
     every contact MuJoCo C finds on full-pour states (same geom pair, depth within 1e-5 m)
     and invent none; caps that are too small (300 pairs, 300 contacts) are caught."""
     model_c, qpos = full_pour_states
     env = PouringEnv("1d", "mjx")
-    assert _numerics(env.model) == scene.MJX_NUMERICS
+    assert _numerics(env.model) == MJX_CAPS
     assert model_c.nnumeric == 0  # the MuJoCo C backend's scene is uncapped
     missing, phantom, n = _compare_contacts(env.model, qpos)
     assert n > 2000, n  # ~300-390 penetrating contacts per state
@@ -349,6 +352,44 @@ def test_warp_impl_matches_mujoco_c_on_a_short_pour():
     assert ref.in_mug.sum() > 0  # something was poured
     np.testing.assert_array_equal(got.record_times, ref.record_times)
     np.testing.assert_allclose(got.qpos[..., :7], ref.qpos[..., :7], atol=1e-4)  # the arm
+    # a contact buffer too small for the pour is reported, never silently short of contacts
+    small = PouringEnv("1d", "mjx", impl="warp", warp_contacts_per_world=2, **kw)
+    with pytest.raises(RuntimeError, match=r"environments \[0, 1, 2, 3\].*warp_contacts_per"):
+        small.rollout(c, x)
+
+
+def test_warp_overflow_flags_name_the_buffer_and_the_environments():
+    """Only buffer overflows stop a rollout (the solver's iteration-limit flags, 1 << 9 and
+    1 << 10, are set by every CG-4 step); the message names the buffer and the worlds."""
+    from envs.pouring import check_warp_overflow
+
+    check_warp_overflow(np.array([0, 1 << 9, (1 << 9) | (1 << 10)]))
+    with pytest.raises(RuntimeError, match=r"environments \[2\].*raise warp_contacts_per_world"):
+        check_warp_overflow(np.array([[0], [1 << 9], [(1 << 3) | (1 << 9)]]))
+    with pytest.raises(RuntimeError, match=r"\[0, 1\].*njmax.*warp_rows_per_world"):
+        check_warp_overflow(np.array([1, 1 << 0]))
+
+
+def test_physics_config_presets_fields_and_errors():
+    """One config object per physics setup: the presets reach the MJCF, a field can be
+    overridden by keyword, and bad settings are named."""
+    faster = physics.default_config("faster")
+    assert (faster.solver, faster.iterations, faster.ls_iterations) == ("CG", 4, 4)
+    assert faster.timestep == 0.004 and faster.particle_damping == 0.05
+    env = PouringEnv("1d", "cpu", n_particles=2, duration=0.1, physics="faster")
+    assert env.model.opt.timestep == 0.004
+    assert env.model.opt.solver == mujoco.mjtSolver.mjSOL_CG and env.model.opt.iterations == 4
+    assert env.n_substeps == 5  # 20 ms control period / 4 ms
+    env = PouringEnv("1d", "cpu", n_particles=2, duration=0.1, physics=faster, iterations=7)
+    assert env.model.opt.iterations == 7 and env.physics.solver == "CG"
+    # Warp buffers: the measured peak (398 per world) with a 25 % margin, scaled with the batch
+    assert physics.default_config().warp_sizes(3) == {"naconmax": 3 * 498, "njmax": 498}
+    with pytest.raises(ValueError, match="unknown physics preset 'fastest'"):
+        physics.default_config("fastest")
+    with pytest.raises(ValueError, match=r"unknown physics settings \['solvr'\]"):
+        PouringEnv("1d", "cpu", n_particles=2, duration=0.1, solvr="CG")
+    with pytest.raises(ValueError, match="solver must be 'Newton' or 'CG'"):
+        physics.PhysicsConfig(solver="PGS")
 
 
 @pytest.mark.slow
