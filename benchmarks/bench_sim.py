@@ -95,12 +95,14 @@ def bench_cpu(a) -> dict:
     import mujoco
     from mujoco import rollout
 
+    from envs import mujoco_c
+
     env = _env(a, "cpu")
     nthread = os.cpu_count() or 1
     _, _, h, q_init, targets, qpos0 = _inputs(env, a, 1)
     # controls for cpu_steps physics steps (the episode's schedule, repeated if shorter)
     per = [
-        env.ctrl_schedule(targets[:, t - 1] if t else q_init, targets[:, t])[0]
+        mujoco_c.ctrl_schedule(env, targets[:, t - 1] if t else q_init, targets[:, t])[0]
         for t in range(env.n_steps)
     ]
     ctrl = np.concatenate(per)
@@ -117,7 +119,7 @@ def bench_cpu(a) -> dict:
     single = a.cpu_steps / (time.perf_counter() - t0)
 
     batch = a.cpu_batch or 4 * nthread
-    state = env.initial_state(qpos0, q_init, h)
+    state = mujoco_c.initial_state(env, qpos0, q_init, h)
     state = np.repeat(state, batch, axis=0)
     datas = [mujoco.MjData(m) for _ in range(nthread)]
     with rollout.Rollout(nthread=nthread) as r:
@@ -139,15 +141,15 @@ def bench_cpu(a) -> dict:
 def bench_mjx(a) -> list[dict]:
     import jax
 
-    from envs.pouring import check_warp_overflow
+    from envs.mjx_engine import check_warp_overflow
 
     env = _env(a, "mjx")
     steps = env.n_steps * env.n_substeps
     out = []
     for batch in [int(b) for b in a.batch_sizes.split(",") if b]:
-        fn = env.mjx_episode_fn(record=False, batch=batch)  # Warp: one program per batch size
+        fn = env.mjx.episode_fn(record=False, batch=batch)  # Warp: one program per batch size
         _, n_active, h, q_init, targets, qpos0 = _inputs(env, a, batch)
-        args = env.mjx_inputs(n_active, h, q_init, targets, qpos0)
+        args = env.mjx.device_inputs(n_active, h, q_init, targets, qpos0)
         t0 = time.perf_counter()
         compiled = fn.lower(*args).compile()
         t_compile = time.perf_counter() - t0

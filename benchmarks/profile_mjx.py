@@ -47,7 +47,7 @@ def main(argv=None) -> dict:
         iterations=a.iterations,
         ls_iterations=a.ls_iterations,
     )
-    m = env.mjx_model()
+    m = env.mjx.put_model()
     c = np.array([[1.0]])
     _, _, _, q_init, _, qpos0 = env.prepare(c, np.zeros((1, env.n_steps, 1)))
     d0 = mujoco.MjData(env.model)

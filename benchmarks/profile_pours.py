@@ -31,6 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from envs import mujoco_c
 from envs.pouring import PHYSICS_PRESETS
 
 #: (report name, mjtTimer name); shares are of mjTIMER_STEP
@@ -96,7 +97,7 @@ def profile(env, contexts, trajectories, control_steps=None) -> dict:
         q_prev = q_init[b : b + 1]
         t0 = time.perf_counter()
         for t in range(n_steps):
-            schedule = env.ctrl_schedule(q_prev, targets[b : b + 1, t])[0]
+            schedule = mujoco_c.ctrl_schedule(env, q_prev, targets[b : b + 1, t])[0]
             q_prev = targets[b : b + 1, t]
             for ctrl in schedule:
                 d.ctrl[:] = ctrl
@@ -113,7 +114,7 @@ def profile(env, contexts, trajectories, control_steps=None) -> dict:
         durations = np.array([d.timer[i].duration for i in range(len(d.timer))])
         timers = durations if timers is None else timers + durations
         in_mug.append(
-            int(env.counts_cpu(d.qpos[None].copy(), h[b : b + 1], n_active[b : b + 1])[0, 0])
+            int(mujoco_c.counts(env, d.qpos[None].copy(), h[b : b + 1], n_active[b : b + 1])[0, 0])
         )
     step_time = timers[mujoco.mjtTimer.mjTIMER_STEP]
     shares = {

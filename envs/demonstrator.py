@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import kinematics, scene
+from envs import kinematics, mujoco_c, particles, scene
 from envs.pouring import PouringEnv
 
 FLOW_WINDOW = 0.2  # s over which the outflow rate is measured
@@ -129,8 +129,8 @@ def demonstrate(
     h = env.grasp_heights(c)
     q_init = env.home_arm_qpos(h)
     qpos0 = env.initial_qpos(n_active, q_init)
-    state = env.initial_state(qpos0, q_init, h)
-    stepper = env.cpu_stepper(h)
+    state = mujoco_c.initial_state(env, qpos0, q_init, h)
+    stepper = mujoco_c.CpuStepper(env, h)
     n = env.n_particles
     active = np.arange(n)[None] < n_active[:, None]
     tau = (4.0 / 3.0 * np.pi * scene.PARTICLE_RADIUS**3 * scene.PARTICLE_DENSITY) / max(
@@ -157,10 +157,10 @@ def demonstrate(
             vel = qvel[:, scene.N_ARM :].reshape(b, n, 3)
             ppos, pmat = (np.asarray(a, float) for a in kinematics.pitcher_pose_from_tilt(theta))
             in_p = (
-                np.stack([scene.in_pitcher_frame(pos[i], ppos[i], pmat[i]) for i in range(b)])
+                np.stack([particles.in_pitcher_frame(pos[i], ppos[i], pmat[i]) for i in range(b)])
                 & active
             )
-            mug = scene.in_mug(pos) & active
+            mug = particles.in_mug(pos) & active
             left = active.sum(1) - in_p.sum(1)  # left the pitcher (mug, flight, spilled)
             left_hist.append(left.astype(float))
             rate = (left_hist[-1] - left_hist[max(0, len(left_hist) - 1 - window)]) / (window * dt)
@@ -204,11 +204,11 @@ def demonstrate(
             tpos, tmat = env.target_poses(cmd[:, None], h)
             q_next = np.asarray(ik(tpos[:, 0], tmat[:, 0], jnp.asarray(q_prev, jnp.float32)))
             q_next = q_next.astype(float)
-            state = stepper.step(state, env.ctrl_schedule(q_prev, q_next))
+            state = stepper.step(state, mujoco_c.ctrl_schedule(env, q_prev, q_next))
             q_prev = q_next
     finally:
         stepper.close()
-    counts = env.counts_cpu(stepper.qpos(state), h, n_active)
+    counts = mujoco_c.counts(env, stepper.qpos(state), h, n_active)
     return DemoResult(
         trajectories=traj,
         tilt=tilt,

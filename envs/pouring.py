@@ -28,22 +28,24 @@ Timing
 
 Cost
     ``task_cost`` = |final in_mug - desired| (the paper's l2 error on the particle count of a
-    single pour). Counts at the end (``scene.count_particles`` rules): in the mug takes
+    single pour). Counts at the end (``particles.count_particles`` rules): in the mug takes
     precedence, then in the pitcher, everything else (including particles still in flight)
     is spilled, so in_mug + in_pitcher + spilled = particles poured into the pitcher.
 
 Backends
     ``"cpu"``: MuJoCo C through ``mujoco.rollout`` (threads over the batch), one call per
-    control step, the solver warm start reset to zero at each call (deterministic).
-    ``"mjx"``: ``jax.jit(jax.vmap(episode))`` with ``lax.scan`` over control steps and
+    control step, the solver warm start reset to zero at each call (deterministic;
+    ``envs/mujoco_c.py``).
+    ``"mjx"``: ``jax.jit(jax.vmap(episode))`` (``envs/mjx_engine.py``) with ``lax.scan`` over control steps and
     substeps (state in, state out); ``impl`` is passed to ``mjx.put_model`` (``"jax"``,
     ``"warp"``). The grasp height (3-D task) changes only ``model.body_pos`` of the pitcher,
     so the MJX model is vmapped over that one field and MuJoCo C gets a model per height.
-    The MJX backend caps the collision work by default (``scene.mjx_numerics``:
+    The MJX backend caps the collision work by default (``envs/physics.py``:
     ``max_geom_pairs`` 1000, ``max_contact_points`` 500 for 100 particles, chosen from the
     contacts MuJoCo C sees in full pours; pass either as a keyword to override, None to
     drop the cap). ``impl="warp"`` needs warp-lang (``mujoco-mjx[warp]``) and runs on a CUDA
-    GPU, else on the CPU; the constructor says what is missing.
+    GPU, else on the CPU; the constructor says what is missing. Its buffers come from the
+    physics config, and an overflow raises RuntimeError.
     ``"hybrid"``: both at once. A batch is split (``cpu_share``, or the caller's ``on_cpu``
     mask): the MJX part is dispatched first (JAX dispatch is asynchronous) and MuJoCo C
     pours the rest on the host's threads meanwhile, so a GPU host can pour at up to the sum
@@ -66,8 +68,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from envs import kinematics, scene
+from envs import kinematics, mujoco_c, particles, scene
 from envs import physics as physics_config
+from envs.mjx_engine import MjxEngine, check_warp_available
 
 TASKS = ("1d", "2d", "3d")
 BACKENDS = ("cpu", "mjx", "hybrid")
@@ -134,20 +137,6 @@ class RolloutResult:
         return np.abs(self.in_mug - self.desired).astype(float)
 
 
-def count_masked(positions, pitcher_pos, pitcher_mat, n_active):
-    """(n_mug, n_pitcher, n_spilled) of the first ``n_active`` particles (traceable in JAX).
-
-    positions (n, 3); pitcher pose (3,), (3, 3). Same rules as ``scene.count_particles``.
-    """
-    xp = jnp if isinstance(positions, jax.Array) else np
-    active = xp.arange(positions.shape[0]) < n_active
-    mug = scene.in_mug(positions) & active
-    pit = scene.in_pitcher_frame(positions, pitcher_pos, pitcher_mat) & active & ~mug
-    n_mug = mug.sum()
-    n_pit = pit.sum()
-    return n_mug, n_pit, n_active - n_mug - n_pit
-
-
 class PouringEnv:
     """Batched pouring environment (see the module docstring for contexts, control, cost).
 
@@ -193,8 +182,8 @@ class PouringEnv:
             raise ValueError(f"task must be one of {TASKS}, got {task!r}")
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-        if not 1 <= n_particles <= len(scene.pitcher_lattice()):
-            raise ValueError(f"n_particles must lie in [1, {len(scene.pitcher_lattice())}]")
+        if not 1 <= n_particles <= len(particles.pitcher_lattice()):
+            raise ValueError(f"n_particles must lie in [1, {len(particles.pitcher_lattice())}]")
         if impl not in MJX_IMPLS:
             raise ValueError(f"impl must be one of {MJX_IMPLS}, got {impl!r}")
         if not 0.0 <= cpu_share <= 1.0:
@@ -242,8 +231,7 @@ class PouringEnv:
         self.cpu_share = float(cpu_share)
         self.ik_iterations = int(ik_iterations)
         self._models: dict[float, mujoco.MjModel] = {DEFAULT_GRASP_HEIGHT: self.model}
-        self._mjx_fns: dict[tuple[bool, int | None], object] = {}
-        self._mjx_model = None
+        self._mjx: MjxEngine | None = None
 
     # ---------------------------------------------------------------- contexts / inputs
     @property
@@ -352,7 +340,7 @@ class PouringEnv:
         """(B, nq): arm at ``q_init`` (B, 7), particles in the upright pitcher's lattice
         (first n_active) or parked (the same places in every environment)."""
         n_active = np.asarray(n_active).reshape(-1)
-        lattice = scene.pitcher_lattice()[: self.n_particles]
+        lattice = particles.pitcher_lattice()[: self.n_particles]
         inside = lattice @ scene.PITCHER_HOME_MAT.T + np.asarray(scene.PITCHER_HOME_POS)
         park = scene.park_positions(self.n_particles)
         out = np.empty((len(n_active), self.nq))
@@ -409,9 +397,9 @@ class PouringEnv:
         c, n_active, h, q_init, targets, qpos0 = self.prepare(contexts, trajectories)
         inputs = (n_active, h, q_init, targets, qpos0, record_every)
         if self.backend == "cpu":
-            counts, rec = self._rollout_cpu(*inputs)
+            counts, rec = mujoco_c.rollout(self, *inputs)
         elif self.backend == "mjx":
-            counts, rec = self._start_mjx(*inputs)()
+            counts, rec = self.mjx.start(*inputs)()
         else:
             counts, rec = self._rollout_hybrid(*inputs, self.cpu_mask(len(c), on_cpu))
         times = None
@@ -433,179 +421,13 @@ class PouringEnv:
         """(B,) |final particles in the mug - desired| of rolling out ``trajectories``."""
         return self.rollout(contexts, trajectories).cost
 
-    def counts_cpu(self, qpos, grasp_height, n_active) -> np.ndarray:
-        """(B, 3) [in_mug, in_pitcher, spilled] of states qpos (B, nq) (MuJoCo C FK)."""
-        out = np.empty((len(qpos), 3), dtype=int)
-        # one MjData (each has a 32 MB arena); models of all grasp heights share its sizes
-        d = mujoco.MjData(self.model)
-        for b in range(len(qpos)):
-            m = self.model_for(grasp_height[b])
-            d.qpos[:] = qpos[b]
-            mujoco.mj_kinematics(m, d)
-            pos, mat = scene.pitcher_pose(d)
-            out[b] = count_masked(scene.particle_positions(qpos[b]), pos, mat, n_active[b])
-        return out
-
-    def ctrl_schedule(self, q_prev, q_next) -> np.ndarray:
-        """(B, n_sub, 7) servo targets over one control period, linear from q_prev to q_next."""
-        w = (np.arange(1, self.n_substeps + 1) / self.n_substeps)[None, :, None]
-        return q_prev[:, None] + w * (q_next - q_prev)[:, None]
-
-    def initial_state(self, qpos0, q_init, grasp_height) -> np.ndarray:
-        """(B, nstate) MuJoCo full-physics states at rest."""
-        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-        n = mujoco.mj_stateSize(self.model, spec)
-        out = np.empty((len(qpos0), n))
-        d = mujoco.MjData(self.model)
-        for b in range(len(qpos0)):
-            m = self.model_for(grasp_height[b])
-            mujoco.mj_resetData(m, d)
-            d.qpos[:] = qpos0[b]
-            d.ctrl[:] = q_init[b]
-            mujoco.mj_getState(m, d, out[b], spec)
-        return out
-
-    def cpu_stepper(self, grasp_height):
-        """A ``CpuStepper`` that advances B MuJoCo C states one control period at a time."""
-        return CpuStepper(self, grasp_height)
-
-    def _rollout_cpu(self, n_active, h, q_init, targets, qpos0, record_every):
-        stepper = self.cpu_stepper(h)
-        state = self.initial_state(qpos0, q_init, h)
-        rec = [qpos0.copy()] if record_every else None
-        q_prev = q_init
-        try:
-            for t in range(self.n_steps):
-                state = stepper.step(state, self.ctrl_schedule(q_prev, targets[:, t]))
-                q_prev = targets[:, t]
-                if record_every and (t + 1) % record_every == 0:
-                    rec.append(stepper.qpos(state))
-        finally:
-            stepper.close()
-        counts = self.counts_cpu(stepper.qpos(state), h, n_active)
-        return counts, (np.stack(rec, axis=1) if rec is not None else None)
-
     # ---------------------------------------------------------------- MJX
-    def mjx_model(self):
-        """The ``mjx.Model`` of the scene (built once)."""
-        if self._mjx_model is None:
-            from mujoco import mjx
-
-            kw = {} if self.impl is None else {"impl": self.impl}
-            self._mjx_model = mjx.put_model(self.model, **kw)
-        return self._mjx_model
-
-    def warp_sizes(self, batch: int) -> dict[str, int]:
-        """``mjx.make_data`` sizes for MJX's Warp implementation and a batch of ``batch``
-        (``PhysicsConfig.warp_sizes``: from the measured peaks, envs/physics.py).
-
-        MuJoCo Warp ignores the MJX caps and keeps its own contact buffer, shared by all
-        worlds (``naconmax``), and ``njmax`` constraint rows per world; its defaults (~64)
-        are far too small here.
-        """
-        return self.physics.warp_sizes(batch)
-
-    def mjx_episode_fn(self, record: bool, batch: int | None = None):
-        """jit(vmap(episode)): (body_pos (B, 3), qpos0 (B, nq), q_init (B, 7),
-        targets (B, T, 7), n_active (B,)) -> (counts (B, 3), qpos (B, T, nq) or None,
-        overflow (B, ...) int: MuJoCo Warp's overflow flags after the episode, 0 for JAX).
-
-        ``batch`` = B is needed for ``impl="warp"`` only (its contact buffer spans the
-        batch); the JAX implementation serves any B.
-        """
-        warp = self.impl == "warp"
-        if warp and batch is None:
-            raise ValueError("impl='warp' needs the batch size")
-        key = (record, batch if warp else None)
-        if key in self._mjx_fns:
-            return self._mjx_fns[key]
-        from mujoco import mjx
-
-        mx = self.mjx_model()
-        if warp:  # Warp's make_data takes the MjModel and explicit buffer sizes
-            d_template = mjx.make_data(self.model, impl="warp", **self.warp_sizes(batch))
-        else:
-            kw = {} if self.impl is None else {"impl": self.impl}
-            d_template = mjx.make_data(mx, **kw)
-        n_sub = self.n_substeps
-        pid = scene.PITCHER_BODY_ID
-
-        def episode(body_pos, qpos0, q_init, targets, n_active):
-            m = mx.replace(body_pos=mx.body_pos.at[pid].set(body_pos))
-            d = d_template.replace(qpos=qpos0, ctrl=q_init)
-
-            def control_step(carry, q_next):
-                d, q_prev = carry
-
-                def substep(d, k):
-                    w = (k + 1).astype(q_prev.dtype) / n_sub
-                    d = d.replace(ctrl=q_prev + w * (q_next - q_prev))
-                    return mjx.step(m, d), None
-
-                d, _ = jax.lax.scan(substep, d, jnp.arange(n_sub))
-                return (d, q_next), (d.qpos if record else None)
-
-            (d, _), rec = jax.lax.scan(control_step, (d, q_init), targets)
-            d = mjx.kinematics(m, d)
-            pos, mat = scene.pitcher_pose(d, pid)
-            counts = count_masked(scene.particle_positions(d.qpos), pos, mat, n_active)
-            # MuJoCo Warp ORs its overflow flags into d.overflow at every step (never cleared)
-            overflow = d._impl.overflow if warp else jnp.zeros((), jnp.int32)
-            return jnp.stack(counts), rec, overflow
-
-        fn = jax.jit(jax.vmap(episode))
-        self._mjx_fns[key] = fn
-        return fn
-
-    def mjx_inputs(self, n_active, h, q_init, targets, qpos0):
-        """Device arrays for ``mjx_episode_fn`` (float32 unless x64 is on)."""
-        f = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-        bp = np.stack([kinematics.pitcher_body_pos(x) for x in h])
-        return (
-            jnp.asarray(bp, f),
-            jnp.asarray(qpos0, f),
-            jnp.asarray(q_init, f),
-            jnp.asarray(targets, f),
-            jnp.asarray(n_active, jnp.int32),
-        )
-
-    def shard_batch(self, arrays: tuple) -> tuple[tuple, int]:
-        """Split the batch axis of ``arrays`` across all JAX devices (JAX implementation).
-
-        With one device (or ``impl="warp"``, whose contact buffer spans one device's batch)
-        the arrays are returned as they are. Otherwise the batch is padded with copies of its
-        last environment to a multiple of the device count and placed with a
-        ``NamedSharding``; the jitted episode then runs data-parallel on every device.
-        Returns the arrays and the number of padding environments.
-        """
-        devices = jax.devices()
-        if len(devices) < 2 or self.impl == "warp":
-            return arrays, 0
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-        pad = -arrays[0].shape[0] % len(devices)
-        if pad:
-            arrays = tuple(jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) for a in arrays)
-        sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
-        return tuple(jax.device_put(a, sharding) for a in arrays), pad
-
-    def _start_mjx(self, n_active, h, q_init, targets, qpos0, record_every):
-        """Dispatch an MJX rollout; returns ``finish() -> (counts (B, 3), qpos or None)``,
-        which waits for it (JAX dispatch is asynchronous: the host is free until then)."""
-        b = len(qpos0)
-        inputs, pad = self.shard_batch(self.mjx_inputs(n_active, h, q_init, targets, qpos0))
-        fn = self.mjx_episode_fn(bool(record_every), b + pad)
-        counts, rec, overflow = fn(*inputs)
-
-        def finish():
-            check_warp_overflow(np.asarray(overflow)[:b])
-            out = np.asarray(counts, dtype=int)[:b]
-            if not record_every:
-                return out, None
-            r = np.asarray(rec[:b], dtype=float)[:, record_every - 1 :: record_every]
-            return out, np.concatenate([qpos0[:, None], r], axis=1)
-
-        return finish
+    @property
+    def mjx(self) -> MjxEngine:
+        """The MJX engine of this environment (``envs.mjx_engine``; built on first use)."""
+        if self._mjx is None:
+            self._mjx = MjxEngine(self)
+        return self._mjx
 
     def cpu_mask(self, batch: int, on_cpu=None) -> np.ndarray:
         """(batch,) bool: the environments MuJoCo C pours in a ``"hybrid"`` rollout."""
@@ -624,9 +446,11 @@ class PouringEnv:
         on_mjx = ~on_cpu
         parts = []
         if on_mjx.any():  # dispatched first: MJX runs while MuJoCo C pours its part below
-            finish = self._start_mjx(*(a[on_mjx] for a in arrays), record_every)
+            finish = self.mjx.start(*(a[on_mjx] for a in arrays), record_every)
         if on_cpu.any():
-            parts.append((on_cpu, self._rollout_cpu(*(a[on_cpu] for a in arrays), record_every)))
+            parts.append(
+                (on_cpu, mujoco_c.rollout(self, *(a[on_cpu] for a in arrays), record_every))
+            )
         if on_mjx.any():
             parts.append((on_mjx, finish()))
         counts = np.empty((len(qpos0), 3), dtype=int)
@@ -637,110 +461,6 @@ class PouringEnv:
                 rec = np.empty((len(qpos0), *part_rec.shape[1:])) if rec is None else rec
                 rec[mask] = part_rec
         return counts, rec
-
-
-#: MuJoCo Warp's overflow flags of a buffer that is too small (its ``OverflowType``; the
-#: solver's iteration-limit flags are not overflows), with the PhysicsConfig field to raise
-WARP_BUFFER_OVERFLOWS = {
-    1 << 0: "constraint rows (nefc > njmax): raise warp_rows_per_world",
-    1 << 1: "Jacobian entries (njmax_nnz): raise warp_rows_per_world",
-    1 << 2: "broad-phase pairs: raise warp_contacts_per_world",
-    1 << 3: "contacts (nacon > naconmax): raise warp_contacts_per_world",
-    1 << 4: "CCD buffer (naccdmax)",
-    1 << 7: "island dofs (nvmax)",
-    1 << 8: "EPA horizon buffer",
-}
-
-
-def check_warp_overflow(flags) -> None:
-    """RuntimeError naming every MuJoCo Warp buffer that overflowed in any environment of a
-    batch (``flags``: the episodes' overflow bit masks); contacts are never dropped silently."""
-    flags = np.asarray(flags, dtype=np.int64)
-    per_env = np.bitwise_or.reduce(flags.reshape(len(flags), -1), axis=1) & sum(
-        WARP_BUFFER_OVERFLOWS
-    )
-    bits = int(np.bitwise_or.reduce(per_env, initial=0))
-    hit = [(bit, why) for bit, why in WARP_BUFFER_OVERFLOWS.items() if bits & bit]
-    if hit:
-        worlds = np.flatnonzero(per_env)
-        raise RuntimeError(
-            "MuJoCo Warp ran out of buffer space in environments "
-            f"{worlds.tolist()} (the counts would miss contacts): "
-            + "; ".join(why for _, why in hit)
-            + " (envs/physics.py PhysicsConfig, PouringEnv(physics=...))"
-        )
-
-
-def check_warp_available() -> None:
-    """Raise RuntimeError naming what MJX's Warp implementation lacks on this machine:
-    warp-lang (``pip install 'mujoco-mjx[warp]'``; bpromp-jax's ``warp`` extra) or MJX's MuJoCo
-    Warp bindings. Warp runs on a CUDA GPU, or on the CPU where JAX sees no GPU (MJX picks the
-    device; warp-lang's CPU compiler builds the kernels once, cached in ~/.cache/warp).
-    Returns None when all is there."""
-    try:
-        from mujoco.mjx import warp as mjxw  # prints "Failed to import warp" if absent
-    except ImportError as e:  # pragma: no cover - mujoco-mjx is a dependency
-        raise RuntimeError(f"impl='warp' needs mujoco-mjx, which does not import: {e}") from e
-    if not mjxw.WARP_INSTALLED:
-        missing = "warp-lang (pip install 'mujoco-mjx[warp]')"
-    elif mjxw.mujoco_warp is None:
-        missing = "MJX's MuJoCo Warp bindings (mujoco.mjx.third_party.mujoco_warp)"
-    else:
-        return
-    raise RuntimeError(
-        f"PouringEnv(backend='mjx', impl='warp') needs MuJoCo Warp; missing: {missing}. "
-        "Use impl='jax' (or None) to run MJX's JAX implementation instead."
-    )
-
-
-class CpuStepper:
-    """Advances B MuJoCo C full-physics states by one control period with ``mujoco.rollout``
-    (threads over the batch). Shared by ``PouringEnv`` and the demonstrator, so that a
-    recorded demonstration replays exactly."""
-
-    def __init__(self, env: PouringEnv, grasp_height) -> None:
-        from mujoco import rollout
-
-        self.env = env
-        self.models = [env.model_for(x) for x in np.asarray(grasp_height).reshape(-1)]
-        n = len(self.models)
-        self.nthread = max(1, min(env.nthread, n))
-        self.datas = [mujoco.MjData(self.models[0]) for _ in range(self.nthread)]
-        self._roll = rollout.Rollout(nthread=self.nthread) if self.nthread > 1 else None
-        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-        self.nstate = mujoco.mj_stateSize(env.model, spec)
-        self._buf = np.empty((n, env.n_substeps, self.nstate))
-        self._warm = np.zeros((n, env.model.nv))
-
-    def step(self, state: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
-        """state (B, nstate), ctrl (B, n_sub, 7) -> state after n_sub physics steps."""
-        from mujoco import rollout
-
-        kw = dict(
-            nstep=self.env.n_substeps,
-            state=self._buf,
-            initial_warmstart=self._warm,
-            skip_checks=False,
-        )
-        if self._roll is not None:
-            out, _ = self._roll.rollout(self.models, self.datas, state, ctrl, **kw)
-        else:
-            out, _ = rollout.rollout(self.models, self.datas, state, ctrl, **kw)
-        return out[:, -1].copy()
-
-    def qpos(self, state: np.ndarray) -> np.ndarray:
-        """(B, nq) from full-physics states (time, qpos, qvel, ...)."""
-        return state[:, 1 : 1 + self.env.nq].copy()
-
-    def qvel(self, state: np.ndarray) -> np.ndarray:
-        """(B, nv)."""
-        nq, nv = self.env.nq, self.env.model.nv
-        return state[:, 1 + nq : 1 + nq + nv].copy()
-
-    def close(self) -> None:
-        if self._roll is not None:
-            self._roll.close()
-            self._roll = None
 
 
 #: (B, T) tilts, (B,) grasp heights -> (B, T, 6) commands; jitted: the demonstrator calls

@@ -21,7 +21,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from envs import kinematics, scene
+from envs import kinematics, particles, scene
 
 
 def pitcher_pose_from_qpos(arm_qpos, grasp_height: float) -> tuple[np.ndarray, np.ndarray]:
@@ -92,18 +92,18 @@ def plot_states(
     mug = _mug_outline()
     for ax, i in zip(axes[0], sel, strict=True):
         pos, mat = pitcher_pose_from_qpos(q[i, : scene.N_ARM], grasp_height)
-        parts = scene.particle_positions(q[i])[:n]
+        parts = particles.particle_positions(q[i])[:n]
         ax.plot(*_pitcher_outline(pos, mat).T, color="0.3", lw=2)
         ax.plot(mug[:, 0], mug[:, 1], color="tab:brown", lw=2)
         ax.axhline(scene.TABLE_TOP_Z, color="0.6", lw=1)
-        colors = np.where(scene.in_mug(parts), "tab:green", "tab:blue")
+        colors = np.where(particles.in_mug(parts), "tab:green", "tab:blue")
         ax.scatter(parts[:, 1], parts[:, 2], s=12, c=colors)
         ax.set_xlim(-0.25, 0.2)
         ax.set_ylim(-0.02, 0.32)
         ax.set_aspect("equal")
         ax.set_xlabel("y (m)")
         title = f"t = {times[i]:.2f} s" if times is not None else f"state {i}"
-        ax.set_title(f"{title}\nmug {int(scene.in_mug(parts).sum())}", fontsize=9)
+        ax.set_title(f"{title}\nmug {int(particles.in_mug(parts).sum())}", fontsize=9)
     axes[0, 0].set_ylabel("z (m)")
     fig.tight_layout()
     if path is not None:

@@ -9,8 +9,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs import datasets, kinematics, physics, scene
-from envs.pouring import PHYSICS_PRESETS, PouringEnv, count_masked
+from envs import datasets, kinematics, mujoco_c, particles, physics, scene
+from envs.particles import count_masked
+from envs.pouring import PHYSICS_PRESETS, PouringEnv
 
 
 def _ramp(env: PouringEnv, deg: float, ramp_s: float) -> np.ndarray:
@@ -64,7 +65,7 @@ def test_full_tilt_empties_pitcher_and_counts_are_conserved(env20):
     for b in (1,):  # the half-full pitcher: particles 10..19 are parked
         n = res.n_poured[b]
         for q in res.qpos[b]:
-            pos = scene.particle_positions(q)
+            pos = particles.particle_positions(q)
             assert np.abs(pos[n:] - park[n:]).max() < 2e-3
 
 
@@ -361,7 +362,7 @@ def test_warp_impl_matches_mujoco_c_on_a_short_pour():
 def test_warp_overflow_flags_name_the_buffer_and_the_environments():
     """Only buffer overflows stop a rollout (the solver's iteration-limit flags, 1 << 9 and
     1 << 10, are set by every CG-4 step); the message names the buffer and the worlds."""
-    from envs.pouring import check_warp_overflow
+    from envs.mjx_engine import check_warp_overflow
 
     check_warp_overflow(np.array([0, 1 << 9, (1 << 9) | (1 << 10)]))
     with pytest.raises(RuntimeError, match=r"environments \[2\].*raise warp_contacts_per_world"):
@@ -420,19 +421,19 @@ from envs.pouring import PouringEnv
 assert len(jax.devices()) == 2
 env = PouringEnv("1d", "mjx", n_particles=2, duration=0.1)
 a, b = jnp.arange(3.0)[:, None] * jnp.ones((3, 4)), jnp.arange(3)
-(sa, sb), pad = env.shard_batch((a, b))
+(sa, sb), pad = env.mjx.shard_batch((a, b))
 assert pad == 1 and sa.shape == (4, 4) and sb.shape == (4,)
 np.testing.assert_array_equal(sa[3], a[2])  # padded with the last environment
 assert len(sa.sharding.device_set) == 2 and sa.sharding.shard_shape(sa.shape) == (2, 4)
 f = jax.jit(jax.vmap(lambda x, i: x.sum() * (i + 1)))
 np.testing.assert_array_equal(f(sa, sb)[:3], f(a, b))  # data-parallel, same per environment
-assert env.shard_batch((a[:2], b[:2]))[1] == 0
+assert env.mjx.shard_batch((a[:2], b[:2]))[1] == 0
 print("OK")
 """
 
 
 def test_mjx_batches_split_across_devices_padded_with_the_last_environment():
-    """``PouringEnv.shard_batch`` on 2 forced host devices: a batch of 3 is padded with a copy of
+    """``MjxEngine.shard_batch`` on 2 forced host devices: a batch of 3 is padded with a copy of
     its last environment to 4, placed 2 per device, and a vmapped program over it gives each
     environment what it gives unsharded (the MJX episode is such a program)."""
     import os
@@ -453,7 +454,7 @@ def test_mjx_batches_split_across_devices_padded_with_the_last_environment():
 
 
 def test_hybrid_assembles_each_environment_from_its_backend(monkeypatch):
-    """``_rollout_hybrid`` dispatches the MJX part first and writes every environment's counts
+    """The hybrid rollout dispatches the MJX part first and writes every environment's counts
     and records back in its place, whatever the mask (MJX faked by MuJoCo C on the same inputs,
     offset so that a misplaced row shows)."""
     env = PouringEnv("1d", "hybrid", n_particles=4, duration=0.2)
@@ -461,14 +462,14 @@ def test_hybrid_assembles_each_environment_from_its_backend(monkeypatch):
 
     def fake_mjx(*arrays):
         calls.append(len(arrays[-2]))
-        counts, rec = env._rollout_cpu(*arrays)
+        counts, rec = mujoco_c.rollout(env, *arrays)
         return lambda: (counts + 100, rec + 100.0)
 
-    monkeypatch.setattr(env, "_start_mjx", fake_mjx)
+    monkeypatch.setattr(env.mjx, "start", fake_mjx)
     c = np.array([[0.3], [1.0], [0.5], [0.75], [0.9]])
     x = np.deg2rad(np.linspace(0.0, 120.0, env.n_steps))[None, :, None].repeat(len(c), 0)
     _, *inputs = env.prepare(c, x)
-    alone_counts, alone_rec = env._rollout_cpu(*inputs, 2)
+    alone_counts, alone_rec = mujoco_c.rollout(env, *inputs, 2)
     for on_cpu in ([True, False, True, False, False], [False] * 5, [True] * 5):
         on_cpu = np.array(on_cpu)
         calls.clear()

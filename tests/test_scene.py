@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs import scene
+from envs import particles, scene
 
 # --- Franka datasheet (Craig / modified DH) ---------------------------------------------
 DH_A = [0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088]
@@ -170,14 +170,14 @@ def test_home_places_pitcher_upright_next_to_mug(model100):
     d = mujoco.MjData(model100)
     d.qpos[:7] = scene.HOME_QPOS
     mujoco.mj_kinematics(model100, d)
-    pos, mat = scene.pitcher_pose(d)
+    pos, mat = particles.pitcher_pose(d)
     assert np.abs(pos - scene.PITCHER_HOME_POS).max() < 1e-6
     assert np.abs(mat - scene.PITCHER_HOME_MAT).max() < 1e-6
     assert mat[2, 2] > 0.999999  # upright
     edge = d.site("pour_edge").xpos
     assert np.allclose(edge, scene.POUR_EDGE_HOME, atol=1e-6)
     # the pouring edge is above the mug's opening, above its rim
-    assert scene.in_mug(np.array([[edge[0], edge[1], scene.MUG_RIM_Z - 1e-3]]))[0]
+    assert particles.in_mug(np.array([[edge[0], edge[1], scene.MUG_RIM_Z - 1e-3]]))[0]
     assert edge[2] > scene.MUG_RIM_Z
     # the pitcher's body stays outside the mug's footprint and above the table
     wall = pos[:2] - mat[:2, 0] * (scene.PITCHER_INNER_RADIUS + scene.WALL_THICKNESS)
@@ -190,28 +190,28 @@ def test_home_places_pitcher_upright_next_to_mug(model100):
 
 def test_predicates_and_counts(model100):
     d = mujoco.MjData(model100)
-    scene.reset(model100, d, 30)
-    pos = scene.particle_positions(d.qpos)
+    particles.reset(model100, d, 30)
+    pos = particles.particle_positions(d.qpos)
     assert pos.shape == (100, 3)
-    assert scene.in_pitcher(pos[:30], d).all() and not scene.in_mug(pos[:30]).any()
-    assert not scene.in_pitcher(pos[30:], d).any() and not scene.in_mug(pos[30:]).any()
-    assert tuple(int(c) for c in scene.count_particles(pos, d, 30)) == (0, 30, 0)
-    assert not scene.spilled(pos, d, 30).any()
+    assert particles.in_pitcher(pos[:30], d).all() and not particles.in_mug(pos[:30]).any()
+    assert not particles.in_pitcher(pos[30:], d).any() and not particles.in_mug(pos[30:]).any()
+    assert tuple(int(c) for c in particles.count_particles(pos, d, 30)) == (0, 30, 0)
+    assert not particles.spilled(pos, d, 30).any()
     moved = pos.copy()
     moved[0] = [scene.MUG_POS[0], scene.MUG_POS[1], scene.MUG_FLOOR_Z + 0.02]
     moved[1] = [2.0, 2.0, scene.FLOOR_Z + 0.01]
-    n = tuple(int(c) for c in scene.count_particles(moved, d, 30))
+    n = tuple(int(c) for c in particles.count_particles(moved, d, 30))
     assert n == (1, 28, 1) and sum(n) == 30
-    assert scene.spilled(moved, d, 30).sum() == 1
+    assert particles.spilled(moved, d, 30).sum() == 1
     with pytest.raises(ValueError):
-        scene.initial_particle_positions(101, model100)
+        particles.initial_particle_positions(101, model100)
 
 
 def test_particles_rest_in_upright_pitcher_for_one_second(model100):
     m = model100
     d = mujoco.MjData(m)
-    scene.reset(m, d, 100)
-    start = scene.particle_positions(d.qpos).copy()
+    particles.reset(m, d, 100)
+    start = particles.particle_positions(d.qpos).copy()
     assert (
         np.linalg.norm(start[:100, None] - start[None, :100], axis=-1)[
             ~np.eye(100, dtype=bool)
@@ -220,9 +220,9 @@ def test_particles_rest_in_upright_pitcher_for_one_second(model100):
     )
     for _ in range(int(1.0 / m.opt.timestep)):
         mujoco.mj_step(m, d)
-    pos = scene.particle_positions(d.qpos)
+    pos = particles.particle_positions(d.qpos)
     assert np.isfinite(d.qpos).all()
-    assert tuple(int(c) for c in scene.count_particles(pos, d, 100)) == (0, 100, 0)
+    assert tuple(int(c) for c in particles.count_particles(pos, d, 100)) == (0, 100, 0)
     assert np.abs(d.qvel[7:]).max() < 0.5  # settled, no explosion
     assert np.abs(d.qpos[:7] - scene.HOME_QPOS).max() < 5e-3  # the arm holds the pitcher
     # parked particles (none here) / the pitcher frame did not drift
@@ -232,25 +232,25 @@ def test_particles_rest_in_upright_pitcher_for_one_second(model100):
 def test_parked_particles_are_inert():
     m = scene.load_model(n_particles=12)
     d = mujoco.MjData(m)
-    scene.reset(m, d, 2)
+    particles.reset(m, d, 2)
     park = scene.park_positions(12)
     for _ in range(150):
         mujoco.mj_step(m, d)
-    pos = scene.particle_positions(d.qpos)
+    pos = particles.particle_positions(d.qpos)
     assert np.abs(pos[2:] - park[2:]).max() < 2e-3
-    assert tuple(int(c) for c in scene.count_particles(pos, d, 2)) == (0, 2, 0)
+    assert tuple(int(c) for c in particles.count_particles(pos, d, 2)) == (0, 2, 0)
 
 
 def _drop_into_mug(n: int, seconds: float):
     m = scene.load_model(n_particles=n)
     d = mujoco.MjData(m)
-    scene.reset(m, d, 0)
-    lattice = scene.cylinder_lattice(scene.MUG_INNER_RADIUS, 1.0, n)
+    particles.reset(m, d, 0)
+    lattice = particles.cylinder_lattice(scene.MUG_INNER_RADIUS, 1.0, n)
     assert len(lattice) == n
     lattice += [scene.MUG_POS[0], scene.MUG_POS[1], scene.MUG_RIM_Z + 0.01]  # column above the rim
     d.qpos[7:] = lattice.ravel()
     mujoco.mj_forward(m, d)
-    assert not scene.in_mug(scene.particle_positions(d.qpos)).any()
+    assert not particles.in_mug(particles.particle_positions(d.qpos)).any()
     for _ in range(int(seconds / m.opt.timestep)):
         mujoco.mj_step(m, d)
     assert np.isfinite(d.qpos).all()
@@ -259,15 +259,15 @@ def _drop_into_mug(n: int, seconds: float):
 
 def test_particle_dropped_above_mug_lands_in_it():
     _, d = _drop_into_mug(1, 0.4)
-    pos = scene.particle_positions(d.qpos)
-    assert scene.in_mug(pos)[0]
+    pos = particles.particle_positions(d.qpos)
+    assert particles.in_mug(pos)[0]
     assert pos[0, 2] == pytest.approx(scene.MUG_FLOOR_Z + scene.PARTICLE_RADIUS, abs=2e-3)
 
 
 def test_mug_holds_about_fifty():
     _, d = _drop_into_mug(55, 0.8)
-    pos = scene.particle_positions(d.qpos)
-    inside = int(scene.in_mug(pos).sum())
+    pos = particles.particle_positions(d.qpos)
+    inside = int(particles.in_mug(pos).sum())
     assert 45 <= inside <= 55, inside  # ~52 fit below the rim, the rest overflow
     assert np.abs(d.qvel[7:]).max() < 0.5
 

@@ -1,0 +1,195 @@
+"""MJX engine of the pouring environment: MJX's JAX implementation or MuJoCo Warp.
+
+``MjxEngine(env)`` builds the ``mjx.Model`` once, compiles ``jit(vmap(episode))`` per
+recording flag (and per batch size for Warp, whose contact buffer spans the batch), splits a
+batch across JAX devices (``shard_batch``) and dispatches a rollout asynchronously
+(``start``). MuJoCo Warp's overflow flags are checked after every episode
+(``check_warp_overflow``): a buffer too small never drops contacts silently.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs import kinematics, particles, scene
+
+#: MuJoCo Warp's overflow flags of a buffer that is too small (its ``OverflowType``; the
+#: solver's iteration-limit flags are not overflows), with the PhysicsConfig field to raise
+WARP_BUFFER_OVERFLOWS = {
+    1 << 0: "constraint rows (nefc > njmax): raise warp_rows_per_world",
+    1 << 1: "Jacobian entries (njmax_nnz): raise warp_rows_per_world",
+    1 << 2: "broad-phase pairs: raise warp_contacts_per_world",
+    1 << 3: "contacts (nacon > naconmax): raise warp_contacts_per_world",
+    1 << 4: "CCD buffer (naccdmax)",
+    1 << 7: "island dofs (nvmax)",
+    1 << 8: "EPA horizon buffer",
+}
+
+
+def check_warp_overflow(flags) -> None:
+    """RuntimeError naming every MuJoCo Warp buffer that overflowed in any environment of a
+    batch (``flags``: the episodes' overflow bit masks); contacts are never dropped silently."""
+    flags = np.asarray(flags, dtype=np.int64)
+    per_env = np.bitwise_or.reduce(flags.reshape(len(flags), -1), axis=1) & sum(
+        WARP_BUFFER_OVERFLOWS
+    )
+    bits = int(np.bitwise_or.reduce(per_env, initial=0))
+    hit = [(bit, why) for bit, why in WARP_BUFFER_OVERFLOWS.items() if bits & bit]
+    if hit:
+        worlds = np.flatnonzero(per_env)
+        raise RuntimeError(
+            "MuJoCo Warp ran out of buffer space in environments "
+            f"{worlds.tolist()} (the counts would miss contacts): "
+            + "; ".join(why for _, why in hit)
+            + " (envs/physics.py PhysicsConfig, PouringEnv(physics=...))"
+        )
+
+
+def check_warp_available() -> None:
+    """Raise RuntimeError naming what MJX's Warp implementation lacks on this machine:
+    warp-lang (``pip install 'mujoco-mjx[warp]'``; bpromp-jax's ``warp`` extra) or MJX's MuJoCo
+    Warp bindings. Warp runs on a CUDA GPU, or on the CPU where JAX sees no GPU (MJX picks the
+    device; warp-lang's CPU compiler builds the kernels once, cached in ~/.cache/warp).
+    Returns None when all is there."""
+    try:
+        from mujoco.mjx import warp as mjxw  # prints "Failed to import warp" if absent
+    except ImportError as e:  # pragma: no cover - mujoco-mjx is a dependency
+        raise RuntimeError(f"impl='warp' needs mujoco-mjx, which does not import: {e}") from e
+    if not mjxw.WARP_INSTALLED:
+        missing = "warp-lang (pip install 'mujoco-mjx[warp]')"
+    elif mjxw.mujoco_warp is None:
+        missing = "MJX's MuJoCo Warp bindings (mujoco.mjx.third_party.mujoco_warp)"
+    else:
+        return
+    raise RuntimeError(
+        f"PouringEnv(backend='mjx', impl='warp') needs MuJoCo Warp; missing: {missing}. "
+        "Use impl='jax' (or None) to run MJX's JAX implementation instead."
+    )
+
+
+class MjxEngine:
+    """MJX pours of a :class:`envs.pouring.PouringEnv`: ``jit(vmap(episode))`` with
+    ``lax.scan`` over control steps and substeps (state in, state out), the compiled episodes
+    cached per (recording, batch size for Warp)."""
+
+    def __init__(self, env) -> None:
+        self.env = env
+        self._model = None
+        self._fns: dict[tuple[bool, int | None], object] = {}
+
+    def put_model(self):
+        """The ``mjx.Model`` of the scene (built once)."""
+        if self._model is None:
+            from mujoco import mjx
+
+            kw = {} if self.env.impl is None else {"impl": self.env.impl}
+            self._model = mjx.put_model(self.env.model, **kw)
+        return self._model
+
+    def episode_fn(self, record: bool, batch: int | None = None):
+        """jit(vmap(episode)): (body_pos (B, 3), qpos0 (B, nq), q_init (B, 7),
+        targets (B, T, 7), n_active (B,)) -> (counts (B, 3), qpos (B, T, nq) or None,
+        overflow (B, ...) int: MuJoCo Warp's overflow flags after the episode, 0 for JAX).
+
+        ``batch`` = B is needed for ``impl="warp"`` only (its contact buffer spans the
+        batch); the JAX implementation serves any B.
+        """
+        warp = self.env.impl == "warp"
+        if warp and batch is None:
+            raise ValueError("impl='warp' needs the batch size")
+        key = (record, batch if warp else None)
+        if key in self._fns:
+            return self._fns[key]
+        from mujoco import mjx
+
+        mx = self.put_model()
+        if warp:  # Warp's make_data takes the MjModel and explicit buffer sizes
+            d_template = mjx.make_data(
+                self.env.model, impl="warp", **self.env.physics.warp_sizes(batch)
+            )
+        else:
+            kw = {} if self.env.impl is None else {"impl": self.env.impl}
+            d_template = mjx.make_data(mx, **kw)
+        n_sub = self.env.n_substeps
+        pid = scene.PITCHER_BODY_ID
+
+        def episode(body_pos, qpos0, q_init, targets, n_active):
+            m = mx.replace(body_pos=mx.body_pos.at[pid].set(body_pos))
+            d = d_template.replace(qpos=qpos0, ctrl=q_init)
+
+            def control_step(carry, q_next):
+                d, q_prev = carry
+
+                def substep(d, k):
+                    w = (k + 1).astype(q_prev.dtype) / n_sub
+                    d = d.replace(ctrl=q_prev + w * (q_next - q_prev))
+                    return mjx.step(m, d), None
+
+                d, _ = jax.lax.scan(substep, d, jnp.arange(n_sub))
+                return (d, q_next), (d.qpos if record else None)
+
+            (d, _), rec = jax.lax.scan(control_step, (d, q_init), targets)
+            d = mjx.kinematics(m, d)
+            pos, mat = particles.pitcher_pose(d, pid)
+            counts = particles.count_masked(
+                particles.particle_positions(d.qpos), pos, mat, n_active
+            )
+            # MuJoCo Warp ORs its overflow flags into d.overflow at every step (never cleared)
+            overflow = d._impl.overflow if warp else jnp.zeros((), jnp.int32)
+            return jnp.stack(counts), rec, overflow
+
+        fn = jax.jit(jax.vmap(episode))
+        self._fns[key] = fn
+        return fn
+
+    def device_inputs(self, n_active, h, q_init, targets, qpos0):
+        """Device arrays for ``episode_fn`` (float32 unless x64 is on)."""
+        f = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+        bp = np.stack([kinematics.pitcher_body_pos(x) for x in h])
+        return (
+            jnp.asarray(bp, f),
+            jnp.asarray(qpos0, f),
+            jnp.asarray(q_init, f),
+            jnp.asarray(targets, f),
+            jnp.asarray(n_active, jnp.int32),
+        )
+
+    def shard_batch(self, arrays: tuple) -> tuple[tuple, int]:
+        """Split the batch axis of ``arrays`` across all JAX devices (JAX implementation).
+
+        With one device (or ``impl="warp"``, whose contact buffer spans one device's batch)
+        the arrays are returned as they are. Otherwise the batch is padded with copies of its
+        last environment to a multiple of the device count and placed with a
+        ``NamedSharding``; the jitted episode then runs data-parallel on every device.
+        Returns the arrays and the number of padding environments.
+        """
+        devices = jax.devices()
+        if len(devices) < 2 or self.env.impl == "warp":
+            return arrays, 0
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+        pad = -arrays[0].shape[0] % len(devices)
+        if pad:
+            arrays = tuple(jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) for a in arrays)
+        sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
+        return tuple(jax.device_put(a, sharding) for a in arrays), pad
+
+    def start(self, n_active, h, q_init, targets, qpos0, record_every):
+        """Dispatch an MJX rollout; returns ``finish() -> (counts (B, 3), qpos or None)``,
+        which waits for it (JAX dispatch is asynchronous: the host is free until then)."""
+        b = len(qpos0)
+        inputs, pad = self.shard_batch(self.device_inputs(n_active, h, q_init, targets, qpos0))
+        fn = self.episode_fn(bool(record_every), b + pad)
+        counts, rec, overflow = fn(*inputs)
+
+        def finish():
+            check_warp_overflow(np.asarray(overflow)[:b])
+            out = np.asarray(counts, dtype=int)[:b]
+            if not record_every:
+                return out, None
+            r = np.asarray(rec[:b], dtype=float)[:, record_every - 1 :: record_every]
+            return out, np.concatenate([qpos0[:, None], r], axis=1)
+
+        return finish

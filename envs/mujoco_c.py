@@ -1,0 +1,119 @@
+"""MuJoCo C engine of the pouring environment: ``mujoco.rollout`` threads over a batch.
+
+One ``rollout`` call per control step (the servo targets interpolated over its substeps), the
+solver warm start reset to zero at each call, so a pour is deterministic for any thread count
+(``CpuStepper``). The demonstrator steps the same ``CpuStepper``.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from envs import particles
+
+
+class CpuStepper:
+    """Advances B MuJoCo C full-physics states by one control period with ``mujoco.rollout``
+    (threads over the batch). Shared by ``PouringEnv`` and the demonstrator, so that a
+    recorded demonstration replays exactly."""
+
+    def __init__(self, env, grasp_height) -> None:
+        from mujoco import rollout
+
+        self.env = env
+        self.models = [env.model_for(x) for x in np.asarray(grasp_height).reshape(-1)]
+        n = len(self.models)
+        self.nthread = max(1, min(env.nthread, n))
+        self.datas = [mujoco.MjData(self.models[0]) for _ in range(self.nthread)]
+        self._roll = rollout.Rollout(nthread=self.nthread) if self.nthread > 1 else None
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.nstate = mujoco.mj_stateSize(env.model, spec)
+        self._buf = np.empty((n, env.n_substeps, self.nstate))
+        self._warm = np.zeros((n, env.model.nv))
+
+    def step(self, state: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
+        """state (B, nstate), ctrl (B, n_sub, 7) -> state after n_sub physics steps."""
+        from mujoco import rollout
+
+        kw = dict(
+            nstep=self.env.n_substeps,
+            state=self._buf,
+            initial_warmstart=self._warm,
+            skip_checks=False,
+        )
+        if self._roll is not None:
+            out, _ = self._roll.rollout(self.models, self.datas, state, ctrl, **kw)
+        else:
+            out, _ = rollout.rollout(self.models, self.datas, state, ctrl, **kw)
+        return out[:, -1].copy()
+
+    def qpos(self, state: np.ndarray) -> np.ndarray:
+        """(B, nq) from full-physics states (time, qpos, qvel, ...)."""
+        return state[:, 1 : 1 + self.env.nq].copy()
+
+    def qvel(self, state: np.ndarray) -> np.ndarray:
+        """(B, nv)."""
+        nq, nv = self.env.nq, self.env.model.nv
+        return state[:, 1 + nq : 1 + nq + nv].copy()
+
+    def close(self) -> None:
+        if self._roll is not None:
+            self._roll.close()
+            self._roll = None
+
+
+def counts(env, qpos, grasp_height, n_active) -> np.ndarray:
+    """(B, 3) [in_mug, in_pitcher, spilled] of states qpos (B, nq) (MuJoCo C FK)."""
+    out = np.empty((len(qpos), 3), dtype=int)
+    # one MjData (each has a 32 MB arena); models of all grasp heights share its sizes
+    d = mujoco.MjData(env.model)
+    for b in range(len(qpos)):
+        m = env.model_for(grasp_height[b])
+        d.qpos[:] = qpos[b]
+        mujoco.mj_kinematics(m, d)
+        pos, mat = particles.pitcher_pose(d)
+        out[b] = particles.count_masked(
+            particles.particle_positions(qpos[b]), pos, mat, n_active[b]
+        )
+    return out
+
+
+def ctrl_schedule(env, q_prev, q_next) -> np.ndarray:
+    """(B, n_sub, 7) servo targets over one control period, linear from q_prev to q_next."""
+    w = (np.arange(1, env.n_substeps + 1) / env.n_substeps)[None, :, None]
+    return q_prev[:, None] + w * (q_next - q_prev)[:, None]
+
+
+def initial_state(env, qpos0, q_init, grasp_height) -> np.ndarray:
+    """(B, nstate) MuJoCo full-physics states at rest."""
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    n = mujoco.mj_stateSize(env.model, spec)
+    out = np.empty((len(qpos0), n))
+    d = mujoco.MjData(env.model)
+    for b in range(len(qpos0)):
+        m = env.model_for(grasp_height[b])
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = qpos0[b]
+        d.ctrl[:] = q_init[b]
+        mujoco.mj_getState(m, d, out[b], spec)
+    return out
+
+
+def rollout(env, n_active, h, q_init, targets, qpos0, record_every):
+    """MuJoCo C pours of prepared inputs (``PouringEnv.prepare``): counts (B, 3) and the
+    recorded qpos (B, R, nq) or None."""
+    stepper = CpuStepper(env, h)
+    state = initial_state(env, qpos0, q_init, h)
+    rec = [qpos0.copy()] if record_every else None
+    q_prev = q_init
+    try:
+        for t in range(env.n_steps):
+            state = stepper.step(state, ctrl_schedule(env, q_prev, targets[:, t]))
+            q_prev = targets[:, t]
+            if record_every and (t + 1) % record_every == 0:
+                rec.append(stepper.qpos(state))
+    finally:
+        stepper.close()
+    final = counts(env, stepper.qpos(state), h, n_active)
+    return final, (np.stack(rec, axis=1) if rec is not None else None)
