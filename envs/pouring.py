@@ -36,10 +36,10 @@ Backends
     ``"cpu"``: MuJoCo C through ``mujoco.rollout`` (threads over the batch), one call per
     control step, the solver warm start reset to zero at each call (deterministic;
     ``envs/mujoco_c.py``).
-    ``"mjx"``: ``jax.jit(jax.vmap(episode))`` (``envs/mjx_engine.py``) with ``lax.scan`` over control steps and
-    substeps (state in, state out); ``impl`` is passed to ``mjx.put_model`` (``"jax"``,
-    ``"warp"``). The grasp height (3-D task) changes only ``model.body_pos`` of the pitcher,
-    so the MJX model is vmapped over that one field and MuJoCo C gets a model per height.
+    ``"mjx"``: ``jax.jit(jax.vmap(episode))`` (``envs/mjx_engine.py``) with ``lax.scan``
+    over control steps and substeps (state in, state out); ``impl`` is passed to
+    ``mjx.put_model`` (``"jax"``, ``"warp"``). The grasp height (3-D task) changes only
+    ``model.body_pos`` of the pitcher, so the MJX model is vmapped over that one field and MuJoCo C gets a model per height.
     The MJX backend caps the collision work by default (``envs/physics.py``:
     ``max_geom_pairs`` 1000, ``max_contact_points`` 500 for 100 particles, chosen from the
     contacts MuJoCo C sees in full pours; pass either as a keyword to override, None to

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from bpromp_jax import BayesianGaussianMixture, acquisition, entropy, predictive
-from tests.helpers import paper_covariance_prior, paper_like_data
+from bpromp_jax.bayesian_promp import paper_covariance_prior
+from tests.helpers import paper_like_data
 
 
 @pytest.fixture(scope="module")

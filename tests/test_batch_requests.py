@@ -11,7 +11,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bpromp_jax import strategies
-from tests.helpers import paper_covariance_prior, paper_like_data
+from bpromp_jax.bayesian_promp import paper_covariance_prior
+from tests.helpers import paper_like_data
 
 DC, DW, N_MAX = 1, 3, 8
 GRID = jnp.linspace(0.05, 1.0, 24)[:, None]

@@ -10,7 +10,8 @@ from sklearn.cluster import KMeans
 from sklearn.metrics import adjusted_rand_score
 
 from bpromp_jax import bgmm, kmeans
-from tests.helpers import blobs, paper_covariance_prior, paper_like_data, sklearn_from_resp
+from bpromp_jax.bayesian_promp import paper_covariance_prior
+from tests.helpers import blobs, paper_like_data, sklearn_from_resp
 
 fit_jit = jax.jit(bgmm.fit, static_argnames="config")
 fit_resp_jit = jax.jit(bgmm.fit_from_responsibilities, static_argnames="config")

@@ -10,11 +10,11 @@ import pytest
 from sklearn.cluster import KMeans
 
 from bpromp_jax import BayesianGaussianMixture
+from bpromp_jax.bayesian_promp import paper_covariance_prior
 from tests.helpers import (
     FITTED_ARRAYS,
     SklearnFromResp,
     blobs,
-    paper_covariance_prior,
     paper_like_data,
 )
 

@@ -9,7 +9,8 @@ from hypothesis import strategies as st
 from scipy import stats
 
 from bpromp_jax import BayesianGaussianMixture, entropy, predictive
-from tests.helpers import paper_covariance_prior, paper_like_data
+from bpromp_jax.bayesian_promp import paper_covariance_prior
+from tests.helpers import paper_like_data
 
 
 def _random_gmm(rng, k, d, spread=2.0):

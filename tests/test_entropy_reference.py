@@ -20,7 +20,8 @@ from sklearn.mixture import BayesianGaussianMixture as SklearnBGMM
 from threadpoolctl import threadpool_limits
 
 from benchmarks import reference_entropy as ref
-from tests.helpers import paper_covariance_prior, paper_like_data
+from bpromp_jax.bayesian_promp import paper_covariance_prior
+from tests.helpers import paper_like_data
 
 MC_SE = 4.0  # Monte Carlo slack: standard errors
 

@@ -8,7 +8,8 @@ from scipy import stats
 from scipy.special import logsumexp
 
 from bpromp_jax import BayesianGaussianMixture, bgmm, predictive
-from tests.helpers import paper_covariance_prior, paper_like_data
+from bpromp_jax.bayesian_promp import paper_covariance_prior
+from tests.helpers import paper_like_data
 
 
 def _fit(n=30, dc=1, dw=4, k=3, seed=0):
