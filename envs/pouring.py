@@ -36,16 +36,16 @@ Backends
     ``"cpu"``: MuJoCo C through ``mujoco.rollout`` (threads over the batch), one call per
     control step, the solver warm start reset to zero at each call (deterministic;
     ``envs/mujoco_c.py``).
-    ``"mjx"``: ``jax.jit(jax.vmap(episode))`` (``envs/mjx_engine.py``) with ``lax.scan``
-    over control steps and substeps (state in, state out); ``impl`` is passed to
-    ``mjx.put_model`` (``"jax"``, ``"warp"``). The grasp height (3-D task) changes only
-    ``model.body_pos`` of the pitcher, so the MJX model is vmapped over that one field and MuJoCo C gets a model per height.
-    The MJX backend caps the collision work by default (``envs/physics.py``:
+    ``"mjx"``: ``jax.jit(jax.vmap(episode))`` (``envs/mjx_engine.py``) with ``lax.scan`` over
+    control steps and substeps (state in, state out); ``impl`` is passed to ``mjx.put_model``
+    (``"jax"``, ``"warp"``). The grasp height (3-D task) changes only ``model.body_pos`` of the
+    pitcher, so the MJX model is vmapped over that one field and MuJoCo C gets a model per
+    height. The MJX backend caps the collision work by default (``envs/physics.py``:
     ``max_geom_pairs`` 1000, ``max_contact_points`` 500 for 100 particles, chosen from the
-    contacts MuJoCo C sees in full pours; pass either as a keyword to override, None to
-    drop the cap). ``impl="warp"`` needs warp-lang (``mujoco-mjx[warp]``) and runs on a CUDA
-    GPU, else on the CPU; the constructor says what is missing. Its buffers come from the
-    physics config, and an overflow raises RuntimeError.
+    contacts MuJoCo C sees in full pours; pass either as a keyword to override, None to drop the
+    cap). ``impl="warp"`` needs warp-lang (``mujoco-mjx[warp]``) and runs on a CUDA GPU, else on
+    the CPU; the constructor says what is missing. Its buffers come from the physics config, and
+    an overflow raises RuntimeError.
     ``"hybrid"``: both at once. A batch is split (``cpu_share``, or the caller's ``on_cpu``
     mask): the MJX part is dispatched first (JAX dispatch is asynchronous) and MuJoCo C
     pours the rest on the host's threads meanwhile, so a GPU host can pour at up to the sum
