@@ -14,13 +14,6 @@ os.environ.setdefault(
     "JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "jax")
 )
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
-# Most test programs run for milliseconds after compiling for seconds: XLA's LLVM backend
-# optimizations off (jax_disable_most_optimizations: backend optimization level 0, no expensive
-# LLVM passes) halves the compile time of a test file (tests/test_strategies.py +
-# tests/test_entropy.py: 356 s -> 176 s on 2 cores). The HLO passes (fusion, layout) are
-# unchanged, so the tests check the same programs; the library and the benchmarks keep XLA's
-# defaults. JAX_DISABLE_MOST_OPTIMIZATIONS=0 runs the suite with them.
-os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 import jax
 import pytest
