@@ -134,3 +134,38 @@ def test_warp_parts_assemble_over_two_calls_and_are_checked(tmp_path):
     damaged = _source_setup_warp(bad, stage2, site2)
     assert "checksum mismatch" in damaged.stderr
     assert str(site2) not in damaged.stdout
+
+
+def test_measure_records_every_part_when_one_times_out_and_one_is_skipped(tmp_path):
+    """benchmarks/gpu/measure.sh: a part past its limit is recorded with its status and log,
+    the Warp part without warp-lang as skipped with the way to carry it, and the device is
+    named; the one JSON is written either way."""
+    import json
+
+    fake = tmp_path / "nowarp" / "warp"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError('no warp-lang here')\n")
+    env = dict(
+        os.environ,
+        TINY="1",
+        LIMIT_S="1",
+        PARTS="mjx_jax,mjx_warp",
+        OUT=str(tmp_path / "out"),
+        PYTHON=sys.executable,
+        JAX_PLATFORMS="cpu",
+        PYTHONPATH=f"{tmp_path / 'nowarp'}{os.pathsep}{ROOT}",
+    )
+    proc = subprocess.run(
+        ["bash", "benchmarks/gpu/measure.sh"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads((tmp_path / "out" / "measure.json").read_text())
+    assert report["parts"]["mjx_jax"]["status"] == 124  # killed at its 1 s limit
+    assert "log_tail" in report["parts"]["mjx_jax"]
+    assert "pack_warp.sh" in report["parts"]["mjx_warp"]["skipped"]
+    assert report["device"]["platform"] == "cpu"
