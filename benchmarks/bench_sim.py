@@ -34,6 +34,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from envs.physics import WARP_GRAPH_MODES
+
 
 def _args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -55,6 +57,12 @@ def _args(argv=None):
     ap.add_argument("--skip-mjx", action="store_true")
     ap.add_argument("--hybrid-batch", type=int, default=None, help="also time backend=hybrid")
     ap.add_argument("--cpu-share", type=float, default=0.5, help="hybrid: MuJoCo C's share")
+    ap.add_argument(
+        "--graph-mode",
+        default=None,
+        choices=[m for m in WARP_GRAPH_MODES if m],
+        help="--impl warp: MuJoCo Warp's CUDA graph capture (default: MJX's)",
+    )
     ap.add_argument("--tiny", action="store_true", help="small CPU smoke configuration")
     ap.add_argument("--out", default=None, help="JSON file (default: stdout only)")
     a = ap.parse_args(argv)
@@ -75,6 +83,8 @@ def _env(a, backend, **extra):
         kw["max_contact_points"] = a.max_contact_points
     if a.max_geom_pairs is not None:
         kw["max_geom_pairs"] = a.max_geom_pairs
+    if a.graph_mode is not None:
+        kw["warp_graph_mode"] = a.graph_mode
     return PouringEnv(
         "1d", backend, n_particles=a.n_particles, duration=a.duration, impl=a.impl, **kw, **extra
     )

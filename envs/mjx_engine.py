@@ -85,6 +85,11 @@ class MjxEngine:
             from mujoco import mjx
 
             kw = {} if self.env.impl is None else {"impl": self.env.impl}
+            mode = self.env.physics.warp_graph_mode
+            if self.env.impl == "warp" and mode is not None:
+                import warp
+
+                kw["graph_mode"] = getattr(warp.JaxCallableGraphMode, mode)
             self._model = mjx.put_model(self.env.model, **kw)
         return self._model
 

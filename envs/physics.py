@@ -42,6 +42,9 @@ PEAK_ROWS = 398
 BUFFER_MARGIN = 1.25
 REFERENCE_PARTICLES = 100  # the scene size the caps and peaks were measured for
 
+#: MuJoCo Warp's CUDA graph modes (warp.JaxCallableGraphMode), None for MJX's default
+WARP_GRAPH_MODES = (None, "NONE", "JAX", "WARP", "WARP_STAGED", "WARP_STAGED_EX")
+
 PRESETS: dict[str, dict] = {
     "default": {},  # Newton, 20 iterations, 10 line search, 2 ms
     "fast": {"solver": "CG", "iterations": 4, "ls_iterations": 4},
@@ -60,6 +63,9 @@ class PhysicsConfig:
             ``max_contact_points`` (None: no cap); MuJoCo C and MuJoCo Warp ignore them.
         warp_contacts_per_world, warp_rows_per_world: MuJoCo Warp's ``naconmax`` (times the
             batch) and ``njmax``.
+        warp_graph_mode: MuJoCo Warp's CUDA graph capture (``mjx.put_model(graph_mode=...)``:
+            ``"NONE"``, ``"JAX"``, ``"WARP"``, ``"WARP_STAGED"``, ``"WARP_STAGED_EX"``; None:
+            MJX's default, WARP on a GPU and JAX on the CPU).
     """
 
     solver: str = "Newton"
@@ -74,6 +80,7 @@ class PhysicsConfig:
     mjx_contact_points: int | None = MJX_CONTACT_POINTS
     warp_contacts_per_world: int = math.ceil(PEAK_CONTACTS * BUFFER_MARGIN)
     warp_rows_per_world: int = math.ceil(PEAK_ROWS * BUFFER_MARGIN)
+    warp_graph_mode: str | None = None
 
     def __post_init__(self):
         if self.solver not in ("Newton", "CG"):
@@ -83,6 +90,10 @@ class PhysicsConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if int(self.warp_rows_per_world) < 1:
             raise ValueError(f"warp_rows_per_world must be >= 1, got {self.warp_rows_per_world}")
+        if self.warp_graph_mode not in WARP_GRAPH_MODES:
+            raise ValueError(
+                f"warp_graph_mode must be one of {WARP_GRAPH_MODES}, got {self.warp_graph_mode!r}"
+            )
         if not (self.timestep > 0 and self.tolerance >= 0 and self.particle_damping >= 0):
             raise ValueError("timestep must be > 0, tolerance and particle_damping >= 0")
 

@@ -560,3 +560,11 @@ def test_hybrid_split_defaults_and_bad_masks():
         PouringEnv("1d", "cpu", **kw).rollout(c, x, on_cpu=np.array([True, False]))
     with pytest.raises(ValueError, match=r"cpu_share must lie in \[0, 1\]"):
         PouringEnv("1d", "hybrid", cpu_share=1.5, **kw)
+
+
+def test_warp_graph_mode_is_a_checked_physics_setting():
+    """The CUDA graph mode of MuJoCo Warp travels in the physics config (checked names)."""
+    assert physics.default_config().warp_graph_mode is None  # MJX's default
+    assert physics.default_config().replace(warp_graph_mode="WARP_STAGED").warp_graph_mode
+    with pytest.raises(ValueError, match="warp_graph_mode must be one of"):
+        physics.PhysicsConfig(warp_graph_mode="staged")

@@ -2,7 +2,8 @@
 # The pouring scene's GPU measurements in one device call (under 9 minutes), one JSON:
 #   mjx_jax   MJX's JAX implementation, `faster` physics (CG 4, 4 ms), at two batch sizes, with
 #             the MuJoCo C baselines of the host and one hybrid batch (MJX + the host's threads);
-#   mjx_warp  the same with MuJoCo Warp (impl="warp"), once warp-lang is installed
+#   mjx_warp  the same with MuJoCo Warp (impl="warp"; one part per CUDA graph mode of
+#             GRAPH_MODES, default MJX's), once warp-lang is installed
 #             (benchmarks/gpu/setup_warp.sh: .warpA in one call, .warpB in the next; before
 #             that the part is recorded as skipped, and everything else is measured);
 #   profile   where an MJX (JAX) step spends its time (benchmarks/profile_mjx.py).
@@ -10,7 +11,7 @@
 # and the end of its log, and the others still run. The parts' reports and the device are
 # merged into $OUT/measure.json (written atomically).
 # Usage: bash benchmarks/gpu/measure.sh   (BATCHES=1024,4096, DURATION=0.4 simulated s,
-# HYBRID=1024, PARTS=mjx_jax,mjx_warp,profile, TINY=1: the CPU smoke configuration; PYTHON
+# HYBRID=1024, PARTS=mjx_jax,mjx_warp,profile, GRAPH_MODES, TINY=1: the CPU smoke configuration; PYTHON
 # names the interpreter, OUT the folder)
 source benchmarks/gpu/setup.sh
 if [ -d .warpA ] || [ -d .warpB ] || [ -f /tmp/warp/site_ok ]; then
@@ -45,8 +46,12 @@ for name in ${PARTS:-mjx_jax mjx_warp profile}; do
         --hybrid-batch "$hybrid" ;;
       mjx_warp)
         if "$py" -c "import warp" 2> /dev/null; then
-          part mjx_warp "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py --impl warp "${sim[@]}" \
-            "${faster[@]}"
+          for mode in ${GRAPH_MODES:-default}; do  # e.g. GRAPH_MODES="WARP WARP_STAGED JAX"
+            graph=()
+            [ "$mode" = default ] || graph=(--graph-mode "$mode")
+            part "mjx_warp_$mode" "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py --impl warp \
+              "${sim[@]}" "${faster[@]}" "${graph[@]}"
+          done
         else
           echo "warp-lang is not installed (carry .warpA, then .warpB: benchmarks/gpu/pack_warp.sh)" \
             > "$parts_dir/mjx_warp.skipped"
