@@ -223,7 +223,8 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path, reference, x64
 
 
 def test_checkpoint_without_timings_still_loads(reference):
-    """Checkpoints written before the per-evaluation timings resume with NaN timings."""
+    """Results without the per-evaluation timings (the shipped
+    ``benchmarks/results/al_1d_cpu_faster``) load with NaN timings."""
     _, out = reference
     arrays = experiment.io.load_npz(out / experiment.CHECKPOINT)
     del arrays["seconds"], arrays["config_json"]
