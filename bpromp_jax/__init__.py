@@ -9,7 +9,7 @@ estimators users import follow scikit-learn's conventions.
 
 from bpromp_jax.bayesian_promp import BayesianProMP
 from bpromp_jax.mixture import BayesianGaussianMixture
-from bpromp_jax.session import Session
+from bpromp_jax.session import TeachingSession
 
-__all__ = ["BayesianGaussianMixture", "BayesianProMP", "Session"]
+__all__ = ["BayesianGaussianMixture", "BayesianProMP", "TeachingSession"]
 __version__ = "0.1.0"

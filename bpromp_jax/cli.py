@@ -1,4 +1,4 @@
-"""``bpromp-jax``: the console script of a human-in-the-loop session (:class:`Session`).
+"""``bpromp-jax``: the console script of a human-in-the-loop session (:class:`TeachingSession`).
 
     bpromp-jax init SESSION --contexts pitcher mug --bounds 0.1 1 0.1 1 --dims x z angle
     bpromp-jax add SESSION demo.csv --context 0.3 0.7
@@ -129,9 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _init(a: argparse.Namespace) -> None:
-    from bpromp_jax.session import Session
+    from bpromp_jax.session import TeachingSession
 
-    s = Session.create(
+    s = TeachingSession.create(
         a.session,
         a.contexts,
         a.bounds,
@@ -149,10 +149,10 @@ def _init(a: argparse.Namespace) -> None:
 
 
 def _add(a: argparse.Namespace) -> None:
-    from bpromp_jax.session import Session
+    from bpromp_jax.session import TeachingSession
     from bpromp_jax.trajectory_files import load_trajectory_file
 
-    s = Session.open(a.session)
+    s = TeachingSession.open(a.session)
     trajectory = load_trajectory_file(a.file, s.dim_names)
     i = s.add(a.context, trajectory, allow_duplicate=a.allow_duplicate, source=str(a.file))
     print(f"added demonstration {i} ({len(trajectory)} samples); {len(s)} demonstrations")
@@ -160,9 +160,9 @@ def _add(a: argparse.Namespace) -> None:
 
 def _next(a: argparse.Namespace) -> None:
     from bpromp_jax.plotting import describe_context
-    from bpromp_jax.session import Session
+    from bpromp_jax.session import TeachingSession
 
-    s = Session.open(a.session)
+    s = TeachingSession.open(a.session)
     found = s.next(
         method=a.method,
         grid_size=a.grid_size,
@@ -191,9 +191,9 @@ def _next(a: argparse.Namespace) -> None:
 
 
 def _predict(a: argparse.Namespace) -> None:
-    from bpromp_jax.session import PREDICTION_DIR, Session
+    from bpromp_jax.session import PREDICTION_DIR, TeachingSession
 
-    s = Session.open(a.session)
+    s = TeachingSession.open(a.session)
     context = s.check_context(a.context)  # before the name below is built from it
     out = a.out
     if out is None:
@@ -209,18 +209,18 @@ def _predict(a: argparse.Namespace) -> None:
 
 
 def _remove(a: argparse.Namespace) -> None:
-    from bpromp_jax.session import Session
+    from bpromp_jax.session import TeachingSession
 
-    s = Session.open(a.session)
+    s = TeachingSession.open(a.session)
     s.remove(a.id)
     print(f"removed demonstration {a.id}; {len(s)} demonstrations")
 
 
 def _status(a: argparse.Namespace) -> None:
     from bpromp_jax.plotting import describe_context
-    from bpromp_jax.session import Session
+    from bpromp_jax.session import TeachingSession
 
-    s = Session.open(a.session)
+    s = TeachingSession.open(a.session)
     st = s.status(grid_size=a.grid_size)
     if a.json:
         print(json.dumps(st, indent=2))

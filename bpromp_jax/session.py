@@ -1,7 +1,7 @@
 """Human-in-the-loop active-learning sessions (paper Sec. V-B, Algorithm 1 with a real teacher).
 
-A :class:`Session` is a folder that holds everything a teaching session needs, so that a robot
-program, the ``bpromp-jax`` console script and a person can take turns on it::
+A :class:`TeachingSession` is a folder that holds everything a teaching session needs, so that a
+robot program, the ``bpromp-jax`` console script and a person can take turns on it::
 
     SESSION/
       session.json        settings: context names and box, dimension names, T, basis, prior
@@ -67,7 +67,7 @@ _DEMO_NAME = re.compile(r"^(\d{4}|[1-9]\d{4,})\.npz$")  # exactly the names `add
 
 #: BayesianProMP parameters the session sets itself (everything else may be passed to create)
 _MANAGED = {"n_steps", "context_bounds", "random_state", "n_basis", "n_components"}
-#: the keys of session.json (Session.create writes them all)
+#: the keys of session.json (TeachingSession.create writes them all)
 _SETTINGS_KEYS = {
     "format",
     "version",
@@ -132,12 +132,12 @@ def default_grid_size(n_context: int) -> int:
     return {1: 100, 2: 20, 3: 10}.get(n_context, 5)
 
 
-class Session:
+class TeachingSession:
     """A teaching session stored in a folder (see the module docstring for the layout).
 
     Make one with :meth:`create`, reopen it with :meth:`open`. A robot program runs::
 
-        session = Session.open("pouring")
+        session = TeachingSession.open("pouring")
         while len(session) < 22:
             context = session.next()             # (D_c,) where the model is most uncertain
             trajectory = record_demonstration(context)   # (T_i, D), any length
@@ -171,7 +171,7 @@ class Session:
         grid_size: int | None = None,
         min_samples: int = 2,
         **estimator_params: Any,
-    ) -> Session:
+    ) -> TeachingSession:
         """Create a new session folder (it must not exist, or be empty).
 
         Args:
@@ -238,7 +238,7 @@ class Session:
         return cls(path, settings)
 
     @classmethod
-    def open(cls, path: str | os.PathLike) -> Session:
+    def open(cls, path: str | os.PathLike) -> TeachingSession:
         """Open an existing session folder (reads only).
 
         Raises:
@@ -351,7 +351,9 @@ class Session:
         """The readable demonstrations, and the damaged ones as dicts with id, file, reason."""
         demos, damaged = [], []
         for i, p in self._demo_files():
-            remedy = f"remove it with `bpromp-jax remove {self.path} {i}` (Session.remove({i}))"
+            remedy = (
+                f"remove it with `bpromp-jax remove {self.path} {i}` (TeachingSession.remove({i}))"
+            )
             try:
                 arrays = io.load_npz(p)
                 c = np.asarray(arrays["context"], dtype=float)

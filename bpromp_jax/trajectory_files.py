@@ -24,7 +24,7 @@ def load_trajectory_file(path: str | os.PathLike, dim_names: Sequence[str]) -> n
     CSV: comma-separated, one row per time step. A first row that is not all numbers is a
     header and must hold exactly ``dim_names`` (in any order: columns are reordered by name);
     without a header the columns are taken in the order of ``dim_names``. NPY: a (T_i, D)
-    array, or (T_i,) when D = 1. Shape and value checks are :meth:`Session.add`'s.
+    array, or (T_i,) when D = 1. Shape and value checks are :meth:`TeachingSession.add`'s.
 
     Raises:
         ValueError: the file cannot be read or parsed, or its header does not name the

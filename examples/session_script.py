@@ -1,4 +1,4 @@
-"""Drive a :class:`bpromp_jax.Session` from Python, as a robot program would.
+"""Drive a :class:`bpromp_jax.TeachingSession` from Python, as a robot program would.
 
 A synthetic demonstrator stands in for the human: asked for a context ``c = (c1, c2)`` in the
 box [0.1, 1]^2 (the real-robot pouring task of paper Sec. V-B), it returns a trajectory of a
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bpromp_jax import Session
+from bpromp_jax import TeachingSession
 
 
 def demonstrate(context: np.ndarray, rng: np.random.Generator, n_dims: int = 2) -> np.ndarray:
@@ -46,7 +46,7 @@ def main(
     if out_dir.exists():
         shutil.rmtree(out_dir)
     rng = np.random.default_rng(seed)
-    session = Session.create(
+    session = TeachingSession.create(
         out_dir,
         context_names=["pitcher", "mug"],
         bounds=[[0.1, 1.0], [0.1, 1.0]],

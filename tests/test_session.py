@@ -15,7 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from bpromp_jax import BayesianProMP, Session, cli, io, plotting, promp
+from bpromp_jax import BayesianProMP, TeachingSession, cli, io, plotting, promp
 from bpromp_jax import session as session_module
 from bpromp_jax.acquisition import box_grid
 from bpromp_jax.trajectory_files import load_trajectory_file
@@ -46,8 +46,10 @@ def folder_digest(path: Path) -> dict[str, str]:
     return out
 
 
-def make_session(path: Path, n_demos: int, **kw) -> Session:
-    s = Session.create(path, ["pitcher", "mug"], BOUNDS, ["angle", "height"], **{**SETTINGS, **kw})
+def make_session(path: Path, n_demos: int, **kw) -> TeachingSession:
+    s = TeachingSession.create(
+        path, ["pitcher", "mug"], BOUNDS, ["angle", "height"], **{**SETTINGS, **kw}
+    )
     rng = np.random.default_rng(1)
     for i, c in enumerate(rng.uniform(0.1, 1.0, size=(n_demos, 2))):
         s.add(c, oracle(c, 20 + 7 * i, seed=i))
@@ -55,7 +57,7 @@ def make_session(path: Path, n_demos: int, **kw) -> Session:
 
 
 def reference_model(path: Path) -> tuple[BayesianProMP, np.ndarray, np.ndarray]:
-    """BayesianProMP fitted to the demonstration files, read without the Session class."""
+    """BayesianProMP fitted to the demonstration files, read without the TeachingSession class."""
     files = sorted((path / "demos").glob("[0-9]*.npz"))
     data = [io.load_npz(f) for f in files]
     contexts = np.array([d["context"] for d in data])
@@ -97,7 +99,7 @@ def test_scripted_session_through_the_console_script(tmp_path, capsys):
     proc = run_process(env, *init, "--grid-size", 8, "--seed", 3)
     assert proc.returncode == 0, proc.stderr
     assert "created session" in proc.stdout
-    assert Session.open(s).settings["n_steps"] == 30
+    assert TeachingSession.open(s).settings["n_steps"] == 30
 
     # two demonstrations of different lengths: CSV with a header (columns swapped), NPY
     demo0 = oracle([0.3, 0.7], 41, seed=0)
@@ -105,7 +107,7 @@ def test_scripted_session_through_the_console_script(tmp_path, capsys):
     np.save(tmp_path / "d1.npy", oracle([0.9, 0.2], 25, seed=1))
     assert run_cli(capsys, "add", s, tmp_path / "d0.csv", "--context", 0.3, 0.7)[0] == 0
     assert run_cli(capsys, "add", s, tmp_path / "d1.npy", "--context", 0.9, 0.2)[0] == 0
-    np.testing.assert_array_equal(Session.open(s).demonstrations(raw=True)[1][0], demo0)
+    np.testing.assert_array_equal(TeachingSession.open(s).demonstrations(raw=True)[1][0], demo0)
 
     rc, out, _ = run_cli(capsys, "next", s, "-q")
     assert rc == 0
@@ -151,7 +153,7 @@ def test_scripted_session_through_the_console_script(tmp_path, capsys):
 
 
 @pytest.fixture(scope="module")
-def fitted(tmp_path_factory) -> Session:
+def fitted(tmp_path_factory) -> TeachingSession:
     return make_session(tmp_path_factory.mktemp("fitted") / "s", 4)
 
 
@@ -239,11 +241,11 @@ def test_a_damaged_demonstration_is_named_and_can_be_removed(tmp_path, capsys):
         assert rc == 0 and "2 demonstrations" in out
         assert "0001.npz" in out and f"bpromp-jax remove {s.path} 1" in out, out
         assert "readable demonstrations: 0, 2" in out
-        st = Session.open(s.path).status()
+        st = TeachingSession.open(s.path).status()
         assert st["ids"] == [0, 2] and [d["id"] for d in st["damaged"]] == [1]
         assert st["mean_entropy"] is None
     assert run_cli(capsys, "remove", s.path, 1)[0] == 0
-    assert Session.open(s.path).demonstration_ids() == [0, 2]
+    assert TeachingSession.open(s.path).demonstration_ids() == [0, 2]
     rc, out, _ = run_cli(capsys, "status", s.path)
     assert rc == 0 and "damaged:" not in out and "mean epistemic entropy" in out
 
@@ -299,7 +301,7 @@ def test_a_crash_between_the_demonstration_and_the_index_loses_nothing(tmp_path,
 
     # an interrupted demonstration write leaves only a dot-temporary file (atomic_write)
     (s.path / "demos" / ".0003.npz.abc123.tmp").write_bytes(b"PK\x03\x04 half a zip")
-    reopened = Session.open(s.path)
+    reopened = TeachingSession.open(s.path)
     contexts, trajectories = reopened.demonstrations(raw=True)
     assert len(reopened) == 3 and reopened.demonstration_ids() == [0, 1, 2]
     np.testing.assert_array_equal(contexts[2], [0.5, 0.5])
@@ -325,7 +327,7 @@ def test_a_crash_inside_the_demonstration_write_changes_nothing(tmp_path, monkey
 
 
 @pytest.fixture(scope="module")
-def one_demo(tmp_path_factory) -> tuple[Session, Path]:
+def one_demo(tmp_path_factory) -> tuple[TeachingSession, Path]:
     """A session with one demonstration and the input files of the bad-input cases."""
     root = tmp_path_factory.mktemp("bad")
     s = make_session(root / "s", 1)
@@ -414,11 +416,11 @@ def test_bad_input_from_python_raises_value_error_and_changes_nothing(one_demo):
         lambda: s.next(method="bayesian"),
         lambda: s.predict([2.0, 0.5]),
         lambda: s.status(grid_size=1),
-        lambda: Session.create(s.path, ["a"], [[0, 1]], ["x"]),
-        lambda: Session.create(root / "n", ["a", "a"], BOUNDS, ["x"]),
-        lambda: Session.create(root / "n", ["a"], [[0, 1]], ["x"], n_steps=1),
-        lambda: Session.create(root / "n", ["a"], [[0, 1]], ["x"], bogus=1),
-        lambda: Session.open(root),
+        lambda: TeachingSession.create(s.path, ["a"], [[0, 1]], ["x"]),
+        lambda: TeachingSession.create(root / "n", ["a", "a"], BOUNDS, ["x"]),
+        lambda: TeachingSession.create(root / "n", ["a"], [[0, 1]], ["x"], n_steps=1),
+        lambda: TeachingSession.create(root / "n", ["a"], [[0, 1]], ["x"], bogus=1),
+        lambda: TeachingSession.open(root),
     ]
     for i, call in enumerate(bad):
         with pytest.raises(ValueError):
@@ -429,7 +431,7 @@ def test_bad_input_from_python_raises_value_error_and_changes_nothing(one_demo):
 
 
 def test_demonstrations_are_aligned_by_linear_interpolation(tmp_path):
-    s = Session.create(tmp_path / "s", ["c"], [[0.0, 1.0]], ["x"])  # n_steps None: longest
+    s = TeachingSession.create(tmp_path / "s", ["c"], [[0.0, 1.0]], ["x"])  # n_steps None: longest
     s.add(0.2, np.linspace(0, 1, 5))
     s.add([0.7], np.linspace(0, 2, 9)[:, None])
     contexts, trajectories = s.demonstrations()
@@ -454,7 +456,9 @@ def test_pictures_for_one_and_three_contexts(tmp_path):
     """The 1-D curve and the >2-D slices (the 2-D map is drawn by the session tests)."""
     for names in (["c"], ["a", "b", "c"]):
         dc = len(names)
-        s = Session.create(tmp_path / f"s{dc}", names, [[0.0, 1.0]] * dc, ["x"], grid_size=6)
+        s = TeachingSession.create(
+            tmp_path / f"s{dc}", names, [[0.0, 1.0]] * dc, ["x"], grid_size=6
+        )
         grid = s.grid()
         demos = np.full((2, dc), 0.3)
         fake = SimpleNamespace(
@@ -478,7 +482,7 @@ def test_example_script_runs(tmp_path, capsys):
     )
     assert len(entropies) == 2 and all(np.isfinite(entropies))
     assert "round 2: 3 demonstrations" in capsys.readouterr().out
-    assert len(Session.open(tmp_path / "example")) == 4
+    assert len(TeachingSession.open(tmp_path / "example")) == 4
     assert_png(tmp_path / "example" / "figures" / "next_0003.png")
 
 
@@ -536,7 +540,7 @@ def test_next_count_prints_a_round_of_distinct_contexts(tmp_path, capsys):
     entry = s.history()[-1]
     assert [tuple(c) for c in entry["next_contexts"]] == rows
     assert tuple(entry["next_context"]) == rows[0]
-    single = Session.open(s.path).next(plot=False)
+    single = TeachingSession.open(s.path).next(plot=False)
     np.testing.assert_array_equal(single, rows[0])  # the round starts where one request goes
     rc, _, err = run_cli(capsys, "next", s.path, "--count", 0, "--no-plot")
     assert rc == 1 and "count" in err and len(err.strip().splitlines()) == 1
