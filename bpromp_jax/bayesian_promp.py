@@ -312,6 +312,11 @@ class BayesianProMP(BaseEstimator):
             )
         return cj, cond
 
+    def _conditioned_at(self, context) -> predictive.Conditional:
+        """The model conditioned on ONE context (D_c,) (checked as ``_conditioned``)."""
+        one = np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1)
+        return jax.tree.map(lambda a: a[0], self._conditioned(one)[1])
+
     def predict(self, contexts) -> np.ndarray:
         """Predicted trajectories for contexts (B, D_c); (B, T, D): E[tau | c] (the default
         ``prediction``) or the mean of the most likely component."""
@@ -361,9 +366,8 @@ class BayesianProMP(BaseEstimator):
     def sample(self, context, n_samples: int = 1, random_state=None) -> np.ndarray:
         """Trajectories drawn from p(tau | c) at ONE context (D_c,); (n_samples, T, D)."""
         check_int("n_samples", n_samples, 1)
-        _, conds = self._conditioned(np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1))
+        cond = self._conditioned_at(context)
         seed = _seed(self.random_state if random_state is None else random_state)
-        cond = jax.tree.map(lambda a: a[0], conds)
         w = predictive.sample_weights(jax.random.key(seed), self.model_, cond, int(n_samples))
         return np.asarray(promp.reconstruct(self.basis_, w), dtype=float)
 
@@ -494,8 +498,7 @@ class BayesianProMP(BaseEstimator):
         dof'/(dof' - 2) times its scale; the dof rule of :mod:`bpromp_jax.predictive`) and then
         conditioned on ``positions`` (V, D) at integer ``times`` (V,) with ``noise`` variance.
         """
-        _, conds = self._conditioned(np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1))
-        cond = jax.tree.map(lambda a: a[0], conds)
+        cond = self._conditioned_at(context)
         log_w = predictive.moment_log_weights(cond)
         w = jnp.exp(log_w)
         dof = jnp.where(w > 0, cond.dofs, 3.0)

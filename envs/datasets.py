@@ -79,7 +79,7 @@ def metadata(task: str, seed: int, env=None) -> dict:
             "duration": env.duration,
             "n_steps": env.n_steps,
             "timestep": float(env.model.opt.timestep),
-            "particle_damping": env.particle_damping,
+            "particle_damping": env.physics.particle_damping,
             "ik_iterations": env.ik_iterations,
             "demonstrator": "envs.demonstrator.demonstrate",
         },

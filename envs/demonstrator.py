@@ -134,7 +134,7 @@ def demonstrate(
     n = env.n_particles
     active = np.arange(n)[None] < n_active[:, None]
     tau = (4.0 / 3.0 * np.pi * scene.PARTICLE_RADIUS**3 * scene.PARTICLE_DENSITY) / max(
-        env.particle_damping, 1e-9
+        env.physics.particle_damping, 1e-9
     )
     dt = env.control_dt
     window = max(1, round(FLOW_WINDOW / dt))

@@ -74,7 +74,8 @@ class PhysicsConfig:
     timestep: float = 0.002
     tolerance: float = 1e-8
     #: time constant m / c = 84 ms, terminal speed 0.82 m/s: without it the frictionless
-    #: balls leave the pitcher's edge at ~1 m/s and overshoot the mug
+    #: balls slide down the tilted wall, leave the pitcher's edge at ~1 m/s and overshoot the
+    #: mug (8.4 cm across, 5.9 cm below the edge); with it they drop in like a viscous liquid
     particle_damping: float = 0.05
     mjx_geom_pairs: int | None = MJX_GEOM_PAIRS
     mjx_contact_points: int | None = MJX_CONTACT_POINTS

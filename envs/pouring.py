@@ -88,11 +88,6 @@ _CAP_KEYWORDS = {"max_geom_pairs": "mjx_geom_pairs", "max_contact_points": "mjx_
 PITCHER_CAPACITY = 100
 MUG_CAPACITY = 50
 DEFAULT_GRASP_HEIGHT = 0.5
-#: viscous drag (N s/m) on the particles' slide joints (``PhysicsConfig.particle_damping``):
-#: without it the frictionless balls slide down the tilted pitcher wall, leave the edge at
-#: ~1 m/s and overshoot the mug (8.4 cm across, 5.9 cm below the edge); with it they drop into
-#: the mug like a viscous liquid.
-PARTICLE_DAMPING = physics_config.PhysicsConfig.particle_damping
 FILL_BOUNDS = (0.05, 1.0)
 #: the largest |command| a pour accepts: a tilt (1-D / 2-D tasks) within a full turn; the 3-D
 #: task's TCP position within 2 m of the base (the Panda reaches 0.86 m) and Euler angles
@@ -206,10 +201,9 @@ class PouringEnv:
             raise ValueError(f"unknown physics settings {unknown}; known: {sorted(fields)}")
         self.physics = config.replace(**changes)
         # the caps only matter to MJX; MuJoCo C's MJCF stays unchanged
-        self.scene_kwargs = self.physics.scene_options(mjx_caps=backend != "cpu")
-        self.particle_damping = float(self.physics.particle_damping)
+        options = self.physics.scene_options(mjx_caps=backend != "cpu")
         self.xml = scene.build_scene_xml(
-            n_particles=self.n_particles, grasp_height=DEFAULT_GRASP_HEIGHT, **self.scene_kwargs
+            n_particles=self.n_particles, grasp_height=DEFAULT_GRASP_HEIGHT, **options
         )
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         ts = float(self.model.opt.timestep)

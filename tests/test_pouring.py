@@ -301,7 +301,7 @@ def test_mjx_contact_caps_drop_no_penetrating_contact(full_pour_states):
     # pre-selection rank of container pairs up to ~700)
     small = scene.load_model(
         n_particles=100,
-        particle_damping=env.particle_damping,
+        particle_damping=env.physics.particle_damping,
         max_geom_pairs=300,
         max_contact_points=300,
     )
