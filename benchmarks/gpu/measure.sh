@@ -38,29 +38,27 @@ part() {  # part NAME LIMIT_S COMMAND...: its report in $parts_dir/NAME.json
   echo $? > "$parts_dir/$name.rc"
 }
 
-for name in ${PARTS:-mjx_jax mjx_warp profile}; do
-  name=${name//,/ }
-  for n in $name; do
-    case $n in
-      mjx_jax) part mjx_jax "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py "${sim[@]}" "${faster[@]}" \
-        --hybrid-batch "$hybrid" ;;
-      mjx_warp)
-        if "$py" -c "import warp" 2> /dev/null; then
-          for mode in ${GRAPH_MODES:-default}; do  # e.g. GRAPH_MODES="WARP WARP_STAGED JAX"
-            graph=()
-            [ "$mode" = default ] || graph=(--graph-mode "$mode")
-            part "mjx_warp_$mode" "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py --impl warp \
-              "${sim[@]}" "${faster[@]}" "${graph[@]}"
-          done
-        else
-          echo "warp-lang is not installed (carry .warpA, then .warpB: benchmarks/gpu/pack_warp.sh)" \
-            > "$parts_dir/mjx_warp.skipped"
-        fi ;;
-      profile) part profile "${LIMIT_S:-120}" "$py" benchmarks/profile_mjx.py "${profile[@]}" \
-        --solver CG --iterations 4 --ls-iterations 4 ;;
-      *) echo "measure.sh: unknown part $n" >&2; exit 2 ;;
-    esac
-  done
+parts=${PARTS:-mjx_jax,mjx_warp,profile}
+for n in ${parts//,/ }; do
+  case $n in
+    mjx_jax) part mjx_jax "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py "${sim[@]}" "${faster[@]}" \
+      --hybrid-batch "$hybrid" ;;
+    mjx_warp)
+      if "$py" -c "import warp" 2> /dev/null; then
+        for mode in ${GRAPH_MODES:-default}; do  # e.g. GRAPH_MODES="WARP WARP_STAGED JAX"
+          graph=()
+          [ "$mode" = default ] || graph=(--graph-mode "$mode")
+          part "mjx_warp_$mode" "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py --impl warp \
+            "${sim[@]}" "${faster[@]}" "${graph[@]}"
+        done
+      else
+        echo "warp-lang is not installed (carry .warpA, then .warpB: benchmarks/gpu/pack_warp.sh)" \
+          > "$parts_dir/mjx_warp.skipped"
+      fi ;;
+    profile) part profile "${LIMIT_S:-120}" "$py" benchmarks/profile_mjx.py "${profile[@]}" \
+      --solver CG --iterations 4 --ls-iterations 4 ;;
+    *) echo "measure.sh: unknown part $n" >&2; exit 2 ;;
+  esac
 done
 
 "$py" - "$parts_dir" "$out/measure.json" << 'EOF'
