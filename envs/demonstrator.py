@@ -89,38 +89,64 @@ class DemoResult:
     phase: np.ndarray | None = None
     predicted: np.ndarray | None = None
     mug_count: np.ndarray | None = None
+    #: (B, T, nq), (B, T, nv) the states observed before each decision (``record_states``)
+    observed_qpos: np.ndarray | None = None
+    observed_qvel: np.ndarray | None = None
 
 
-_WAIT, _APPROACH, _POUR, _BACK, _HOLD = range(5)
+#: the demonstrator's phases (``DemoResult.phase``)
+WAIT, APPROACH, POUR, BACK, HOLD = range(5)
 
 
-def _heading_to_mug(pos, vel, tau):
-    """(B, n) True for particles above the rim whose drag-limited flight lands in the mug."""
+def heading_to_mug(pos, vel, tau):
+    """(..., n) True for particles above the rim whose drag-limited flight lands in the mug.
+
+    pos, vel (..., n, 3), NumPy or JAX arrays; ``tau`` the particles' drag time constant (s).
+    """
+    xp = jnp if isinstance(pos, jax.Array) else np
     g = 9.81
     dz = pos[..., 2] - scene.MUG_RIM_Z
     vz = vel[..., 2]
     # fall time to the rim height, ignoring drag on the vertical motion (an underestimate)
-    t_f = (vz + np.sqrt(np.maximum(vz * vz + 2 * g * np.maximum(dz, 0.0), 0.0))) / g
-    reach = tau * (1.0 - np.exp(-t_f / tau))
+    t_f = (vz + xp.sqrt(xp.maximum(vz * vz + 2 * g * xp.maximum(dz, 0.0), 0.0))) / g
+    reach = tau * (1.0 - xp.exp(-t_f / tau))
     x = pos[..., 0] + vel[..., 0] * reach - scene.MUG_POS[0]
     y = pos[..., 1] + vel[..., 1] * reach - scene.MUG_POS[1]
     inside = x * x + y * y < (scene.MUG_INNER_RADIUS - 0.5 * scene.PARTICLE_RADIUS) ** 2
     return (dz > 0.0) & inside
 
 
+def drag_time_constant(env: PouringEnv) -> float:
+    """m / c (s) of a particle: its mass over the slide joints' damping."""
+    mass = 4.0 / 3.0 * np.pi * scene.PARTICLE_RADIUS**3 * scene.PARTICLE_DENSITY
+    return mass / max(env.physics.particle_damping, 1e-9)
+
+
 def demonstrate(
-    env: PouringEnv, contexts, seed: int = 0, params: DemoParams | None = None
+    env: PouringEnv,
+    contexts,
+    seed: int = 0,
+    params: DemoParams | None = None,
+    *,
+    record_states: bool = False,
 ) -> DemoResult:
-    """Run B closed-loop demonstrations in MuJoCo C (threads over the batch).
+    """Run B closed-loop demonstrations: MuJoCo C (threads over the batch), or with
+    ``env.backend == "mjx"`` the same policy in JAX over MJX, the whole batch in one jitted
+    call (``envs.batched_demonstrator.demonstrate_mjx``).
 
     Args:
-      env: the task's environment (its backend is irrelevant: demos run in MuJoCo C).
+      env: the task's environment; ``"cpu"`` and ``"hybrid"`` demonstrate in MuJoCo C.
       contexts: (B, D_c) inside ``env.context_bounds``.
       seed: seeds the per-demonstration variability (ignored if ``params`` is given).
+      record_states: keep the states each decision saw (``observed_qpos`` / ``observed_qvel``).
 
     Returns:
       DemoResult with trajectories (B, T, env.control_dim).
     """
+    if env.backend == "mjx":
+        from envs.batched_demonstrator import demonstrate_mjx
+
+        return demonstrate_mjx(env, contexts, seed, params, record_states=record_states)
     c = env.check_contexts(contexts)
     b = len(c)
     p = params if params is not None else DemoParams.sample(np.random.default_rng(seed), b)
@@ -133,14 +159,12 @@ def demonstrate(
     stepper = mujoco_c.CpuStepper(env, h)
     n = env.n_particles
     active = np.arange(n)[None] < n_active[:, None]
-    tau = (4.0 / 3.0 * np.pi * scene.PARTICLE_RADIUS**3 * scene.PARTICLE_DENSITY) / max(
-        env.physics.particle_damping, 1e-9
-    )
+    tau = drag_time_constant(env)
     dt = env.control_dt
     window = max(1, round(FLOW_WINDOW / dt))
 
     ik = _ik_step_fn(env.ik_iterations)
-    phase = np.full(b, _WAIT)
+    phase = np.full(b, WAIT)
     theta = np.zeros(b)
     q_prev = q_init
     left_hist = [np.zeros(b)]
@@ -148,11 +172,17 @@ def demonstrate(
     # the commands as sent (replayed as recorded: the 3-D poses are not recomputed later)
     traj = np.zeros((b, env.n_steps, env.control_dim))
     trace = {k: np.zeros((b, env.n_steps)) for k in ("phase", "predicted", "mug_count")}
+    if record_states:
+        trace["observed_qpos"] = np.zeros((b, env.n_steps, env.nq))
+        trace["observed_qvel"] = np.zeros((b, env.n_steps, env.model.nv))
     try:
         for t in range(env.n_steps):
             # --- observe (pitcher pose from the command: the servos track within mm)
             qpos = stepper.qpos(state)
             qvel = stepper.qvel(state)
+            if record_states:
+                trace["observed_qpos"][:, t] = qpos
+                trace["observed_qvel"][:, t] = qvel
             pos = qpos[:, scene.N_ARM :].reshape(b, n, 3)
             vel = qvel[:, scene.N_ARM :].reshape(b, n, 3)
             ppos, pmat = (np.asarray(a, float) for a in kinematics.pitcher_pose_from_tilt(theta))
@@ -164,7 +194,7 @@ def demonstrate(
             left = active.sum(1) - in_p.sum(1)  # left the pitcher (mug, flight, spilled)
             left_hist.append(left.astype(float))
             rate = (left_hist[-1] - left_hist[max(0, len(left_hist) - 1 - window)]) / (window * dt)
-            flying = _heading_to_mug(pos, vel, tau) & active & ~in_p & ~mug
+            flying = heading_to_mug(pos, vel, tau) & active & ~in_p & ~mug
             # particles at the spout (above the notch's floor, spout side) are on their way
             local = np.einsum("bnj,bjk->bnk", pos - ppos[:, None], pmat)
             at_spout = in_p & (local[..., 0] > 0.0) & (local[..., 2] > NOTCH_Z + 0.002)
@@ -174,24 +204,24 @@ def demonstrate(
             # --- decide
             for i in range(b):
                 ph = phase[i]
-                if ph == _WAIT and time >= p.delay[i]:
-                    ph = _APPROACH
-                if ph in (_APPROACH, _POUR) and predicted[i] >= desired[i]:
-                    ph = _BACK
-                elif ph in (_APPROACH, _POUR) and in_p[i].sum() == 0:
-                    ph = _HOLD
-                if ph == _APPROACH:
+                if ph == WAIT and time >= p.delay[i]:
+                    ph = APPROACH
+                if ph in (APPROACH, POUR) and predicted[i] >= desired[i]:
+                    ph = BACK
+                elif ph in (APPROACH, POUR) and in_p[i].sum() == 0:
+                    ph = HOLD
+                if ph == APPROACH:
                     if left[i] > 0:
-                        ph = _POUR
+                        ph = POUR
                     else:
                         theta[i] = min(theta[i] + p.v_fast[i] * dt, p.theta_max[i])
-                if ph == _POUR:
+                if ph == POUR:
                     want = min(p.rate[i], max(3.0, 1.0 * remaining[i]))
                     if rate[i] < want:
                         theta[i] = min(theta[i] + p.v_pour[i] * dt, p.theta_max[i])
                     elif rate[i] > 2.0 * want:  # ease off a gush
                         theta[i] = max(theta[i] - 0.5 * p.v_pour[i] * dt, 0.0)
-                elif ph == _BACK:
+                elif ph == BACK:
                     theta[i] = max(theta[i] - p.v_back[i] * dt, 0.0)
                 phase[i] = ph
             tilt[:, t] = theta

@@ -69,6 +69,34 @@ def check_warp_available() -> None:
     )
 
 
+def advance(m, d, q_prev, q_next, n_substeps: int):
+    """One control period of MJX physics: ``n_substeps`` ``mjx.step`` calls (``lax.scan``)
+    with the servo targets interpolated linearly from q_prev (7,) to q_next (7,), as
+    ``mujoco_c.ctrl_schedule`` does for MuJoCo C."""
+    from mujoco import mjx
+
+    def substep(d, k):
+        w = (k + 1).astype(q_prev.dtype) / n_substeps
+        d = d.replace(ctrl=q_prev + w * (q_next - q_prev))
+        return mjx.step(m, d), None
+
+    d, _ = jax.lax.scan(substep, d, jnp.arange(n_substeps))
+    return d
+
+
+def final_counts(m, d, n_active, warp: bool):
+    """(counts (3,) [in_mug, in_pitcher, spilled] of the first ``n_active`` particles at the
+    end of an episode, MuJoCo Warp's overflow flags (0 for the JAX implementation))."""
+    from mujoco import mjx
+
+    d = mjx.kinematics(m, d)
+    pos, mat = particles.pitcher_pose(d, scene.PITCHER_BODY_ID)
+    counts = particles.count_masked(particles.particle_positions(d.qpos), pos, mat, n_active)
+    # MuJoCo Warp ORs its overflow flags into d.overflow at every step (never cleared)
+    overflow = d._impl.overflow if warp else jnp.zeros((), jnp.int32)
+    return jnp.stack(counts), overflow
+
+
 class MjxEngine:
     """MJX pours of a :class:`envs.pouring.PouringEnv`: ``jit(vmap(episode))`` with
     ``lax.scan`` over control steps and substeps (state in, state out), the compiled episodes
@@ -77,7 +105,7 @@ class MjxEngine:
     def __init__(self, env) -> None:
         self.env = env
         self._model = None
-        self._fns: dict[tuple[bool, int | None], object] = {}
+        self._fns: dict[tuple, object] = {}
 
     def put_model(self):
         """The ``mjx.Model`` of the scene (built once)."""
@@ -93,6 +121,12 @@ class MjxEngine:
             self._model = mjx.put_model(self.env.model, **kw)
         return self._model
 
+    def cached(self, key, build):
+        """The compiled program under ``key``, built by ``build()`` on first use."""
+        if key not in self._fns:
+            self._fns[key] = build()
+        return self._fns[key]
+
     def episode_fn(self, record: bool, batch: int | None = None):
         """jit(vmap(episode)): (body_pos (B, 3), qpos0 (B, nq), q_init (B, 7),
         targets (B, T, 7), n_active (B,)) -> (counts (B, 3), qpos (B, T, nq) or None,
@@ -107,16 +141,8 @@ class MjxEngine:
         key = (record, batch if warp else None)
         if key in self._fns:
             return self._fns[key]
-        from mujoco import mjx
-
         mx = self.put_model()
-        if warp:  # Warp's make_data takes the MjModel and explicit buffer sizes
-            d_template = mjx.make_data(
-                self.env.model, impl="warp", **self.env.physics.warp_sizes(batch)
-            )
-        else:
-            kw = {} if self.env.impl is None else {"impl": self.env.impl}
-            d_template = mjx.make_data(mx, **kw)
+        d_template = self.data_template(batch)
         n_sub = self.env.n_substeps
         pid = scene.PITCHER_BODY_ID
 
@@ -126,28 +152,26 @@ class MjxEngine:
 
             def control_step(carry, q_next):
                 d, q_prev = carry
-
-                def substep(d, k):
-                    w = (k + 1).astype(q_prev.dtype) / n_sub
-                    d = d.replace(ctrl=q_prev + w * (q_next - q_prev))
-                    return mjx.step(m, d), None
-
-                d, _ = jax.lax.scan(substep, d, jnp.arange(n_sub))
+                d = advance(m, d, q_prev, q_next, n_sub)
                 return (d, q_next), (d.qpos if record else None)
 
             (d, _), rec = jax.lax.scan(control_step, (d, q_init), targets)
-            d = mjx.kinematics(m, d)
-            pos, mat = particles.pitcher_pose(d, pid)
-            counts = particles.count_masked(
-                particles.particle_positions(d.qpos), pos, mat, n_active
-            )
-            # MuJoCo Warp ORs its overflow flags into d.overflow at every step (never cleared)
-            overflow = d._impl.overflow if warp else jnp.zeros((), jnp.int32)
-            return jnp.stack(counts), rec, overflow
+            counts, overflow = final_counts(m, d, n_active, warp)
+            return counts, rec, overflow
 
         fn = jax.jit(jax.vmap(episode))
         self._fns[key] = fn
         return fn
+
+    def data_template(self, batch: int | None = None):
+        """The ``mjx.Data`` every episode starts from (its qpos and ctrl are replaced).
+        MuJoCo Warp sizes its buffers for ``batch`` worlds (``PhysicsConfig.warp_sizes``)."""
+        from mujoco import mjx
+
+        if self.env.impl == "warp":  # Warp's make_data takes the MjModel and explicit sizes
+            return mjx.make_data(self.env.model, impl="warp", **self.env.physics.warp_sizes(batch))
+        kw = {} if self.env.impl is None else {"impl": self.env.impl}
+        return mjx.make_data(self.put_model(), **kw)
 
     def device_inputs(self, n_active, h, q_init, targets, qpos0):
         """Device arrays for ``episode_fn`` (float32 unless x64 is on)."""

@@ -6,12 +6,16 @@
 #             GRAPH_MODES, default MJX's), once warp-lang is installed
 #             (benchmarks/gpu/setup_warp.sh: .warpA in one call, .warpB in the next; before
 #             that the part is recorded as skipped, and everything else is measured);
-#   profile   where an MJX (JAX) step spends its time (benchmarks/profile_mjx.py).
+#   profile   where an MJX (JAX) step spends its time (benchmarks/profile_mjx.py);
+#   demonstrator  the closed-loop demonstrator over MJX (JAX implementation), the 2-D database's
+#             400 contexts in one call, against the MuJoCo C demonstrator on the first
+#             DEMO_COMPARE of them (benchmarks/bench_demonstrator.py).
 # Each part runs under its own time limit; a part that fails is recorded with its exit status
 # and the end of its log, and the others still run. The parts' reports and the device are
 # merged into $OUT/measure.json (written atomically).
 # Usage: bash benchmarks/gpu/measure.sh   (BATCHES=1024,4096, DURATION=0.4 simulated s,
-# HYBRID=1024, PARTS=mjx_jax,mjx_warp,profile, GRAPH_MODES, TINY=1: the CPU smoke configuration; PYTHON
+# HYBRID=1024, PARTS=mjx_jax,mjx_warp,profile,demonstrator, GRAPH_MODES, DEMO_BATCH=400,
+# DEMO_COMPARE=32, LIMIT_S: every part's limit, TINY=1: the CPU smoke configuration; PYTHON
 # names the interpreter, OUT the folder)
 source benchmarks/gpu/setup.sh
 if [ -d .warpA ] || [ -d .warpB ] || [ -f /tmp/warp/site_ok ]; then
@@ -25,10 +29,12 @@ faster=(--solver CG --iterations 4 --ls-iterations 4 --timestep 0.004)
 sim=(--duration "${DURATION:-0.4}" --repeats 2 --batch-sizes "${BATCHES:-1024,4096}")
 profile=(--batch "${PROFILE_BATCH:-1024}" --repeats 5)
 hybrid=${HYBRID:-1024}
+demo=(--task 2d --batch "${DEMO_BATCH:-400}" --compare "${DEMO_COMPARE:-32}" --repeats 1)
 if [ -n "${TINY:-}" ]; then
   sim=(--tiny --batch-sizes 1)
   profile=(--batch 1 --n-particles 6 --repeats 1)
   hybrid=${HYBRID:-2}
+  demo=(--tiny)
 fi
 
 part() {  # part NAME LIMIT_S COMMAND...: its report in $parts_dir/NAME.json
@@ -38,7 +44,7 @@ part() {  # part NAME LIMIT_S COMMAND...: its report in $parts_dir/NAME.json
   echo $? > "$parts_dir/$name.rc"
 }
 
-parts=${PARTS:-mjx_jax,mjx_warp,profile}
+parts=${PARTS:-mjx_jax,mjx_warp,profile,demonstrator}
 for n in ${parts//,/ }; do
   case $n in
     mjx_jax) part mjx_jax "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py "${sim[@]}" "${faster[@]}" \
@@ -57,6 +63,8 @@ for n in ${parts//,/ }; do
       fi ;;
     profile) part profile "${LIMIT_S:-120}" "$py" benchmarks/profile_mjx.py "${profile[@]}" \
       --solver CG --iterations 4 --ls-iterations 4 ;;
+    demonstrator) part demonstrator "${LIMIT_S:-240}" "$py" benchmarks/bench_demonstrator.py \
+      "${demo[@]}" ;;
     *) echo "measure.sh: unknown part $n" >&2; exit 2 ;;
   esac
 done
