@@ -34,7 +34,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from envs.physics import WARP_GRAPH_MODES
+from envs.physics import WARP_BROADPHASES, WARP_GRAPH_MODES
 
 
 def _args(argv=None):
@@ -63,6 +63,12 @@ def _args(argv=None):
         choices=[m for m in WARP_GRAPH_MODES if m],
         help="--impl warp: MuJoCo Warp's CUDA graph capture (default: MJX's)",
     )
+    ap.add_argument(
+        "--broadphase",
+        default=None,
+        choices=[m for m in WARP_BROADPHASES if m],
+        help="--impl warp: MuJoCo Warp's broad phase (default: its own choice, NXN here)",
+    )
     ap.add_argument("--tiny", action="store_true", help="small CPU smoke configuration")
     ap.add_argument("--out", default=None, help="JSON file (default: stdout only)")
     a = ap.parse_args(argv)
@@ -85,6 +91,8 @@ def _env(a, backend, **extra):
         kw["max_geom_pairs"] = a.max_geom_pairs
     if a.graph_mode is not None:
         kw["warp_graph_mode"] = a.graph_mode
+    if a.broadphase is not None:
+        kw["warp_broadphase"] = a.broadphase
     return PouringEnv(
         "1d", backend, n_particles=a.n_particles, duration=a.duration, impl=a.impl, **kw, **extra
     )

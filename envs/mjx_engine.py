@@ -118,7 +118,14 @@ class MjxEngine:
                 import warp
 
                 kw["graph_mode"] = getattr(warp.JaxCallableGraphMode, mode)
-            self._model = mjx.put_model(self.env.model, **kw)
+            mx = mjx.put_model(self.env.model, **kw)
+            broadphase = self.env.physics.warp_broadphase
+            if self.env.impl == "warp" and broadphase is not None:
+                from mujoco.mjx.third_party.mujoco_warp import BroadphaseType
+
+                opt = mx.opt._impl.replace(broadphase=int(getattr(BroadphaseType, broadphase)))
+                mx = mx.replace(opt=mx.opt.replace(_impl=opt))
+            self._model = mx
         return self._model
 
     def cached(self, key, build):

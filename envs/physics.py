@@ -44,6 +44,9 @@ REFERENCE_PARTICLES = 100  # the scene size the caps and peaks were measured for
 
 #: MuJoCo Warp's CUDA graph modes (warp.JaxCallableGraphMode), None for MJX's default
 WARP_GRAPH_MODES = (None, "NONE", "JAX", "WARP", "WARP_STAGED", "WARP_STAGED_EX")
+#: MuJoCo Warp's broad phases (its BroadphaseType), None for its own choice (all pairs, NXN,
+#: below 250,000 candidate pairs; this scene has 8,850 among its 164 geoms)
+WARP_BROADPHASES = (None, "NXN", "SAP_TILE", "SAP_SEGMENTED")
 
 PRESETS: dict[str, dict] = {
     "default": {},  # Newton, 20 iterations, 10 line search, 2 ms
@@ -66,6 +69,8 @@ class PhysicsConfig:
         warp_graph_mode: MuJoCo Warp's CUDA graph capture (``mjx.put_model(graph_mode=...)``:
             ``"NONE"``, ``"JAX"``, ``"WARP"``, ``"WARP_STAGED"``, ``"WARP_STAGED_EX"``; None:
             MJX's default, WARP on a GPU and JAX on the CPU).
+        warp_broadphase: MuJoCo Warp's broad phase (``"NXN"``: all pairs, ``"SAP_TILE"``,
+            ``"SAP_SEGMENTED"``: sweep and prune; None: MuJoCo Warp's choice).
     """
 
     solver: str = "Newton"
@@ -82,6 +87,7 @@ class PhysicsConfig:
     warp_contacts_per_world: int = math.ceil(PEAK_CONTACTS * BUFFER_MARGIN)
     warp_rows_per_world: int = math.ceil(PEAK_ROWS * BUFFER_MARGIN)
     warp_graph_mode: str | None = None
+    warp_broadphase: str | None = None
 
     def __post_init__(self):
         if self.solver not in ("Newton", "CG"):
@@ -94,6 +100,10 @@ class PhysicsConfig:
         if self.warp_graph_mode not in WARP_GRAPH_MODES:
             raise ValueError(
                 f"warp_graph_mode must be one of {WARP_GRAPH_MODES}, got {self.warp_graph_mode!r}"
+            )
+        if self.warp_broadphase not in WARP_BROADPHASES:
+            raise ValueError(
+                f"warp_broadphase must be one of {WARP_BROADPHASES}, got {self.warp_broadphase!r}"
             )
         if not (self.timestep > 0 and self.tolerance >= 0 and self.particle_damping >= 0):
             raise ValueError("timestep must be > 0, tolerance and particle_damping >= 0")

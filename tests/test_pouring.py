@@ -353,6 +353,14 @@ def test_warp_impl_matches_mujoco_c_on_a_short_pour():
     assert ref.in_mug.sum() > 0  # something was poured
     np.testing.assert_array_equal(got.record_times, ref.record_times)
     np.testing.assert_allclose(got.qpos[..., :7], ref.qpos[..., :7], atol=1e-4)  # the arm
+    # sweep and prune instead of all pairs: the setting reaches MuJoCo Warp, and the pour still
+    # matches MuJoCo C (the broad phase only filters the candidate pairs)
+    sap = PouringEnv("1d", "mjx", impl="warp", warp_broadphase="SAP_TILE", **kw)
+    assert int(sap.mjx.put_model().opt._impl.broadphase) == 1  # BroadphaseType.SAP_TILE
+    assert int(env.mjx.put_model().opt._impl.broadphase) == 0  # NXN, MuJoCo Warp's choice
+    swept = sap.rollout(c, x)
+    for name in ("in_mug", "in_pitcher", "spilled"):
+        assert np.abs(getattr(swept, name) - getattr(ref, name)).max() <= 1, name
     # a contact buffer too small for the pour is reported, never silently short of contacts
     small = PouringEnv("1d", "mjx", impl="warp", warp_contacts_per_world=2, **kw)
     with pytest.raises(RuntimeError, match=r"environments \[0, 1, 2, 3\].*warp_contacts_per"):
@@ -391,6 +399,8 @@ def test_physics_config_presets_fields_and_errors():
         PouringEnv("1d", "cpu", n_particles=2, duration=0.1, solvr="CG")
     with pytest.raises(ValueError, match="solver must be 'Newton' or 'CG'"):
         physics.PhysicsConfig(solver="PGS")
+    with pytest.raises(ValueError, match="warp_broadphase must be one of"):
+        physics.PhysicsConfig(warp_broadphase="SAP")
 
 
 @pytest.mark.slow

@@ -3,13 +3,14 @@
 #   mjx_jax   MJX's JAX implementation, `faster` physics (CG 4, 4 ms), at two batch sizes, with
 #             the MuJoCo C baselines of the host and one hybrid batch (MJX + the host's threads);
 #   mjx_warp  the same with MuJoCo Warp (impl="warp"; one part per CUDA graph mode of
-#             GRAPH_MODES, default MJX's), once warp-lang is installed
+#             GRAPH_MODES and broad phase of BROADPHASES, default MJX's and MuJoCo Warp's
+#             choices), once warp-lang is installed
 #             (benchmarks/gpu/setup_warp.sh: .warpA in one call, .warpB in the next; before
 #             that the part is recorded as skipped, and everything else is measured);
 #   profile   where an MJX (JAX) step spends its time (benchmarks/profile_mjx.py);
 #   demonstrator  the closed-loop demonstrator over MJX (JAX implementation), the 2-D database's
-#             400 contexts in one call, against the MuJoCo C demonstrator on the first
-#             DEMO_COMPARE of them (benchmarks/bench_demonstrator.py).
+#             400 contexts in one call, against the MuJoCo C demonstrator on DEMO_COMPARE of
+#             them, evenly spread (benchmarks/bench_demonstrator.py).
 # Each part runs under its own time limit; a part that fails is recorded with its exit status
 # and the end of its log, and the others still run. The parts' reports and the device are
 # merged into $OUT/measure.json (written atomically).
@@ -52,10 +53,15 @@ for n in ${parts//,/ }; do
     mjx_warp)
       if "$py" -c "import warp" 2> /dev/null; then
         for mode in ${GRAPH_MODES:-default}; do  # e.g. GRAPH_MODES="WARP WARP_STAGED JAX"
-          graph=()
-          [ "$mode" = default ] || graph=(--graph-mode "$mode")
-          part "mjx_warp_$mode" "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py --impl warp \
-            "${sim[@]}" "${faster[@]}" "${graph[@]}"
+          for bp in ${BROADPHASES:-default}; do  # e.g. BROADPHASES="NXN SAP_TILE"
+            opts=()
+            [ "$mode" = default ] || opts+=(--graph-mode "$mode")
+            [ "$bp" = default ] || opts+=(--broadphase "$bp")
+            name=mjx_warp_$mode
+            [ "$bp" = default ] || name=${name}_$bp
+            part "$name" "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py --impl warp \
+              "${sim[@]}" "${faster[@]}" "${opts[@]}"
+          done
         done
       else
         echo "warp-lang is not installed (carry .warpA, then .warpB: benchmarks/gpu/pack_warp.sh)" \
