@@ -35,6 +35,7 @@ from envs.demonstrator import (
     DemoResult,
     drag_time_constant,
     heading_to_mug,
+    start,
 )
 from envs.pouring import PouringEnv
 
@@ -230,14 +231,7 @@ def demonstrate_mjx(
         raise ValueError(
             f"demonstrate_mjx needs an environment with backend='mjx', not {env.backend!r}"
         )
-    c = env.check_contexts(contexts)
-    b = len(c)
-    p = params if params is not None else DemoParams.sample(np.random.default_rng(seed), b)
-    n_active = env.n_active(c)
-    desired = env.desired(c)
-    h = env.grasp_heights(c)
-    q_init = env.home_arm_qpos(h)
-    qpos0 = env.initial_qpos(n_active, q_init)
+    b, p, n_active, desired, h, q_init, qpos0 = start(env, contexts, seed, params)
     f = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
     body_pos = np.stack([kinematics.pitcher_body_pos(x) for x in h])
     arrays = (

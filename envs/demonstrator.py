@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -122,6 +123,30 @@ def drag_time_constant(env: PouringEnv) -> float:
     return mass / max(env.physics.particle_damping, 1e-9)
 
 
+class DemoStart(NamedTuple):
+    """What every demonstrator starts from (batch size B; arrays (B, ...))."""
+
+    batch: int
+    params: DemoParams
+    n_active: np.ndarray
+    desired: np.ndarray
+    grasp_height: np.ndarray
+    q_init: np.ndarray  # (B, 7) the arm at home
+    qpos0: np.ndarray  # (B, nq) at rest, particles in the upright pitcher
+
+
+def start(env: PouringEnv, contexts, seed: int, params: DemoParams | None) -> DemoStart:
+    """Validate contexts (B, D_c), draw the variability (unless given) and place the scene."""
+    c = env.check_contexts(contexts)
+    p = params if params is not None else DemoParams.sample(np.random.default_rng(seed), len(c))
+    n_active = env.n_active(c)
+    h = env.grasp_heights(c)
+    q_init = env.home_arm_qpos(h)
+    return DemoStart(
+        len(c), p, n_active, env.desired(c), h, q_init, env.initial_qpos(n_active, q_init)
+    )
+
+
 def demonstrate(
     env: PouringEnv,
     contexts,
@@ -147,14 +172,7 @@ def demonstrate(
         from envs.batched_demonstrator import demonstrate_mjx
 
         return demonstrate_mjx(env, contexts, seed, params, record_states=record_states)
-    c = env.check_contexts(contexts)
-    b = len(c)
-    p = params if params is not None else DemoParams.sample(np.random.default_rng(seed), b)
-    n_active = env.n_active(c)
-    desired = env.desired(c)
-    h = env.grasp_heights(c)
-    q_init = env.home_arm_qpos(h)
-    qpos0 = env.initial_qpos(n_active, q_init)
+    b, p, n_active, desired, h, q_init, qpos0 = start(env, contexts, seed, params)
     state = mujoco_c.initial_state(env, qpos0, q_init, h)
     stepper = mujoco_c.CpuStepper(env, h)
     n = env.n_particles
