@@ -74,6 +74,40 @@ CLAIMS = {
 }
 
 
+#: questions beyond the paper, asked of every run that has both strategies (the information-
+#: density acquisition, docs/method.md Sec. 11): is it a remedy for Ours' border-seeking?
+BEYOND_THE_PAPER = [
+    Claim(
+        "(beyond the paper) Ours-density has a lower task cost than Ours", "ours_density", "ours"
+    ),
+    Claim(
+        "(beyond the paper) Ours-density has a lower task cost than Random",
+        "ours_density",
+        "random",
+    ),
+    Claim(
+        "(beyond the paper) Ours-density lowers the mean epistemic entropy faster than Random",
+        "ours_density",
+        "random",
+        kind="entropy",
+    ),
+    Claim(
+        "(beyond the paper) Ours-density lowers the mean epistemic entropy faster than Ours",
+        "ours_density",
+        "ours",
+        kind="entropy",
+    ),
+]
+
+
+def claims_of(results: dict) -> list[Claim]:
+    """The paper's claims of the run's task, then the questions beyond the paper whose two
+    strategies the run has."""
+    names = {str(s) for s in results["strategies"]}
+    extra = [c for c in BEYOND_THE_PAPER if {c.a, c.b} <= names]
+    return CLAIMS[results["config"]["task"]["task"]] + extra
+
+
 def wilcoxon_p(a: np.ndarray, b: np.ndarray) -> float:
     """Two-sided Wilcoxon signed-rank p-value of paired samples (1.0 when they are equal)."""
     from scipy.stats import wilcoxon
@@ -153,15 +187,15 @@ def judge_claim(results: dict, claim: Claim, rule: int, metric: str, alpha: floa
 
 
 def evaluate_run(results: dict, metric: str = "cost", alpha: float = 0.05) -> dict:
-    """Every claim of the run's task under every prediction rule of the run."""
-    task = results["config"]["task"]["task"]
+    """Every claim of the run's task (and question beyond the paper, ``claims_of``) under
+    every prediction rule of the run."""
     rules = [str(p) for p in results["predictions"]]
     return {
-        "task": task,
+        "task": results["config"]["task"]["task"],
         "metric": metric,
         "alpha": alpha,
         "rules": {
-            rule: [judge_claim(results, c, p, metric, alpha) for c in CLAIMS[task]]
+            rule: [judge_claim(results, c, p, metric, alpha) for c in claims_of(results)]
             for p, rule in enumerate(rules)
         },
     }

@@ -69,3 +69,27 @@ def test_single_stage_claim_and_cli(tmp_path):
     )
     with pytest.raises(SystemExit, match="not found"):
         claims.main([str(tmp_path / "missing")])
+
+
+def test_questions_beyond_the_paper_are_asked_of_runs_with_ours_density():
+    """A run with Ours-density gets its comparisons with Ours and Random (cost under each rule,
+    entropy), judged like the paper's claims; a run without it gets none of them."""
+    res = _results({"ours": [2.0, 2.0], "conkey19": [-1.0, 1.0]})
+    # the fake run's fourth strategy renamed: Ours-density 2 balls better than Ours
+    res["strategies"] = np.array(["ours", "random", "gp", "ours_density"])
+    assert not any("beyond" in c.text for c in claims.claims_of(_results({})))
+    ev = claims.evaluate_run(res)
+    mm = {c["claim"]: c for c in ev["rules"]["mixture_mean"]}
+    assert (
+        mm["(beyond the paper) Ours-density has a lower task cost than Ours"]["verdict"] == "holds"
+    )
+    against_random = mm["(beyond the paper) Ours-density has a lower task cost than Random"]
+    assert against_random["verdict"] == "holds"  # 1 ball better (base - 1 vs base)
+    top = {c["claim"]: c for c in ev["rules"]["top_component"]}
+    assert top["(beyond the paper) Ours-density has a lower task cost than Random"]["verdict"] == (
+        "reversed"
+    )
+    # entropy: Ours is 2 nats lower than every other strategy, Ours-density is not
+    entropy = "(beyond the paper) Ours-density lowers the mean epistemic entropy faster than Ours"
+    assert mm[entropy]["verdict"] == "reversed"
+    assert "Ours-density" in claims.markdown([ev])
