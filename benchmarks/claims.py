@@ -278,6 +278,69 @@ def border_share(results: dict, low: float = 0.1, high: float = 0.95) -> dict:
     return out
 
 
+def compare_runs(a: dict, b: dict, metric: str = "cost", alpha: float = 0.05) -> list[dict]:
+    """Two runs of the same task, seed and test contexts (e.g. requests in batches against
+    single requests): per (strategy, rule) of both, at every number of demonstrations poured
+    in both, run ``a``'s mean metric against ``b``'s, paired by repetition (a repetition
+    starts from the same initial demonstrations in both runs)."""
+    if a["config"]["experiment"]["seed"] != b["config"]["experiment"]["seed"]:
+        raise ValueError("the runs have different seeds: their repetitions are not paired")
+    if not np.array_equal(a["test_contexts"], b["test_contexts"]):
+        raise ValueError("the runs have different test contexts")
+    labels_b = {label: (s, p) for label, s, p in _arms(b)}
+    n_a, n_b = list(np.asarray(a["n_demos"])), list(np.asarray(b["n_demos"]))
+    rows = []
+    for label, sa, pa in _arms(a):
+        if label not in labels_b:
+            continue
+        sb, pb = labels_b[label]
+        va = np.mean(np.asarray(a[metric])[sa, :, :, pa], axis=-1)  # (R, I)
+        vb = np.mean(np.asarray(b[metric])[sb, :, :, pb], axis=-1)
+        for n in sorted(set(n_a) & set(n_b)):
+            x, y = va[:, n_a.index(n)], vb[:, n_b.index(n)]
+            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+                continue
+            outcome, p_value = compare(x, y, alpha)
+            rows.append(
+                {
+                    "arm": label,
+                    "n_demos": int(n),
+                    "a": float(np.mean(x)),
+                    "b": float(np.mean(y)),
+                    "p": p_value,
+                    "outcome": outcome,
+                }
+            )
+    return rows
+
+
+def compare_runs_markdown(rows: list[dict]) -> str:
+    """A row per arm, a column per number of demonstrations: "a vs b (p)"."""
+    stages = sorted({r["n_demos"] for r in rows})
+    lines = ["| strategy | " + " | ".join(str(n) for n in stages) + " |"]
+    lines.append("| --- | " + " | ".join("---" for _ in stages) + " |")
+    for arm in dict.fromkeys(r["arm"] for r in rows):
+        cells = {r["n_demos"]: r for r in rows if r["arm"] == arm}
+        text = [
+            f"{cells[n]['a']:.2f} vs {cells[n]['b']:.2f} (p = {cells[n]['p']:.2g})"
+            if n in cells
+            else "-"
+            for n in stages
+        ]
+        lines.append(f"| {arm} | " + " | ".join(text) + " |")
+    return "\n".join(lines)
+
+
+def _load(run: Path) -> tuple[Path, dict]:
+    """(path, results) of a run folder or results.npz; SystemExit if it is not there."""
+    from bpromp_jax import experiment
+
+    path = run / experiment.RESULTS if run.is_dir() else run
+    if not path.is_file():
+        raise SystemExit(f"error: {path} not found (is the run complete?)")
+    return path, experiment.load_results(path)
+
+
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=Path, help="run folders (or results.npz files)")
@@ -290,15 +353,26 @@ def main(argv=None) -> list[dict]:
         help="also print per-stage tables of the task cost (all, feasible, infeasible, minus "
         "the demonstrator's), of the trajectory error, and the share of border requests",
     )
+    ap.add_argument(
+        "--against",
+        type=Path,
+        default=None,
+        help="another run of the same task and seed (e.g. single requests against a --batch "
+        "run): print each run's metric against it, paired by repetition",
+    )
     a = ap.parse_args(argv)
-    from bpromp_jax import experiment, io
+    from bpromp_jax import io
+
+    if a.against is not None:
+        other = _load(a.against)[1]
+        for run in a.runs:
+            rows = compare_runs(_load(run)[1], other, a.metric, a.alpha)
+            print(f"\n## {run} against {a.against} ({a.metric})\n")
+            print(compare_runs_markdown(rows))
 
     evaluations = []
     for run in a.runs:
-        path = run / experiment.RESULTS if run.is_dir() else run
-        if not path.is_file():
-            raise SystemExit(f"error: {path} not found (is the run complete?)")
-        results = experiment.load_results(path)
+        path, results = _load(run)
         evaluations.append(evaluate_run(results, a.metric, a.alpha))
         if a.tables:
             print(f"\n## {path}\n")

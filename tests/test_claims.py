@@ -93,3 +93,26 @@ def test_questions_beyond_the_paper_are_asked_of_runs_with_ours_density():
     entropy = "(beyond the paper) Ours-density lowers the mean epistemic entropy faster than Ours"
     assert mm[entropy]["verdict"] == "reversed"
     assert "Ours-density" in claims.markdown([ev])
+
+
+def test_two_runs_are_compared_paired_by_repetition():
+    """``compare_runs`` (``--against``): per arm and shared poured stage, SciPy's paired
+    Wilcoxon test of the two runs' per-repetition means; runs that are not paired (another
+    seed, other test contexts) are refused."""
+    a, b = _results({"ours": [1.0, 1.0]}), _results({"ours": [0.0, 0.0]})
+    for r in (a, b):
+        r["config"]["experiment"] = {"seed": 0}
+        r["test_contexts"] = np.linspace(0.2, 0.8, 3)[:, None]
+    rows = claims.compare_runs(a, b)
+    ours = [r for r in rows if r["arm"] == "ours/mixture_mean"]
+    assert [r["n_demos"] for r in ours] == list(range(2, 23, 2))  # the poured stages
+    e = list(a["n_demos"]).index(10)
+    x, y = a["cost"][0, :, e, 0].mean(-1), b["cost"][0, :, e, 0].mean(-1)
+    at10 = next(r for r in ours if r["n_demos"] == 10)
+    assert at10["p"] == pytest.approx(wilcoxon(x, y).pvalue, rel=1e-12)
+    assert at10["outcome"] == "higher"  # run a's Ours is 1 ball worse
+    assert next(r for r in rows if r["arm"] == "gp" and r["n_demos"] == 10)["outcome"] == "equal"
+    assert "ours/top_component" in claims.compare_runs_markdown(rows)
+    b["config"]["experiment"] = {"seed": 1}
+    with pytest.raises(ValueError, match="different seeds"):
+        claims.compare_runs(a, b)
