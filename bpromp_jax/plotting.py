@@ -13,9 +13,15 @@ import numpy as np
 
 from bpromp_jax import io
 
-#: display names and colours of the strategies
-LABELS = {"ours": "Ours", "random": "Random", "gp": "GP", "conkey19": "Conkey19"}
-COLORS = {"ours": "C3", "random": "C0", "gp": "C2", "conkey19": "C1"}
+#: display names and colours of the strategies (one colour each: curves share a figure)
+LABELS = {
+    "ours": "Ours",
+    "ours_density": "Ours-density",
+    "random": "Random",
+    "gp": "GP",
+    "conkey19": "Conkey19",
+}
+COLORS = {"ours": "C3", "ours_density": "C4", "random": "C0", "gp": "C2", "conkey19": "C1"}
 
 
 def save_figure(fig, stem: str | Path, formats: Sequence[str] = ("png", "pdf")) -> list[Path]:
