@@ -4,6 +4,7 @@ is right (JAX against scikit-learn and the NumPy reference), and that evidence m
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -73,3 +74,20 @@ def test_profile_pours_reports_stage_shares_and_contact_peaks(tmp_path):
     assert sum(row["contacts_at_peak_by_geom_types"].values()) == row["ncon"]["max"]
     with pytest.raises(SystemExit):
         profile_pours.main(["--physics", "fastest"])
+
+
+def test_score_scales_of_the_shipped_density_run():
+    """benchmarks/score_scales.py on the committed 1-D information-density run (two
+    repetitions, N = 6): H_lower moves over the box by tens of nats, log p(c) by about one, the
+    measurement RESULTS.md reports (median 78.9 and 1.3 nats over 20 repetitions)."""
+    from benchmarks import score_scales
+    from bpromp_jax import experiment
+
+    results = experiment.load_results(
+        Path(__file__).resolve().parents[1] / "benchmarks/results/al_1d_density/results.npz"
+    )
+    out = score_scales.score_scales(results, "ours_density", [6], repetitions=2)[6]
+    assert 30.0 < out["entropy_range"] < 200.0
+    assert 0.2 < out["log_density_range"] < 5.0
+    with pytest.raises(SystemExit, match="no strategy 'gp'"):
+        score_scales.score_scales(results, "gp", [6])
