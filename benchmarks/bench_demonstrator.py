@@ -8,8 +8,8 @@ demonstrator (``envs.demonstrator``, the same seeded variability), with the host
 demonstration, and per context both final mug counts, their difference and each
 demonstrator's own cost |in_mug - desired|.
 
-The contexts are the task's database grid (``envs.datasets``: 24 in 1-D, 20 x 20 in 2-D)
-repeated or cut to ``--batch``.
+The contexts are ``--batch`` evenly spread contexts of the task's database grid
+(``envs.datasets``: 100 in 1-D, 20 x 20 in 2-D), or the grid repeated to ``--batch``.
 
 Examples::
 
@@ -34,20 +34,20 @@ from envs.physics import PRESETS
 
 def _args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--task", default="2d", choices=["1d", "2d", "3d"])
+    ap.add_argument("--task", default="2d", choices=["1d", "2d"])
     ap.add_argument("--batch", type=int, default=400, help="contexts demonstrated in one call")
     ap.add_argument("--compare", type=int, default=24, help="of them also in MuJoCo C (0: none)")
     ap.add_argument("--physics", default="faster", choices=sorted(PRESETS))
     ap.add_argument("--impl", default="jax", choices=["jax", "warp"])
-    ap.add_argument("--repeats", type=int, default=2, help="timed calls after the first")
+    ap.add_argument("--repeats", type=int, default=2, help="timed calls after the first (0: none)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--n-particles", type=int, default=100)
     ap.add_argument("--duration", type=float, default=None, help="s (default: the task's 6 s)")
     ap.add_argument("--tiny", action="store_true", help="small CPU smoke configuration")
     ap.add_argument("--out", default=None, help="JSON file (default: stdout only)")
     a = ap.parse_args(argv)
-    if a.batch < 1 or a.compare < 0 or a.repeats < 1:
-        ap.error("--batch and --repeats must be >= 1, --compare >= 0")
+    if a.batch < 1 or a.compare < 0 or a.repeats < 0:
+        ap.error("--batch must be >= 1, --compare and --repeats >= 0")
     if a.tiny:
         a.batch, a.compare, a.repeats, a.n_particles, a.duration = 2, 2, 1, 6, 0.1
     a.compare = min(a.compare, a.batch)
@@ -55,10 +55,13 @@ def _args(argv=None):
 
 
 def contexts(task: str, batch: int) -> np.ndarray:
-    """(batch, D_c): the task's database grid, repeated or cut to ``batch``."""
+    """(batch, D_c): ``batch`` evenly spread contexts of the task's database grid, or the grid
+    repeated to ``batch``."""
     from envs.datasets import database_contexts
 
     grid = database_contexts(task)
+    if batch <= len(grid):
+        return grid[np.linspace(0, len(grid) - 1, batch).round().astype(int)]
     return np.resize(grid, (batch, grid.shape[1]))
 
 
@@ -81,7 +84,7 @@ def main(argv=None) -> dict:
         t0 = time.perf_counter()
         demonstrate(env, c, seed=a.seed)
         times.append(time.perf_counter() - t0)
-    call_s = float(np.median(times))
+    call_s = float(np.median(times)) if times else None
     steps = a.batch * env.n_steps * env.n_substeps
     report = {
         "settings": {k: v for k, v in vars(a).items() if k != "out"},
@@ -92,8 +95,8 @@ def main(argv=None) -> dict:
             "first_call_s": first_s,
             "call_s": call_s,
             "call_s_all": times,
-            "demonstrations_per_s": a.batch / call_s,
-            "env_steps_per_s": steps / call_s,
+            "demonstrations_per_s": a.batch / call_s if call_s else None,
+            "env_steps_per_s": steps / call_s if call_s else None,
             "cost_mean": float(np.abs(got.in_mug - got.desired).mean()),
         },
     }
