@@ -109,9 +109,9 @@ def test_decide_follows_the_written_rules():
 
 def test_mjx_environment_demonstrates_through_the_batched_policy():
     """``demonstrate`` on a ``backend="mjx"`` environment runs the JAX policy over MJX in one
-    call: a short, small pour (6 particles, 0.3 s) gives the DemoResult of the MuJoCo C
-    demonstrator with the same seed (same variability, same phases: nothing has left the
-    pitcher yet), and the MuJoCo C demonstrator refuses nothing: the result types agree."""
+    call: a short, small pour (6 particles, 0.3 s) gives the MuJoCo C demonstrator's result for
+    the same seed (same variability and, nothing having left the pitcher yet, the same phases
+    and tilts); ``demonstrate_mjx`` refuses an environment of another backend."""
     kw = dict(physics="faster", n_particles=6, mug_capacity=3, duration=0.3)
     c = np.array([[1.0], [0.5]])
     got = demonstrate(PouringEnv("1d", "mjx", **kw), c, seed=3)
