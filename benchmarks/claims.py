@@ -282,7 +282,8 @@ def compare_runs(a: dict, b: dict, metric: str = "cost", alpha: float = 0.05) ->
     """Two runs of the same task, seed and test contexts (e.g. requests in batches against
     single requests): per (strategy, rule) of both, at every number of demonstrations poured
     in both, run ``a``'s mean metric against ``b``'s, paired by repetition (a repetition
-    starts from the same initial demonstrations in both runs)."""
+    starts from the same initial demonstrations in both runs). ``metric``: "cost",
+    "trajectory_error" or "mean_entropy" (the same for every rule)."""
     if a["config"]["experiment"]["seed"] != b["config"]["experiment"]["seed"]:
         raise ValueError("the runs have different seeds: their repetitions are not paired")
     if not np.array_equal(a["test_contexts"], b["test_contexts"]):
@@ -294,8 +295,11 @@ def compare_runs(a: dict, b: dict, metric: str = "cost", alpha: float = 0.05) ->
         if label not in labels_b:
             continue
         sb, pb = labels_b[label]
-        va = np.mean(np.asarray(a[metric])[sa, :, :, pa], axis=-1)  # (R, I)
-        vb = np.mean(np.asarray(b[metric])[sb, :, :, pb], axis=-1)
+        if metric == "mean_entropy":  # (S, R, I): the same for every rule
+            va, vb = np.asarray(a[metric])[sa], np.asarray(b[metric])[sb]
+        else:
+            va = np.mean(np.asarray(a[metric])[sa, :, :, pa], axis=-1)  # (R, I)
+            vb = np.mean(np.asarray(b[metric])[sb, :, :, pb], axis=-1)
         for n in sorted(set(n_a) & set(n_b)):
             x, y = va[:, n_a.index(n)], vb[:, n_b.index(n)]
             if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
@@ -358,7 +362,7 @@ def main(argv=None) -> list[dict]:
         type=Path,
         default=None,
         help="another run of the same task and seed (e.g. single requests against a --batch "
-        "run): print each run's metric against it, paired by repetition",
+        "run): print each run's metric and mean entropy against it, paired by repetition",
     )
     a = ap.parse_args(argv)
     from bpromp_jax import io
@@ -366,9 +370,10 @@ def main(argv=None) -> list[dict]:
     if a.against is not None:
         other = _load(a.against)[1]
         for run in a.runs:
-            rows = compare_runs(_load(run)[1], other, a.metric, a.alpha)
-            print(f"\n## {run} against {a.against} ({a.metric})\n")
-            print(compare_runs_markdown(rows))
+            for metric in (a.metric, "mean_entropy"):
+                rows = compare_runs(_load(run)[1], other, metric, a.alpha)
+                print(f"\n## {run} against {a.against} ({metric})\n")
+                print(compare_runs_markdown(rows))
 
     evaluations = []
     for run in a.runs:

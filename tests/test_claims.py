@@ -113,6 +113,8 @@ def test_two_runs_are_compared_paired_by_repetition():
     assert at10["outcome"] == "higher"  # run a's Ours is 1 ball worse
     assert next(r for r in rows if r["arm"] == "gp" and r["n_demos"] == 10)["outcome"] == "equal"
     assert "ours/top_component" in claims.compare_runs_markdown(rows)
+    entropy = claims.compare_runs(a, b, "mean_entropy")  # the same fake entropies: equal
+    assert entropy and all(r["outcome"] == "equal" and r["p"] == 1.0 for r in entropy)
     b["config"]["experiment"] = {"seed": 1}
     with pytest.raises(ValueError, match="different seeds"):
         claims.compare_runs(a, b)
