@@ -1,4 +1,6 @@
-"""Scripted closed-loop demonstrator for the pouring task (paper Sec. V-A2), MuJoCo C.
+"""Scripted closed-loop demonstrator for the pouring task (paper Sec. V-A2), MuJoCo C
+(for a ``backend="mjx"`` environment the same policy in JAX over MJX:
+``envs/batched_demonstrator.py``).
 
 It plays the human teacher: for each context it tilts the pitcher, watches the particles
 and decides online when to stop, and records the commanded tilt trajectory (T,) (1-D /
