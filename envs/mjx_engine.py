@@ -145,30 +145,29 @@ class MjxEngine:
         warp = self.env.impl == "warp"
         if warp and batch is None:
             raise ValueError("impl='warp' needs the batch size")
-        key = (record, batch if warp else None)
-        if key in self._fns:
-            return self._fns[key]
-        mx = self.put_model()
-        d_template = self.data_template(batch)
-        n_sub = self.env.n_substeps
-        pid = scene.PITCHER_BODY_ID
 
-        def episode(body_pos, qpos0, q_init, targets, n_active):
-            m = mx.replace(body_pos=mx.body_pos.at[pid].set(body_pos))
-            d = d_template.replace(qpos=qpos0, ctrl=q_init)
+        def build():
+            mx = self.put_model()
+            d_template = self.data_template(batch)
+            n_sub = self.env.n_substeps
+            pid = scene.PITCHER_BODY_ID
 
-            def control_step(carry, q_next):
-                d, q_prev = carry
-                d = advance(m, d, q_prev, q_next, n_sub)
-                return (d, q_next), (d.qpos if record else None)
+            def episode(body_pos, qpos0, q_init, targets, n_active):
+                m = mx.replace(body_pos=mx.body_pos.at[pid].set(body_pos))
+                d = d_template.replace(qpos=qpos0, ctrl=q_init)
 
-            (d, _), rec = jax.lax.scan(control_step, (d, q_init), targets)
-            counts, overflow = final_counts(m, d, n_active, warp)
-            return counts, rec, overflow
+                def control_step(carry, q_next):
+                    d, q_prev = carry
+                    d = advance(m, d, q_prev, q_next, n_sub)
+                    return (d, q_next), (d.qpos if record else None)
 
-        fn = jax.jit(jax.vmap(episode))
-        self._fns[key] = fn
-        return fn
+                (d, _), rec = jax.lax.scan(control_step, (d, q_init), targets)
+                counts, overflow = final_counts(m, d, n_active, warp)
+                return counts, rec, overflow
+
+            return jax.jit(jax.vmap(episode))
+
+        return self.cached((record, batch if warp else None), build)
 
     def data_template(self, batch: int | None = None):
         """The ``mjx.Data`` every episode starts from (its qpos and ctrl are replaced).
