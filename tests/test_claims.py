@@ -113,8 +113,15 @@ def test_two_runs_are_compared_paired_by_repetition():
     assert at10["outcome"] == "higher"  # run a's Ours is 1 ball worse
     assert next(r for r in rows if r["arm"] == "gp" and r["n_demos"] == 10)["outcome"] == "equal"
     assert "ours/top_component" in claims.compare_runs_markdown(rows)
-    entropy = claims.compare_runs(a, b, "mean_entropy")  # the same fake entropies: equal
-    assert entropy and all(r["outcome"] == "equal" and r["p"] == 1.0 for r in entropy)
+    b["mean_entropy"] = b["mean_entropy"].copy()
+    b["mean_entropy"][0] -= 1.0 + 0.1 * np.random.default_rng(1).normal(
+        size=b["mean_entropy"][0].shape
+    )
+    entropy = claims.compare_runs(a, b, "mean_entropy")  # rule-free: b's Ours is ~1 nat lower
+    ours10 = next(r for r in entropy if r["arm"] == "ours/mixture_mean" and r["n_demos"] == 10)
+    x, y = a["mean_entropy"][0, :, e], b["mean_entropy"][0, :, e]
+    assert ours10["outcome"] == "higher" and ours10["p"] == pytest.approx(wilcoxon(x, y).pvalue)
+    assert next(r for r in entropy if r["arm"] == "gp" and r["n_demos"] == 10)["p"] == 1.0
     b["config"]["experiment"] = {"seed": 1}
     with pytest.raises(ValueError, match="different seeds"):
         claims.compare_runs(a, b)
