@@ -175,11 +175,9 @@ def _episode_fn(env: PouringEnv, record_states: bool, batch: int):
         n_sub, n_iter, task = env.n_substeps, env.ik_iterations, env.task
         dt, tau = env.control_dt, drag_time_constant(env)
         window = max(1, round(FLOW_WINDOW / dt))
-        pid = scene.PITCHER_BODY_ID
 
         def episode(body_pos, qpos0, q_init, n_active, desired, grasp_height, params):
-            m = mx.replace(body_pos=mx.body_pos.at[pid].set(body_pos))
-            d = d_template.replace(qpos=qpos0, ctrl=q_init)
+            m, d = mjx_engine.episode_start(mx, d_template, body_pos, qpos0, q_init)
             active = jnp.arange(env.n_particles) < n_active
             desired = desired.astype(qpos0.dtype)
 
@@ -232,12 +230,9 @@ def demonstrate_mjx(
             f"demonstrate_mjx needs an environment with backend='mjx', not {env.backend!r}"
         )
     b, p, n_active, desired, h, q_init, qpos0 = start(env, contexts, seed, params)
-    f = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-    body_pos = np.stack([kinematics.pitcher_body_pos(x) for x in h])
+    f = env.mjx.float_dtype()
     arrays = (
-        jnp.asarray(body_pos, f),
-        jnp.asarray(qpos0, f),
-        jnp.asarray(q_init, f),
+        *env.mjx.start_inputs(h, qpos0, q_init),
         jnp.asarray(n_active, jnp.int32),
         jnp.asarray(desired, jnp.int32),
         jnp.asarray(h, f),

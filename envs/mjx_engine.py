@@ -69,6 +69,13 @@ def check_warp_available() -> None:
     )
 
 
+def episode_start(mx, d_template, body_pos, qpos0, q_init):
+    """One environment's model and first state: the pitcher body moved to its grasp height
+    (``body_pos`` (3,)), the state ``qpos0`` (nq,) holding the arm at ``q_init`` (7,)."""
+    m = mx.replace(body_pos=mx.body_pos.at[scene.PITCHER_BODY_ID].set(body_pos))
+    return m, d_template.replace(qpos=qpos0, ctrl=q_init)
+
+
 def advance(m, d, q_prev, q_next, n_substeps: int):
     """One control period of MJX physics: ``n_substeps`` ``mjx.step`` calls (``lax.scan``)
     with the servo targets interpolated linearly from q_prev (7,) to q_next (7,), as
@@ -150,11 +157,9 @@ class MjxEngine:
             mx = self.put_model()
             d_template = self.data_template(batch)
             n_sub = self.env.n_substeps
-            pid = scene.PITCHER_BODY_ID
 
             def episode(body_pos, qpos0, q_init, targets, n_active):
-                m = mx.replace(body_pos=mx.body_pos.at[pid].set(body_pos))
-                d = d_template.replace(qpos=qpos0, ctrl=q_init)
+                m, d = episode_start(mx, d_template, body_pos, qpos0, q_init)
 
                 def control_step(carry, q_next):
                     d, q_prev = carry
@@ -179,15 +184,23 @@ class MjxEngine:
         kw = {} if self.env.impl is None else {"impl": self.env.impl}
         return mjx.make_data(self.put_model(), **kw)
 
+    @staticmethod
+    def float_dtype():
+        """The episodes' float type: float32 unless x64 is on."""
+        return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+
+    def start_inputs(self, h, qpos0, q_init) -> tuple:
+        """``episode_start``'s device arrays for a batch: body_pos (B, 3) of the grasp
+        heights ``h`` (B,), qpos0 (B, nq), q_init (B, 7)."""
+        f = self.float_dtype()
+        bp = np.stack([kinematics.pitcher_body_pos(x) for x in h])
+        return jnp.asarray(bp, f), jnp.asarray(qpos0, f), jnp.asarray(q_init, f)
+
     def device_inputs(self, n_active, h, q_init, targets, qpos0):
         """Device arrays for ``episode_fn`` (float32 unless x64 is on)."""
-        f = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-        bp = np.stack([kinematics.pitcher_body_pos(x) for x in h])
         return (
-            jnp.asarray(bp, f),
-            jnp.asarray(qpos0, f),
-            jnp.asarray(q_init, f),
-            jnp.asarray(targets, f),
+            *self.start_inputs(h, qpos0, q_init),
+            jnp.asarray(targets, self.float_dtype()),
             jnp.asarray(n_active, jnp.int32),
         )
 
