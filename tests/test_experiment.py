@@ -322,23 +322,25 @@ from bpromp_jax import experiment
 assert len(jax.devices()) == 2, jax.devices()
 with jax.enable_x64(True):
     a = experiment.run(CONFIG, synthetic_task(), {out!r} + "/sharded", progress=False)
-    b = experiment.run(CONFIG, synthetic_task(), {out!r} + "/single", progress=False,
-                       devices=jax.devices()[:1])
-for k, v in a.arrays().items():
-    if k not in experiment.TIMING_FIELDS:
-        np.testing.assert_allclose(getattr(b, k), v, rtol=1e-9, atol=1e-12, err_msg=k)
+np.savez({out!r} + "/sharded_state.npz", **a.arrays())
 print("OK")
 """
 
 
 @pytest.mark.slow
-def test_sharded_over_two_host_devices_equals_single_device(tmp_path):
+def test_sharded_over_two_host_devices_equals_single_device(tmp_path, reference):
+    """The repetitions split over 2 forced host devices give the one-device run's results."""
     code = SHARDED.format(root=str(ROOT), tests=str(ROOT / "tests"), out=str(tmp_path))
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     proc = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=480
     )
     assert proc.returncode == 0 and "OK" in proc.stdout, proc.stderr[-3000:]
+    single, _ = reference  # the same configuration on this process's one device
+    with np.load(tmp_path / "sharded_state.npz") as sharded:
+        for k, v in single.arrays().items():
+            if k not in experiment.TIMING_FIELDS:
+                np.testing.assert_allclose(sharded[k], v, rtol=1e-9, atol=1e-12, err_msg=k)
 
 
 # ------------------------------------------------------------------ the command line
