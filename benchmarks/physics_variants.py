@@ -3,9 +3,10 @@
 The active-learning runs spend nearly all their time pouring (a 6 s pour is 3,000 physics steps
 of 2 ms). This replays recorded demonstrations of a shipped database (an evenly spaced subset)
 under several solver / time-step variants of the same scene and reports, per variant, the wall
-time and env-steps/s, and how the final ball counts differ from the reference physics the
-database was recorded with (``default``: Newton, 20 iterations, 2 ms) — mean and max
-|in_mug - in_mug_ref| and |spilled - spilled_ref|, and whether every ball is accounted for.
+time (the fastest of ``--repeats`` interleaved replays) and env-steps/s, and how the final
+ball counts differ from the reference physics the database was recorded with (``default``:
+Newton, 20 iterations, 2 ms) — mean and max |in_mug - in_mug_ref| and
+|spilled - spilled_ref|, and whether every ball is accounted for.
 
 A variant is usable for the experiments' task cost if it moves counts by about as much as the
 demonstrator's own tolerance (a few balls) while cutting the work per pour. Steps per pour scale
@@ -15,6 +16,8 @@ Examples::
 
     python benchmarks/physics_variants.py --task 1d --contexts 20 --out results/physics_1d.json
     python benchmarks/physics_variants.py --variants default,faster --backend mjx   # a GPU
+    python benchmarks/physics_variants.py --contexts 24 --nthread 1 --repeats 3 \
+        --variants faster,faster-tol1e-5,faster-tol1e-3      # the solver's early exit
 """
 
 from __future__ import annotations
@@ -39,6 +42,15 @@ VARIANTS = {
     "default-perturbed": {"perturb": 1e-5},
     "newton-4ms": {"timestep": 0.004},
     "fast-5ms": {"solver": "CG", "iterations": 4, "ls_iterations": 4, "timestep": 0.005},
+    # the solver's early exit: ``faster`` with a looser tolerance (the preset's is 1e-8)
+    **{
+        f"faster-tol{t:.0e}".replace("e-0", "e-"): {**PHYSICS_PRESETS["faster"], "tolerance": t}
+        for t in (1e-6, 1e-5, 1e-4, 1e-3)
+    },
+    # one constraint problem for the whole scene instead of one per island of touching bodies
+    "faster-no-island": {**PHYSICS_PRESETS["faster"], "mujoco_flags": (("island", "disable"),)},
+    # bodies at rest are put to sleep and skipped (MuJoCo's default sleep tolerance)
+    "faster-sleep": {**PHYSICS_PRESETS["faster"], "mujoco_flags": (("sleep", "enable"),)},
 }
 
 
@@ -48,6 +60,13 @@ def _args(argv=None):
     ap.add_argument("--contexts", type=int, default=20, help="database entries replayed")
     ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated")
     ap.add_argument("--backend", choices=("cpu", "mjx"), default="cpu")
+    ap.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="timed replays of every variant, in interleaved rounds (the fastest is reported)",
+    )
+    ap.add_argument("--nthread", type=int, default=None, help="MuJoCo C threads (default: all)")
     ap.add_argument("--data-dir", default=None)
     ap.add_argument("--out", default=None, help="JSON file (default: stdout only)")
     a = ap.parse_args(argv)
@@ -57,13 +76,14 @@ def _args(argv=None):
         ap.error(f"unknown variant(s) {unknown}; known: {sorted(VARIANTS)}")
     # the reference every variant is compared with runs first
     a.variants = ["default"] + [v for v in dict.fromkeys(a.variants) if v != "default"]
-    if a.contexts < 1:
-        ap.error("--contexts must be >= 1")
+    if a.contexts < 1 or a.repeats < 1 or (a.nthread is not None and a.nthread < 1):
+        ap.error("--contexts, --repeats and --nthread must be >= 1")
     return a
 
 
-def replay(task, backend, contexts, trajectories, kwargs):
-    """Pour every trajectory once; (counts, wall s, physics steps summed over the batch, dt).
+def replay(task, backend, contexts, trajectories, kwargs, nthread=None):
+    """A function that pours every trajectory once: () -> (counts, wall s); and the physics
+    steps summed over the batch, and the time step.
 
     ``kwargs``: PouringEnv scene keywords, plus ``perturb`` (rad): Gaussian noise of that
     size added to the commands."""
@@ -74,15 +94,19 @@ def replay(task, backend, contexts, trajectories, kwargs):
     if perturb:
         noise = np.random.default_rng(0).standard_normal(trajectories.shape)
         trajectories = trajectories + perturb * noise
-    env = PouringEnv(task, backend, **kwargs)
+    env = PouringEnv(task, backend, nthread=nthread, **kwargs)
     env.rollout(contexts[:1], trajectories[:1])  # warm-up (MJX compiles; IK jits)
-    t0 = time.perf_counter()
-    res = env.rollout(contexts, trajectories)
-    wall = time.perf_counter() - t0
+
+    def pour():
+        t0 = time.perf_counter()
+        res = env.rollout(contexts, trajectories)
+        wall = time.perf_counter() - t0
+        counts = {k: np.asarray(getattr(res, k)) for k in ("in_mug", "in_pitcher", "spilled")}
+        counts["n_poured"] = np.asarray(res.n_poured)
+        return counts, wall
+
     steps = len(contexts) * env.n_steps * env.n_substeps
-    counts = {k: np.asarray(getattr(res, k)) for k in ("in_mug", "in_pitcher", "spilled")}
-    counts["n_poured"] = np.asarray(res.n_poured)
-    return counts, wall, steps, float(env.model.opt.timestep)
+    return pour, steps, float(env.model.opt.timestep)
 
 
 def main(argv=None) -> dict:
@@ -95,10 +119,23 @@ def main(argv=None) -> dict:
     idx, contexts, trajectories = datasets.evenly_spaced_entries(data, a.contexts)
     print(f"{a.task}: replaying {len(idx)} of {n} demonstrations on {a.backend}")
 
-    rows, ref = [], None
+    pours = {
+        name: replay(a.task, a.backend, contexts, trajectories, VARIANTS[name], a.nthread)
+        for name in a.variants
+    }
+    walls = {name: [] for name in a.variants}
+    results, identical = {}, dict.fromkeys(a.variants, True)
+    for _ in range(a.repeats):  # interleaved rounds: a slow spell of the host hits every variant
+        for name, (pour, _, _) in pours.items():
+            counts, wall = pour()
+            if name in results:
+                same = all(np.array_equal(counts[k], results[name][k]) for k in counts)
+                identical[name] &= same
+            results[name] = counts
+            walls[name].append(wall)
+    rows, ref = [], results["default"]
     for name in a.variants:
-        counts, wall, steps, dt = replay(a.task, a.backend, contexts, trajectories, VARIANTS[name])
-        ref = counts if name == "default" else ref
+        counts, (_, steps, dt), wall = results[name], pours[name], min(walls[name])
         d_mug = np.abs(counts["in_mug"] - ref["in_mug"])
         d_spill = np.abs(counts["spilled"] - ref["spilled"])
         total = counts["in_mug"] + counts["in_pitcher"] + counts["spilled"]
@@ -108,6 +145,8 @@ def main(argv=None) -> dict:
             "timestep": dt,
             "steps_per_pour": steps // len(idx),
             "wall_s": wall,
+            "wall_s_all": walls[name],
+            "replays_identical": identical[name],
             "env_steps_per_s": steps / wall,
             "pours_per_s": len(idx) / wall,
             "mean_abs_d_in_mug": float(d_mug.mean()),
@@ -134,6 +173,8 @@ def main(argv=None) -> dict:
         "host": platform.node(),
         "processor": platform.processor() or platform.machine(),
         "host_cpu": provenance.cpu(),
+        "nthread": a.nthread,
+        "repeats": a.repeats,
         "variants": rows,
     }
     if a.out:

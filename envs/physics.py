@@ -1,9 +1,10 @@
 """One physics configuration of the pouring scene, as MuJoCo Playground's ``default_config()``.
 
 A :class:`PhysicsConfig` holds everything that decides how a pour is simulated: the MuJoCo
-``<option>`` solver settings, the particles' drag, the MJX (JAX implementation) collision caps
-and the MuJoCo Warp buffer sizes. ``default_config(preset)`` gives the shipped presets;
-``config.replace(...)`` changes single fields. ``PouringEnv(..., physics=config)`` uses it.
+``<option>`` solver settings and ``<flag>`` settings, the particles' drag, the MJX (JAX
+implementation) collision caps and the MuJoCo Warp buffer sizes. ``default_config(preset)``
+gives the shipped presets; ``config.replace(...)`` changes single fields.
+``PouringEnv(..., physics=config)`` uses it.
 
 Presets (``PRESETS``; ``benchmarks/physics_variants.py`` measures their counts against the
 default physics, envs/SCENE.md "Cheaper physics"):
@@ -48,6 +49,15 @@ WARP_GRAPH_MODES = (None, "NONE", "JAX", "WARP", "WARP_STAGED", "WARP_STAGED_EX"
 #: below 250,000 candidate pairs; this scene has 8,850 among its 164 geoms)
 WARP_BROADPHASES = (None, "NXN", "SAP_TILE", "SAP_SEGMENTED")
 
+#: MuJoCo's ``<option><flag>`` attributes (mjtDisableBit / mjtEnableBit), each "enable" or
+#: "disable"
+MUJOCO_FLAGS = (
+    "constraint", "equality", "frictionloss", "limit", "contact", "spring", "damper", "gravity",
+    "clampctrl", "warmstart", "filterparent", "actuation", "refsafe", "sensor", "midphase",
+    "eulerdamp", "autoreset", "nativeccd", "island", "multiccd", "override", "energy", "fwdinv",
+    "invdiscrete", "sleep",
+)  # fmt: skip
+
 PRESETS: dict[str, dict] = {
     "default": {},  # Newton, 20 iterations, 10 line search, 2 ms
     "fast": {"solver": "CG", "iterations": 4, "ls_iterations": 4},
@@ -71,6 +81,9 @@ class PhysicsConfig:
             MJX's default, WARP on a GPU and JAX on the CPU).
         warp_broadphase: MuJoCo Warp's broad phase (``"NXN"``: all pairs, ``"SAP_TILE"``,
             ``"SAP_SEGMENTED"``: sweep and prune; None: MuJoCo Warp's choice).
+        mujoco_flags: MuJoCo ``<flag>`` settings as ``(name, "enable" | "disable")`` pairs,
+            e.g. ``(("island", "disable"),)``; names from ``MUJOCO_FLAGS``. MuJoCo C applies
+            them all; MJX and MuJoCo Warp read the ones they implement.
     """
 
     solver: str = "Newton"
@@ -88,8 +101,17 @@ class PhysicsConfig:
     warp_rows_per_world: int = math.ceil(PEAK_ROWS * BUFFER_MARGIN)
     warp_graph_mode: str | None = None
     warp_broadphase: str | None = None
+    mujoco_flags: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self):
+        flags = tuple((str(k), str(v)) for k, v in self.mujoco_flags)
+        object.__setattr__(self, "mujoco_flags", flags)  # hashable, whatever was passed
+        bad = [k for k, v in flags if k not in MUJOCO_FLAGS or v not in ("enable", "disable")]
+        if bad or len({k for k, _ in flags}) < len(flags):
+            raise ValueError(
+                f"mujoco_flags must be distinct (name, 'enable' | 'disable') pairs with names "
+                f"from {MUJOCO_FLAGS}; bad or repeated: {bad or [k for k, _ in flags]}"
+            )
         if self.solver not in ("Newton", "CG"):
             raise ValueError(f"solver must be 'Newton' or 'CG', got {self.solver!r}")
         for name in ("iterations", "ls_iterations", "warp_contacts_per_world"):
@@ -121,6 +143,7 @@ class PhysicsConfig:
             "timestep": float(self.timestep),
             "tolerance": float(self.tolerance),
             "particle_damping": float(self.particle_damping),
+            "flags": dict(self.mujoco_flags),
         }
         if mjx_caps:
             out["max_geom_pairs"] = self.mjx_geom_pairs

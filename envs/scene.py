@@ -305,6 +305,7 @@ def build_scene_xml(
     max_geom_pairs: int | None = None,
     memory: str = "32M",
     particle_damping: float = 0.0,
+    flags: dict[str, str] | None = None,
 ) -> str:
     """MJCF string of the pouring scene.
 
@@ -319,6 +320,7 @@ def build_scene_xml(
       memory: ``<size memory>`` of MuJoCo C's arena (contacts, constraints).
       particle_damping: viscous damping (N s/m) on the particles' slide joints, a crude
         drag that slows the outflow; 0 by default.
+      flags: ``<option><flag>`` attributes, e.g. ``{"island": "disable"}``.
     """
     if not 0.0 <= grasp_height <= 1.0:
         raise ValueError(f"grasp_height must lie in [0, 1], got {grasp_height}")
@@ -343,6 +345,9 @@ def build_scene_xml(
         numerics.append(f'<numeric name="max_geom_pairs" data="{int(max_geom_pairs)}"/>')
     custom = f"<custom>{''.join(numerics)}</custom>" if numerics else ""
 
+    flag = "".join(f' {k}="{v}"' for k, v in (flags or {}).items())
+    flag = f"<flag{flag}/>" if flag else ""
+
     tx, ty = TABLE_CENTER
     hx, hy, hz = TABLE_HALF_SIZE
     legs = []
@@ -363,7 +368,9 @@ def build_scene_xml(
     return f"""<mujoco model="panda_pouring">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{timestep:.9g}" integrator="{integrator}" solver="{solver}"
-      iterations="{iterations}" ls_iterations="{ls_iterations}" tolerance="{tolerance:.3g}"/>
+      iterations="{iterations}" ls_iterations="{ls_iterations}" tolerance="{tolerance:.3g}">
+    {flag}
+  </option>
   <size memory="{memory}"/>
   {custom}
   <visual><global offwidth="1280" offheight="960"/></visual>

@@ -401,6 +401,17 @@ def test_physics_config_presets_fields_and_errors():
         physics.PhysicsConfig(solver="PGS")
     with pytest.raises(ValueError, match="warp_broadphase must be one of"):
         physics.PhysicsConfig(warp_broadphase="SAP")
+    # MuJoCo <flag> settings reach the model's disable / enable bits, and nothing else changes
+    flags = [("island", "disable"), ("sleep", "enable")]
+    env = PouringEnv("1d", "cpu", n_particles=2, duration=0.1, mujoco_flags=flags)
+    assert env.model.opt.disableflags == mujoco.mjtDisableBit.mjDSBL_ISLAND
+    assert env.model.opt.enableflags == mujoco.mjtEnableBit.mjENBL_SLEEP
+    assert env.physics.mujoco_flags == tuple(flags)  # stored hashable
+    assert PouringEnv("1d", "cpu", n_particles=2, duration=0.1).model.opt.disableflags == 0
+    with pytest.raises(ValueError, match=r"mujoco_flags.*\['islnd'\]"):
+        physics.PhysicsConfig(mujoco_flags=[("islnd", "disable")])
+    with pytest.raises(ValueError, match=r"mujoco_flags.*\['island'\]"):
+        physics.PhysicsConfig(mujoco_flags=[("island", "off")])
 
 
 @pytest.mark.slow
@@ -495,7 +506,8 @@ def test_physics_presets_replay_database_pours_near_the_default(tmp_path):
     """benchmarks/physics_variants.py on database entries 0 (fill 0.05) and 99 (fill 1.0): the
     default physics replays the nearly empty pitcher's count exactly and the full one's within
     the chaos floor; the ``faster`` preset (CG 4, 4 ms) halves the steps and moves the counts by
-    a few balls at most; every ball is accounted for; the report is written as JSON.
+    a few balls at most; every ball is accounted for; a second replay pours the same counts;
+    the report is written as JSON.
 
     Why not exactly for both: a full pitcher's pour is chaotic, and the float32 round-off of
     the JAX IK (~5e-7 rad) depends on the CPU and on the batch size under XLA:CPU. Replaying
@@ -512,7 +524,10 @@ def test_physics_presets_replay_database_pours_near_the_default(tmp_path):
     assert PHYSICS_PRESETS["faster"]["timestep"] == 0.004
     out = tmp_path / "variants.json"
     report = physics_variants.main(
-        ["--task", "1d", "--contexts", "2", "--variants", "faster,default", "--out", str(out)]
+        [
+            *("--task", "1d", "--contexts", "2", "--variants", "faster,default", "--repeats", "2"),
+            *("--out", str(out)),
+        ]
     )
     assert json.loads(out.read_text()) == json.loads(json.dumps(report))
     assert [r["variant"] for r in report["variants"]] == ["default", "faster"]  # reference first
@@ -526,8 +541,13 @@ def test_physics_presets_replay_database_pours_near_the_default(tmp_path):
     assert rows["default"]["steps_per_pour"] == 3000 and rows["faster"]["steps_per_pour"] == 1500
     assert rows["faster"]["max_abs_d_in_mug"] <= 8
     assert all(r["balls_conserved"] for r in rows.values())
+    for r in rows.values():  # two interleaved replays: the same counts, the faster one reported
+        assert r["replays_identical"] and r["wall_s"] == min(r["wall_s_all"])
+        assert len(r["wall_s_all"]) == 2
     with pytest.raises(SystemExit):
         physics_variants.main(["--variants", "fast,nope"])
+    with pytest.raises(SystemExit):
+        physics_variants.main(["--repeats", "0"])
 
 
 def test_bench_sim_tiny_cpu_report_follows_the_time_step(tmp_path):
