@@ -51,6 +51,13 @@ def _args(argv=None):
     ap.add_argument("--timestep", type=float, default=0.002, help="physics step (s)")
     ap.add_argument("--max-contact-points", type=int, default=None)
     ap.add_argument("--max-geom-pairs", type=int, default=None)
+    ap.add_argument(
+        "--support-condim",
+        type=int,
+        default=3,
+        choices=[1, 3],
+        help="contact dimensionality of the table and the floor (1: frictionless)",
+    )
     ap.add_argument("--cpu-steps", type=int, default=1000, help="steps of the C baselines")
     ap.add_argument("--cpu-batch", type=int, default=None, help="default: 4 x threads")
     ap.add_argument("--repeats", type=int, default=2)
@@ -83,7 +90,11 @@ def _env(a, backend, **extra):
     from envs.pouring import PouringEnv
 
     kw = dict(
-        solver=a.solver, iterations=a.iterations, ls_iterations=a.ls_iterations, timestep=a.timestep
+        solver=a.solver,
+        iterations=a.iterations,
+        ls_iterations=a.ls_iterations,
+        timestep=a.timestep,
+        support_condim=a.support_condim,
     )
     if a.max_contact_points is not None:
         kw["max_contact_points"] = a.max_contact_points

@@ -49,6 +49,8 @@ VARIANTS = {
     },
     # one constraint problem for the whole scene instead of one per island of touching bodies
     "faster-no-island": {**PHYSICS_PRESETS["faster"], "mujoco_flags": (("island", "disable"),)},
+    # frictionless table and floor: their contacts join MJX's capped condim-1 group
+    "faster-condim1-support": {**PHYSICS_PRESETS["faster"], "support_condim": 1},
     # bodies at rest are put to sleep and skipped (MuJoCo's default sleep tolerance)
     "faster-sleep": {**PHYSICS_PRESETS["faster"], "mujoco_flags": (("sleep", "enable"),)},
 }

@@ -81,6 +81,8 @@ class PhysicsConfig:
             MJX's default, WARP on a GPU and JAX on the CPU).
         warp_broadphase: MuJoCo Warp's broad phase (``"NXN"``: all pairs, ``"SAP_TILE"``,
             ``"SAP_SEGMENTED"``: sweep and prune; None: MuJoCo Warp's choice).
+        support_condim: contact dimensionality of the table and the floor (3: with friction;
+            1: frictionless, which puts their contacts in MJX's capped condim-1 group).
         mujoco_flags: MuJoCo ``<flag>`` settings as ``(name, "enable" | "disable")`` pairs,
             e.g. ``(("island", "disable"),)``; names from ``MUJOCO_FLAGS``. MuJoCo C applies
             them all; MJX and MuJoCo Warp read the ones they implement.
@@ -101,9 +103,12 @@ class PhysicsConfig:
     warp_rows_per_world: int = math.ceil(PEAK_ROWS * BUFFER_MARGIN)
     warp_graph_mode: str | None = None
     warp_broadphase: str | None = None
+    support_condim: int = 3
     mujoco_flags: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self):
+        if self.support_condim not in (1, 3):
+            raise ValueError(f"support_condim must be 1 or 3, got {self.support_condim}")
         flags = tuple((str(k), str(v)) for k, v in self.mujoco_flags)
         object.__setattr__(self, "mujoco_flags", flags)  # hashable, whatever was passed
         bad = [k for k, v in flags if k not in MUJOCO_FLAGS or v not in ("enable", "disable")]
@@ -144,6 +149,7 @@ class PhysicsConfig:
             "tolerance": float(self.tolerance),
             "particle_damping": float(self.particle_damping),
             "flags": dict(self.mujoco_flags),
+            "support_condim": int(self.support_condim),
         }
         if mjx_caps:
             out["max_geom_pairs"] = self.mjx_geom_pairs

@@ -306,6 +306,7 @@ def build_scene_xml(
     memory: str = "32M",
     particle_damping: float = 0.0,
     flags: dict[str, str] | None = None,
+    support_condim: int = 3,
 ) -> str:
     """MJCF string of the pouring scene.
 
@@ -321,7 +322,12 @@ def build_scene_xml(
       particle_damping: viscous damping (N s/m) on the particles' slide joints, a crude
         drag that slows the outflow; 0 by default.
       flags: ``<option><flag>`` attributes, e.g. ``{"island": "disable"}``.
+      support_condim: contact dimensionality of the table and the floor: 3 (with friction) or
+        1 (frictionless, like the containers: where a spilled ball comes to rest on the table
+        does not change a count).
     """
+    if support_condim not in (1, 3):
+        raise ValueError(f"support_condim must be 1 or 3, got {support_condim}")
     if not 0.0 <= grasp_height <= 1.0:
         raise ValueError(f"grasp_height must lie in [0, 1], got {grasp_height}")
     if n_particles < 0:
@@ -386,7 +392,7 @@ def build_scene_xml(
       <geom contype="0" conaffinity="1" condim="1" density="1200" rgba="0.85 0.85 0.9 0.5"/>
     </default>
     <default class="support">
-      <geom contype="0" conaffinity="1" condim="3" friction="1 0.005 0.0001"/>
+      <geom contype="0" conaffinity="1" condim="{support_condim}" friction="1 0.005 0.0001"/>
     </default>
   </default>
   <worldbody>

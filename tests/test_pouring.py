@@ -288,7 +288,9 @@ def test_mjx_caps_defaults_and_overrides():
 def test_mjx_contact_caps_drop_no_penetrating_contact(full_pour_states):
     """The default MJX caps (``MJX_CAPS``) of ``PouringEnv(backend="mjx")`` keep
     every contact MuJoCo C finds on full-pour states (same geom pair, depth within 1e-5 m)
-    and invent none; caps that are too small (300 pairs, 300 contacts) are caught."""
+    and invent none, with the table and floor's contacts apart (condim 3) or in the particles'
+    group (``support_condim=1``); caps that are too small (300 pairs, 300 contacts) are
+    caught."""
     model_c, qpos = full_pour_states
     env = PouringEnv("1d", "mjx")
     assert _numerics(env.model) == MJX_CAPS
@@ -307,6 +309,15 @@ def test_mjx_contact_caps_drop_no_penetrating_contact(full_pour_states):
     )
     missing, _, _ = _compare_contacts(small, qpos)
     assert len(missing) > 50, len(missing)
+    # a frictionless table and floor put their contacts in the same capped condim-1 group:
+    # the default caps still keep every contact (<= ~440 per state) in 500 slots, not 700
+    from mujoco import mjx
+
+    merged = PouringEnv("1d", "mjx", support_condim=1)
+    dims = np.asarray(mjx.make_data(mjx.put_model(merged.model))._impl.contact.dim)
+    assert dims.tolist() == [1] * MJX_CAPS["max_contact_points"]
+    missing, phantom, n = _compare_contacts(merged.model, qpos)
+    assert n > 2000 and not missing and not phantom, (n, missing[:5], phantom[:5])
 
 
 # --- MJX Warp implementation -----------------------------------------------------------

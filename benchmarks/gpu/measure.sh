@@ -7,6 +7,8 @@
 #             choices), once warp-lang is installed
 #             (benchmarks/gpu/setup_warp.sh: .warpA in one call, .warpB in the next; before
 #             that the part is recorded as skipped, and everything else is measured);
+#   support1  mjx_jax's pours with a frictionless table and floor (--support-condim 1: their
+#             contacts join the capped condim-1 group, 507 instead of 1,307 constraint rows);
 #   profile   where an MJX (JAX) step spends its time (benchmarks/profile_mjx.py);
 #   demonstrator  the closed-loop demonstrator over MJX (JAX implementation), the 2-D database's
 #             400 contexts in one call, against the MuJoCo C demonstrator on DEMO_COMPARE of
@@ -15,7 +17,7 @@
 # and the end of its log, and the others still run. The parts' reports and the device are
 # merged into $OUT/measure.json (written atomically).
 # Usage: bash benchmarks/gpu/measure.sh   (BATCHES=1024,4096, DURATION=0.4 simulated s,
-# HYBRID=1024, PARTS=mjx_jax,mjx_warp,profile,demonstrator, GRAPH_MODES, DEMO_BATCH=400,
+# HYBRID=1024, PARTS=mjx_jax,mjx_warp,support1,profile,demonstrator, GRAPH_MODES, DEMO_BATCH=400,
 # DEMO_COMPARE=32, LIMIT_S: every part's limit, TINY=1: the CPU smoke configuration; PYTHON
 # names the interpreter, OUT the folder)
 source benchmarks/gpu/setup.sh
@@ -45,7 +47,7 @@ part() {  # part NAME LIMIT_S COMMAND...: its report in $parts_dir/NAME.json
   echo $? > "$parts_dir/$name.rc"
 }
 
-parts=${PARTS:-mjx_jax,mjx_warp,profile,demonstrator}
+parts=${PARTS:-mjx_jax,mjx_warp,support1,profile,demonstrator}
 for n in ${parts//,/ }; do
   case $n in
     mjx_jax) part mjx_jax "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py "${sim[@]}" "${faster[@]}" \
@@ -67,6 +69,8 @@ for n in ${parts//,/ }; do
         echo "warp-lang is not installed (carry .warpA, then .warpB: benchmarks/gpu/pack_warp.sh)" \
           > "$parts_dir/mjx_warp.skipped"
       fi ;;
+    support1) part support1 "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py "${sim[@]}" \
+      "${faster[@]}" --support-condim 1 ;;
     profile) part profile "${LIMIT_S:-120}" "$py" benchmarks/profile_mjx.py "${profile[@]}" \
       --solver CG --iterations 4 --ls-iterations 4 ;;
     demonstrator) part demonstrator "${LIMIT_S:-240}" "$py" benchmarks/bench_demonstrator.py \
