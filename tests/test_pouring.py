@@ -423,6 +423,15 @@ def test_physics_config_presets_fields_and_errors():
         physics.PhysicsConfig(mujoco_flags=[("islnd", "disable")])
     with pytest.raises(ValueError, match=r"mujoco_flags.*\['island'\]"):
         physics.PhysicsConfig(mujoco_flags=[("island", "off")])
+    # the table and the floor: condim 3 by default, 1 on request, nothing else
+    env = PouringEnv("1d", "cpu", n_particles=2, duration=0.1, support_condim=1)
+    table, floor = (
+        mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in ("table", "floor")
+    )
+    assert env.model.geom_condim[[table, floor]].tolist() == [1, 1]
+    assert PouringEnv("1d", "cpu", n_particles=2, duration=0.1).model.geom_condim[table] == 3
+    with pytest.raises(ValueError, match="support_condim must be 1 or 3"):
+        physics.PhysicsConfig(support_condim=2)
 
 
 @pytest.mark.slow
