@@ -279,16 +279,29 @@ def border_share(results: dict, low: float = 0.1, high: float = 0.95) -> dict:
 
 
 def compare_runs(a: dict, b: dict, metric: str = "cost", alpha: float = 0.05) -> list[dict]:
-    """Two runs of the same task, seed and test contexts (e.g. requests in batches against
-    single requests): per (strategy, rule) of both, at every number of demonstrations poured
-    in both, run ``a``'s mean metric against ``b``'s, paired by repetition (a repetition
-    starts from the same initial demonstrations in both runs). ``metric``: "cost",
+    """Two runs of the same task, seed, test contexts and strategy positions (e.g. requests in
+    batches against single requests): per (strategy, rule) of both, at every number of
+    demonstrations poured in both, run ``a``'s mean metric against ``b``'s, paired by
+    repetition (a repetition starts from the same initial demonstrations and draws the same
+    keys in both runs). ``metric``: "cost",
     "trajectory_error" or "mean_entropy" (the same for every rule)."""
     if a["config"]["experiment"]["seed"] != b["config"]["experiment"]["seed"]:
         raise ValueError("the runs have different seeds: their repetitions are not paired")
     if not np.array_equal(a["test_contexts"], b["test_contexts"]):
         raise ValueError("the runs have different test contexts")
     labels_b = {label: (s, p) for label, s, p in _arms(b)}
+    moved = sorted(
+        {
+            label.split("/")[0]
+            for label, s, _ in _arms(a)
+            if label in labels_b and s != labels_b[label][0]
+        }
+    )
+    if moved:  # a strategy's keys fold in its position (docs/experiments.md)
+        raise ValueError(
+            f"strategies {moved} stand at other positions in the two runs' strategy lists: "
+            "their random draws differ, so their repetitions are not paired"
+        )
     n_a, n_b = list(np.asarray(a["n_demos"])), list(np.asarray(b["n_demos"]))
     rows = []
     for label, sa, pa in _arms(a):

@@ -98,7 +98,7 @@ def test_questions_beyond_the_paper_are_asked_of_runs_with_ours_density():
 def test_two_runs_are_compared_paired_by_repetition():
     """``compare_runs`` (``--against``): per arm and shared poured stage, SciPy's paired
     Wilcoxon test of the two runs' per-repetition means; runs that are not paired (another
-    seed, other test contexts) are refused."""
+    seed, other test contexts, a strategy at another position) are refused."""
     a, b = _results({"ours": [1.0, 1.0]}), _results({"ours": [0.0, 0.0]})
     for r in (a, b):
         r["config"]["experiment"] = {"seed": 0}
@@ -122,6 +122,9 @@ def test_two_runs_are_compared_paired_by_repetition():
     x, y = a["mean_entropy"][0, :, e], b["mean_entropy"][0, :, e]
     assert ours10["outcome"] == "higher" and ours10["p"] == pytest.approx(wilcoxon(x, y).pvalue)
     assert next(r for r in entropy if r["arm"] == "gp" and r["n_demos"] == 10)["p"] == 1.0
+    moved = dict(b, strategies=b["strategies"][[1, 0, 2, 3]])  # Random before Ours
+    with pytest.raises(ValueError, match=r"\['ours', 'random'\] stand at other positions"):
+        claims.compare_runs(a, moved)
     b["config"]["experiment"] = {"seed": 1}
     with pytest.raises(ValueError, match="different seeds"):
         claims.compare_runs(a, b)
