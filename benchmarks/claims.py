@@ -384,7 +384,10 @@ def main(argv=None) -> list[dict]:
         other = _load(a.against)[1]
         for run in a.runs:
             for metric in (a.metric, "mean_entropy"):
-                rows = compare_runs(_load(run)[1], other, metric, a.alpha)
+                try:
+                    rows = compare_runs(_load(run)[1], other, metric, a.alpha)
+                except ValueError as e:  # runs that are not paired
+                    raise SystemExit(f"error: {run} against {a.against}: {e}") from None
                 print(f"\n## {run} against {a.against} ({metric})\n")
                 print(compare_runs_markdown(rows))
 

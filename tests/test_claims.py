@@ -1,5 +1,7 @@
 """benchmarks/claims.py: the verdicts follow the paired Wilcoxon tests of SciPy."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.stats import wilcoxon
@@ -128,3 +130,12 @@ def test_two_runs_are_compared_paired_by_repetition():
     b["config"]["experiment"] = {"seed": 1}
     with pytest.raises(ValueError, match="different seeds"):
         claims.compare_runs(a, b)
+
+
+def test_the_command_line_refuses_runs_that_are_not_paired():
+    """``claims.py RUN --against OTHER`` on the shipped 1-D runs: Random stands second in the
+    held-out run and third in the density run, so the command stops with that reason."""
+    root = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+    args = [str(root / "al_1d_density"), "--against", str(root / "al_1d_heldout")]
+    with pytest.raises(SystemExit, match=r"\['random'\] stand at other positions"):
+        claims.main(args)
