@@ -352,7 +352,9 @@ def build_scene_xml(
     custom = f"<custom>{''.join(numerics)}</custom>" if numerics else ""
 
     flag = "".join(f' {k}="{v}"' for k, v in (flags or {}).items())
-    flag = f"<flag{flag}/>" if flag else ""
+    # a <flag> child only where flags are set: the default scene's MJCF (and so its hash, which
+    # the shipped databases record) stays as it was
+    flag = f">\n    <flag{flag}/>\n  </option>" if flag else "/>"
 
     tx, ty = TABLE_CENTER
     hx, hy, hz = TABLE_HALF_SIZE
@@ -374,9 +376,7 @@ def build_scene_xml(
     return f"""<mujoco model="panda_pouring">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{timestep:.9g}" integrator="{integrator}" solver="{solver}"
-      iterations="{iterations}" ls_iterations="{ls_iterations}" tolerance="{tolerance:.3g}">
-    {flag}
-  </option>
+      iterations="{iterations}" ls_iterations="{ls_iterations}" tolerance="{tolerance:.3g}"{flag}
   <size memory="{memory}"/>
   {custom}
   <visual><global offwidth="1280" offheight="960"/></visual>
