@@ -34,7 +34,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from envs.physics import WARP_BROADPHASES, WARP_GRAPH_MODES
+from envs.physics import WARP_BROADPHASES, WARP_GRAPH_MODES, PhysicsConfig
 
 
 def _args(argv=None):
@@ -51,6 +51,13 @@ def _args(argv=None):
     ap.add_argument("--timestep", type=float, default=0.002, help="physics step (s)")
     ap.add_argument("--max-contact-points", type=int, default=None)
     ap.add_argument("--max-geom-pairs", type=int, default=None)
+    ap.add_argument(
+        "--flag",
+        action="append",
+        default=[],
+        metavar="NAME=enable|disable",
+        help="a MuJoCo <flag> setting (PhysicsConfig.mujoco_flags), e.g. sleep=enable; repeatable",
+    )
     ap.add_argument(
         "--support-condim",
         type=int,
@@ -79,6 +86,13 @@ def _args(argv=None):
     ap.add_argument("--tiny", action="store_true", help="small CPU smoke configuration")
     ap.add_argument("--out", default=None, help="JSON file (default: stdout only)")
     a = ap.parse_args(argv)
+    if any("=" not in f for f in a.flag):
+        ap.error(f"--flag expects NAME=enable|disable, got {a.flag}")
+    a.flag = [tuple(f.split("=", 1)) for f in a.flag]
+    try:
+        PhysicsConfig(mujoco_flags=a.flag)  # names and values checked before any work
+    except ValueError as e:
+        ap.error(f"--flag: {e}")
     if a.tiny:
         a.batch_sizes = a.batch_sizes or "1,2"
         a.duration, a.n_particles, a.cpu_steps, a.repeats = 0.04, 6, 100, 1
@@ -95,6 +109,7 @@ def _env(a, backend, **extra):
         ls_iterations=a.ls_iterations,
         timestep=a.timestep,
         support_condim=a.support_condim,
+        mujoco_flags=tuple(a.flag),
     )
     if a.max_contact_points is not None:
         kw["max_contact_points"] = a.max_contact_points

@@ -149,7 +149,7 @@ def test_measure_records_every_part_when_one_times_out_and_one_is_skipped(tmp_pa
         os.environ,
         TINY="1",
         LIMIT_S="1",
-        PARTS="mjx_jax,mjx_warp",
+        PARTS="mjx_jax,mjx_warp,warp_sleep,support1",
         OUT=str(tmp_path / "out"),
         PYTHON=sys.executable,
         JAX_PLATFORMS="cpu",
@@ -168,4 +168,6 @@ def test_measure_records_every_part_when_one_times_out_and_one_is_skipped(tmp_pa
     assert report["parts"]["mjx_jax"]["status"] == 124  # killed at its 1 s limit
     assert "log_tail" in report["parts"]["mjx_jax"]
     assert "pack_warp.sh" in report["parts"]["mjx_warp"]["skipped"]
+    assert "pack_warp.sh" in report["parts"]["warp_sleep"]["skipped"]
+    assert report["parts"]["support1"]["status"] == 124
     assert report["device"]["platform"] == "cpu"

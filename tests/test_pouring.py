@@ -588,6 +588,13 @@ def test_bench_sim_tiny_cpu_report_follows_the_time_step(tmp_path):
             entry = report[name]
             assert entry["steps_per_s"] > 0
             np.testing.assert_allclose(entry["pours_per_s"], entry["steps_per_s"] / pour_steps)
+    # the physics options reach the environment it times
+    args = bench_sim._args(["--tiny", "--flag", "island=disable", "--support-condim", "1"])
+    model = bench_sim._env(args, "cpu").model
+    assert model.opt.disableflags == mujoco.mjtDisableBit.mjDSBL_ISLAND
+    assert model.geom_condim[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "table")] == 1
+    with pytest.raises(SystemExit):
+        bench_sim._args(["--flag", "sleep"])
 
 
 def test_hybrid_split_defaults_and_bad_masks():

@@ -9,6 +9,8 @@
 #             that the part is recorded as skipped, and everything else is measured);
 #   support1  mjx_jax's pours with a frictionless table and floor (--support-condim 1: their
 #             contacts join the capped condim-1 group, 507 instead of 1,307 constraint rows);
+#   warp_sleep  the mjx_warp pours with MuJoCo's sleeping on (--flag sleep=enable), once
+#             warp-lang is installed;
 #   profile   where an MJX (JAX) step spends its time (benchmarks/profile_mjx.py);
 #   demonstrator  the closed-loop demonstrator over MJX (JAX implementation), the 2-D database's
 #             400 contexts in one call, against the MuJoCo C demonstrator on DEMO_COMPARE of
@@ -17,7 +19,7 @@
 # and the end of its log, and the others still run. The parts' reports and the device are
 # merged into $OUT/measure.json (written atomically).
 # Usage: bash benchmarks/gpu/measure.sh   (BATCHES=1024,4096, DURATION=0.4 simulated s,
-# HYBRID=1024, PARTS=mjx_jax,mjx_warp,support1,profile,demonstrator, GRAPH_MODES, DEMO_BATCH=400,
+# HYBRID=1024, PARTS=mjx_jax,mjx_warp,warp_sleep,support1,profile,demonstrator, GRAPH_MODES, DEMO_BATCH=400,
 # DEMO_COMPARE=32, LIMIT_S: every part's limit, TINY=1: the CPU smoke configuration; PYTHON
 # names the interpreter, OUT the folder)
 source benchmarks/gpu/setup.sh
@@ -47,7 +49,7 @@ part() {  # part NAME LIMIT_S COMMAND...: its report in $parts_dir/NAME.json
   echo $? > "$parts_dir/$name.rc"
 }
 
-parts=${PARTS:-mjx_jax,mjx_warp,support1,profile,demonstrator}
+parts=${PARTS:-mjx_jax,mjx_warp,warp_sleep,support1,profile,demonstrator}
 for n in ${parts//,/ }; do
   case $n in
     mjx_jax) part mjx_jax "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py "${sim[@]}" "${faster[@]}" \
@@ -68,6 +70,14 @@ for n in ${parts//,/ }; do
       else
         echo "warp-lang is not installed (carry .warpA, then .warpB: benchmarks/gpu/pack_warp.sh)" \
           > "$parts_dir/mjx_warp.skipped"
+      fi ;;
+    warp_sleep)
+      if "$py" -c "import warp" 2> /dev/null; then
+        part warp_sleep "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py --impl warp "${sim[@]}" \
+          "${faster[@]}" --flag sleep=enable
+      else
+        echo "warp-lang is not installed (carry .warpA, then .warpB: benchmarks/gpu/pack_warp.sh)" \
+          > "$parts_dir/warp_sleep.skipped"
       fi ;;
     support1) part support1 "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py "${sim[@]}" \
       "${faster[@]}" --support-condim 1 ;;
