@@ -104,3 +104,43 @@ def test_bad_batch_sizes_are_refused():
     ):
         with pytest.raises(ValueError, match=match):
             strategy.select_batch(jax.random.key(0), X, n, prior, GRID, jnp.zeros(24, bool), q)
+
+
+BOUNDS = np.array([[0.05, 1.0]])
+
+
+@pytest.mark.parametrize("name", ["ours", "random"])
+def test_a_round_in_the_box_starts_with_the_single_request(x64, name):
+    """``select_batch_in_box``: q = 1 is ``select_in_box`` on ``fit`` with the documented keys;
+    every pick lies in the box; vmapped over repetitions it gives each one's own round."""
+    strategy = _make(name)
+    X, n, prior = _data()
+    key = jax.random.key(4)
+    (batch,) = np.asarray(strategy.select_batch_in_box(key, X, n, prior, BOUNDS, 1))
+    k_fit, k_select = jax.random.split(jax.random.split(key, 1)[0])
+    single = strategy.select_in_box(k_select, strategy.fit(k_fit, X, n, prior), BOUNDS)
+    np.testing.assert_allclose(batch, single, rtol=1e-12)
+    keys = jax.random.split(jax.random.key(5), 2)
+    data = [_data(n=m, seed=s) for m, s in ((3, 1), (5, 2))]
+    Xs, ns = jnp.stack([d[0] for d in data]), jnp.stack([d[1] for d in data])
+    rounds = jax.vmap(lambda k, x, m: strategy.select_batch_in_box(k, x, m, prior, BOUNDS, 3))(
+        keys, Xs, ns
+    )
+    assert rounds.shape == (2, 3, DC)
+    assert np.all((rounds >= 0.05) & (rounds <= 1.0))
+    for r in range(2):
+        one = strategy.select_batch_in_box(keys[r], Xs[r], ns[r], prior, BOUNDS, 3)
+        np.testing.assert_allclose(rounds[r], one, rtol=1e-9, atol=1e-12)
+
+
+def test_believing_a_request_in_the_box_moves_the_next_one_away(x64):
+    """Ours in the box: after believing its first pick, the second lies far from it (the
+    pseudo-demonstration lowered the entropy there), as on a grid."""
+    strategy = _make("ours")
+    X, n, prior = _data()
+    picks = np.asarray(strategy.select_batch_in_box(jax.random.key(0), X, n, prior, BOUNDS, 2))
+    assert abs(picks[1, 0] - picks[0, 0]) > 0.3, picks
+    with pytest.raises(ValueError, match="q must be an integer >= 1"):
+        strategy.select_batch_in_box(jax.random.key(0), X, n, prior, BOUNDS, 0)
+    with pytest.raises(ValueError, match="bounds"):
+        strategy.select_batch_in_box(jax.random.key(0), X, n, prior, np.array([[1.0, 0.0]]), 2)

@@ -23,6 +23,7 @@ Interface (:class:`Strategy`)::
     select(key, model, candidates (G, D_c), exclude (G,)) -> (index () int32, scores (G,))
     select_in_box(key, model, bounds (D_c, 2)) -> context (D_c,)
     select_batch(key, X, n_demos, covariance_prior, candidates, exclude, q) -> (q,) indices
+    select_batch_in_box(key, X, n_demos, covariance_prior, bounds, q) -> (q, D_c) contexts
 
 Only the first ``n_demos`` rows of ``X`` are demonstrations; the rest is padding and may hold
 anything (NaN included): every strategy masks it, so one compiled function serves every

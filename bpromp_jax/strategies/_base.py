@@ -219,25 +219,78 @@ class _Interface:
             self, key, X, jnp.asarray(n_demos, jnp.int32), prior, candidates, exclude, int(q)
         )
 
+    def select_batch_in_box(
+        self,
+        key: Array,
+        X: Array,
+        n_demos: Array,
+        covariance_prior: Array,
+        bounds: Array,
+        q: int,
+    ) -> Array:
+        """``q`` contexts in the box ``bounds`` (D_c, 2) for one round of demonstrations
+        (beyond the paper): :meth:`select_batch`'s kriging-believer rounds with
+        :meth:`select_in_box` as the pick, the same keys per round (``q = 1`` is
+        ``select_in_box`` on ``fit``). A believed pick lowers the epistemic entropy around
+        itself, which moves the next one away; the rule does not force distinct contexts.
 
-@functools.partial(jax.jit, static_argnums=(0, 7))
-def _believer(strategy, key, X, n_demos, prior, candidates, exclude, q):
-    """The kriging-believer rounds of :meth:`_Interface.select_batch`; (q,) int32."""
+        Returns:
+            (q, D_c) contexts, in the order they were picked.
+        """
+        check_int("q", q, 1)
+        if _all_concrete(X, n_demos, covariance_prior):
+            validate_data(X, n_demos, self.n_context, covariance_prior)
+        if _all_concrete(bounds):
+            validate_bounds(bounds, self.n_context)
+        X = _float(X)
+        prior = jnp.asarray(covariance_prior, X.dtype)
+        bounds = _float(bounds)  # as select_in_box takes them (its draws follow their dtype)
+        _check_shapes(self.n_context, X=X, covariance_prior=prior, bounds=bounds)
+        return _believer_in_box(
+            self, key, X, jnp.asarray(n_demos, jnp.int32), prior, bounds, int(q)
+        )
+
+
+def _believe(strategy, key, X, n_demos, prior, q, pick, picked0):
+    """``q`` kriging-believer rounds: fit, ``pick(k_select, model, picked) -> (context (D_c,),
+    output, picked)``, add ``[context, predict(context)]`` as a pseudo-demonstration; returns
+    the stacked outputs (q, ...)."""
     if q > 1:  # room for the q - 1 pseudo-demonstrations (padding rows are masked)
         X = jnp.concatenate([X, jnp.full((q - 1, X.shape[1]), jnp.nan, X.dtype)])
 
     def round_(carry, k):
-        X, n, excluded = carry
+        X, n, picked = carry
         k_fit, k_select = jax.random.split(k)
         model = strategy._fit(k_fit, X, n, prior)
-        index, _ = strategy._select(k_select, model, candidates, excluded)
-        c = candidates[index]
+        c, out, picked = pick(k_select, model, picked)
         row = jnp.concatenate([c, strategy._predict(model, c[None])[0]]).astype(X.dtype)
         X = jax.lax.dynamic_update_slice(X, row[None], (n, jnp.zeros((), n.dtype)))
-        return (X, n + 1, excluded.at[index].set(True)), index
+        return (X, n + 1, picked), out
 
-    _, indices = jax.lax.scan(round_, (X, n_demos, exclude), jax.random.split(key, q))
-    return indices.astype(jnp.int32)
+    _, outs = jax.lax.scan(round_, (X, n_demos, picked0), jax.random.split(key, q))
+    return outs
+
+
+@functools.partial(jax.jit, static_argnums=(0, 7))
+def _believer(strategy, key, X, n_demos, prior, candidates, exclude, q):
+    """The kriging-believer rounds of :meth:`_Interface.select_batch`; (q,) int32."""
+
+    def pick(k, model, excluded):
+        index, _ = strategy._select(k, model, candidates, excluded)
+        return candidates[index], index, excluded.at[index].set(True)
+
+    return _believe(strategy, key, X, n_demos, prior, q, pick, exclude).astype(jnp.int32)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 6))
+def _believer_in_box(strategy, key, X, n_demos, prior, bounds, q):
+    """The kriging-believer rounds of :meth:`_Interface.select_batch_in_box`; (q, D_c)."""
+
+    def pick(k, model, picked):
+        c = strategy._select_in_box(k, model, bounds).astype(X.dtype)
+        return c, c, picked
+
+    return _believe(strategy, key, X, n_demos, prior, q, pick, jnp.zeros(()))
 
 
 class _ScoreArgmax(_Interface):
