@@ -103,7 +103,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         type=int,
         default=1,
         help="requests per round, planned by the kriging-believer rule (beyond the paper; "
-        "1-D / 2-D; default 1: one at a time)",
+        "on the grid or in the 3-D box; default 1: one at a time)",
     )
     ap.add_argument(
         "--density-weight",
@@ -219,8 +219,6 @@ def check_args(a: argparse.Namespace) -> None:
         raise SystemExit("error: --density-weight must be >= 0")
     if a.batch < 1:
         raise SystemExit(f"error: --batch must be >= 1, got {a.batch}")
-    if a.batch > 1 and a.task == "3d":
-        raise SystemExit("error: --batch needs a database task (1d or 2d)")
     for name in ("repetitions", "test_contexts"):
         if getattr(a, name) < 1:
             raise SystemExit(f"error: --{name.replace('_', '-')} must be >= 1")

@@ -72,7 +72,7 @@ class ExperimentConfig:
         mean_precision_prior: beta_0 of every BGMM of the run (None: scikit-learn's 1).
         density_weight: lambda of the information-density strategy ``"ours_density"``
             (None: its default; docs/method.md, Sec. 11).
-        batch: q, requests per round (beyond the paper; database tasks): every q-th
+        batch: q, requests per round (beyond the paper): every q-th
             evaluation plans the next q demonstrations by the kriging-believer rule
             (``Strategy.select_batch``, docs/method.md Sec. 12); 1: one request at a time.
     """
@@ -237,8 +237,6 @@ class Task:
                 )
         elif self.demonstrate is None:
             raise ValueError("a task without a database needs a demonstrate callback")
-        if config.batch > 1 and not self.uses_database:
-            raise ValueError("batch requests need a database task (candidates to choose from)")
 
 
 def heldout_contexts(
@@ -292,7 +290,8 @@ class StepOutput(NamedTuple):
         marginal_weights, marginal_means, marginal_scales: (K,), (K, D_c), (K, D_c, D_c): the
             BGMM's context marginal (Student-t components; for the Fig. 7 ellipses).
         batch_indices: (q,) the round of requests planned from these demonstrations (``batch``
-            q > 1 only; else None).
+            q > 1, database tasks; else None).
+        batch_contexts: (q, D_c) the contexts of that round (``batch`` q > 1; else None).
     """
 
     next_index: Array
@@ -304,6 +303,7 @@ class StepOutput(NamedTuple):
     marginal_means: Array
     marginal_scales: Array
     batch_indices: Array | None = None
+    batch_contexts: Array | None = None
 
 
 def uses_predictions(strategy) -> bool:
@@ -345,8 +345,9 @@ def model_step(
         test_contexts: (M, D_c). entropy_grid: (E, D_c).
         strategies: static tuple of strategy objects. acq: the BGMM/entropy settings of the
             entropy measurement. predictions: static tuple of prediction rules.
-        batch: static q; q > 1 also plans a round of q requests (``batch_indices``) with
-            ``select_batch`` from the same keys (database tasks).
+        batch: static q; q > 1 also plans a round of q requests (``batch_contexts``, and
+            ``batch_indices`` for database tasks) with ``select_batch`` or, in a box,
+            ``select_batch_in_box``, from the same keys.
     """
     box = exclude.shape[-1] == 0
     key = jax.random.fold_in(root_key, evaluation)
@@ -375,11 +376,16 @@ def model_step(
                 index, _ = strategy.select(k_select, model, candidates, excl)
                 index = index.astype(jnp.int32)
                 nxt = candidates[index]
-            planned = None
-            if batch > 1:  # the round's requests, planned from these demonstrations
+            planned = planned_contexts = None
+            if batch > 1 and box:  # the round's requests, planned from these demonstrations
+                planned_contexts = strategy.select_batch_in_box(
+                    key_round, x, n_demos, covariance_prior, bounds, batch
+                )
+            elif batch > 1:
                 planned = strategy.select_batch(
                     key_round, x, n_demos, covariance_prior, candidates, excl, batch
                 )
+                planned_contexts = candidates[planned]
             # the BGMM on the same demonstrations, for every strategy (same fit key as Ours);
             # Ours and Random fitted exactly this model already
             if getattr(strategy, "acquisition_config", None) == acq:
@@ -400,6 +406,7 @@ def model_step(
                 marginal_means=marginal.locations,
                 marginal_scales=marginal.scales,
                 batch_indices=planned,
+                batch_contexts=planned_contexts,
             )
 
         outs.append(jax.vmap(one)(repetition_ids, X[s], exclude[s]))
@@ -592,9 +599,9 @@ def advance(
     state.mean_entropy[:, :, e] = out.mean_entropy
     if _plans_a_round(config, e):
         q = min(config.batch, config.n_iterations - e)
-        planned = out.batch_indices[:, :, :q]  # the round's requests (S, R, q)
-        state.next_index[:, :, e : e + q] = planned
-        state.next_context[:, :, e : e + q] = task.candidates[planned]
+        state.next_context[:, :, e : e + q] = out.batch_contexts[:, :, :q]  # (S, R, q, D_c)
+        if task.uses_database:
+            state.next_index[:, :, e : e + q] = out.batch_indices[:, :, :q]
     elif e % config.batch == 0:  # inside a round the request planned at its start stands
         state.next_context[:, :, e] = out.next_context
         state.next_index[:, :, e] = out.next_index
@@ -611,8 +618,8 @@ def advance(
             w = task.candidate_weights[idx]
             c = task.candidates[idx]
             np.put_along_axis(state.exclude, idx[..., None], True, axis=-1)
-        else:
-            c = np.asarray(out.next_context, dtype=float)
+        else:  # this step's request, or the one its round planned
+            c = np.asarray(state.next_context[:, :, e], dtype=float)
             w = np.asarray(task.demonstrate(c.reshape(-1, task.n_context), config.seed * 1000 + e))
             w = w.reshape(n_s, n_r, -1)
         state.X[:, :, n] = np.concatenate([c, w], axis=-1)

@@ -370,7 +370,6 @@ def cli(*args):
         (["--stop-after", "-1"], "--stop-after must be >= 1"),
         (["--density-weight", "-1"], "--density-weight must be >= 0"),
         (["--batch", "0"], "--batch must be >= 1"),
-        (["--task", "3d", "--batch", "2"], "--batch needs a database task"),
     ],
 )
 def test_cli_rejects_bad_configuration_before_any_work(tmp_path, args, match):
@@ -557,7 +556,7 @@ def test_the_watchdog_allows_each_evaluation_its_pours():
 def test_batch_rounds_request_the_believers_picks(tmp_path):
     """batch = 2: each round's two requests are ``select_batch``'s picks on the demonstrations
     at the round's start (with the per-repetition key the runner folds in), distinct and never
-    demonstrated before; batch = 1 records no plan; a box task refuses batches."""
+    demonstrated before; batch = 1 records no plan."""
     config = experiment.ExperimentConfig(
         strategies=("ours", "random"), n_repetitions=2, n_iterations=4, seed=5, batch=2
     )
@@ -592,13 +591,41 @@ def test_batch_rounds_request_the_believers_picks(tmp_path):
     assert "batch" not in experiment.ExperimentConfig().to_dict()
     with pytest.raises(ValueError, match="batch must be an integer"):
         experiment.ExperimentConfig(batch=0)
-    box = experiment.Task(
-        bounds=np.array([[0.0, 1.0]]),
-        covariance_prior=np.diag([0.1**2] + [1.0] * 3),
-        entropy_grid=TEST_CONTEXTS,
-        test_contexts=TEST_CONTEXTS,
-        evaluate=lambda c, w: np.zeros(len(c)),
-        demonstrate=lambda c, seed: truth(c),
+
+
+def test_box_rounds_demonstrate_the_believers_contexts(tmp_path, x64):
+    """A box task (the 3-D case) with batch = 2: each round's two requests are
+    ``select_batch_in_box``'s contexts on the demonstrations at the round's start (the runner's
+    per-repetition key), and the demonstrator is asked for exactly those contexts."""
+    asked = []
+
+    def demonstrate(c, seed):
+        asked.append(c.copy())
+        return truth(c)
+
+    task = synthetic_task()
+    task.candidates = task.candidate_weights = None
+    task.demonstrate = demonstrate
+    config = experiment.ExperimentConfig(
+        strategies=("ours", "random"), n_repetitions=2, n_iterations=4, seed=2, batch=2
     )
-    with pytest.raises(ValueError, match="batch requests need a database task"):
-        box.validate(config)
+    state = experiment.run(config, task, tmp_path / "box", progress=False)
+    assert np.all(state.next_index == -1)
+    requested = state.next_context[:, :, :4]  # (S, R, 4, 1)
+    np.testing.assert_allclose(state.X[:, :, 2:, :1], requested)
+    # one demonstrator call per iteration with every (strategy, repetition)'s request
+    per_call = requested.transpose(2, 0, 1, 3).reshape(-1, 1)  # (iteration, strategy, rep)
+    np.testing.assert_allclose(np.concatenate(asked[1:]), per_call)
+    key = jax.random.key(config.seed)
+    for e in (0, 2):  # the round starts
+        n = config.n_initial + e
+        for s, name in enumerate(config.strategies):
+            strategy = experiment.make_strategy(name, 1)
+            for r in range(config.n_repetitions):
+                x = state.X[s, r].copy()
+                x[n:] = 0.0  # what the round's start saw: later rows are padding
+                k = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(key, e), s), r)
+                picks = strategy.select_batch_in_box(
+                    k, jnp.asarray(x), n, jnp.asarray(task.covariance_prior), task.bounds, 2
+                )
+                np.testing.assert_allclose(requested[s, r, e : e + 2], picks, rtol=1e-9)
