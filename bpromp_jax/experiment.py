@@ -74,7 +74,8 @@ class ExperimentConfig:
             (None: its default; docs/method.md, Sec. 11).
         batch: q, requests per round (beyond the paper): every q-th
             evaluation plans the next q demonstrations by the kriging-believer rule
-            (``Strategy.select_batch``, docs/method.md Sec. 12); 1: one request at a time.
+            (``Strategy.select_batch``, in a box ``select_batch_in_box``; docs/method.md
+            Sec. 12); 1: one request at a time.
     """
 
     strategies: tuple[str, ...] = ("ours", "random", "gp", "conkey19")
