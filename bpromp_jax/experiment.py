@@ -283,7 +283,7 @@ class StepOutput(NamedTuple):
 
     Attributes:
         next_index: () int, the chosen candidate (-1 for a box task).
-        next_context: (D_c,) the context requested next.
+        next_context: (D_c,) the context requested next (a round's first, ``batch`` q > 1).
         predicted: (P, M, D_w) predicted weights at the test contexts, one set per prediction
             rule (repeated for strategies with a single prediction of their own).
         mean_entropy: () mean H_lower over the entropy grid (BGMM on the same demonstrations).
@@ -370,23 +370,25 @@ def model_step(
             else:
                 own = strategy.predict(model, test_contexts)
                 predicted = jnp.broadcast_to(own, (len(predictions), *own.shape))
-            if box:
+            planned = planned_contexts = None
+            if batch > 1 and box:  # the round's requests, planned from these demonstrations;
+                planned_contexts = strategy.select_batch_in_box(  # its first is this step's
+                    key_round, x, n_demos, covariance_prior, bounds, batch
+                )
+                index, nxt = jnp.array(-1, jnp.int32), planned_contexts[0]
+            elif batch > 1:
+                planned = strategy.select_batch(
+                    key_round, x, n_demos, covariance_prior, candidates, excl, batch
+                )
+                planned_contexts = candidates[planned]
+                index, nxt = planned[0], planned_contexts[0]
+            elif box:
                 index = jnp.array(-1, jnp.int32)
                 nxt = strategy.select_in_box(k_select, model, bounds)
             else:
                 index, _ = strategy.select(k_select, model, candidates, excl)
                 index = index.astype(jnp.int32)
                 nxt = candidates[index]
-            planned = planned_contexts = None
-            if batch > 1 and box:  # the round's requests, planned from these demonstrations
-                planned_contexts = strategy.select_batch_in_box(
-                    key_round, x, n_demos, covariance_prior, bounds, batch
-                )
-            elif batch > 1:
-                planned = strategy.select_batch(
-                    key_round, x, n_demos, covariance_prior, candidates, excl, batch
-                )
-                planned_contexts = candidates[planned]
             # the BGMM on the same demonstrations, for every strategy (same fit key as Ours);
             # Ours and Random fitted exactly this model already
             if getattr(strategy, "acquisition_config", None) == acq:
