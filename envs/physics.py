@@ -27,6 +27,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import mujoco
+
 #: MJX (JAX implementation) caps for 100 particles. From MuJoCo C pours of a full pitcher
 #: (2107 states, envs/SCENE.md "MJX contact caps"): at most 395 penetrating condim-1 contacts
 #: (309 particle-particle + 112 particle-container) and 45 condim-3 ones (table; <= 1 per
@@ -49,14 +51,14 @@ WARP_GRAPH_MODES = (None, "NONE", "JAX", "WARP", "WARP_STAGED", "WARP_STAGED_EX"
 #: below 250,000 candidate pairs; this scene has 8,850 among its 164 geoms)
 WARP_BROADPHASES = (None, "NXN", "SAP_TILE", "SAP_SEGMENTED")
 
-#: MuJoCo's ``<option><flag>`` attributes (mjtDisableBit / mjtEnableBit), each "enable" or
-#: "disable"
-MUJOCO_FLAGS = (
-    "constraint", "equality", "frictionloss", "limit", "contact", "spring", "damper", "gravity",
-    "clampctrl", "warmstart", "filterparent", "actuation", "refsafe", "sensor", "midphase",
-    "eulerdamp", "autoreset", "nativeccd", "island", "multiccd", "override", "energy", "fwdinv",
-    "invdiscrete", "sleep",
-)  # fmt: skip
+#: MuJoCo's ``<option><flag>`` attributes, each "enable" or "disable": the lower-case names of
+#: mjtDisableBit and mjtEnableBit
+MUJOCO_FLAGS = tuple(
+    name[len(prefix) :].lower()
+    for enum, prefix in ((mujoco.mjtDisableBit, "mjDSBL_"), (mujoco.mjtEnableBit, "mjENBL_"))
+    for name in enum.__members__
+    if name.startswith(prefix)
+)
 
 PRESETS: dict[str, dict] = {
     "default": {},  # Newton, 20 iterations, 10 line search, 2 ms
