@@ -19,8 +19,8 @@
 # and the end of its log, and the others still run. The parts' reports and the device are
 # merged into $OUT/measure.json (written atomically).
 # Usage: bash benchmarks/gpu/measure.sh   (BATCHES=1024,4096, DURATION=0.4 simulated s,
-# HYBRID=1024, PARTS=mjx_jax,mjx_warp,warp_sleep,support1,profile,demonstrator, GRAPH_MODES, DEMO_BATCH=400,
-# DEMO_COMPARE=32, LIMIT_S: every part's limit, TINY=1: the CPU smoke configuration; PYTHON
+# HYBRID=1024, PARTS=mjx_jax,mjx_warp,warp_sleep,support1,profile,demonstrator, GRAPH_MODES,
+# DEMO_BATCH=400, DEMO_COMPARE=32, LIMIT_S: every part's limit, TINY=1: the CPU smoke configuration; PYTHON
 # names the interpreter, OUT the folder)
 source benchmarks/gpu/setup.sh
 if [ -d .warpA ] || [ -d .warpB ] || [ -f /tmp/warp/site_ok ]; then
@@ -49,13 +49,20 @@ part() {  # part NAME LIMIT_S COMMAND...: its report in $parts_dir/NAME.json
   echo $? > "$parts_dir/$name.rc"
 }
 
+have_warp() {  # have_warp NAME: true with warp-lang importable, else NAME is recorded as skipped
+  "$py" -c "import warp" 2> /dev/null && return 0
+  echo "warp-lang is not installed (carry .warpA, then .warpB: benchmarks/gpu/pack_warp.sh)" \
+    > "$parts_dir/$1.skipped"
+  return 1
+}
+
 parts=${PARTS:-mjx_jax,mjx_warp,warp_sleep,support1,profile,demonstrator}
 for n in ${parts//,/ }; do
   case $n in
     mjx_jax) part mjx_jax "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py "${sim[@]}" "${faster[@]}" \
       --hybrid-batch "$hybrid" ;;
     mjx_warp)
-      if "$py" -c "import warp" 2> /dev/null; then
+      if have_warp mjx_warp; then
         for mode in ${GRAPH_MODES:-default}; do  # e.g. GRAPH_MODES="WARP WARP_STAGED JAX"
           for bp in ${BROADPHASES:-default}; do  # e.g. BROADPHASES="NXN SAP_TILE"
             opts=()
@@ -67,18 +74,9 @@ for n in ${parts//,/ }; do
               "${sim[@]}" "${faster[@]}" "${opts[@]}"
           done
         done
-      else
-        echo "warp-lang is not installed (carry .warpA, then .warpB: benchmarks/gpu/pack_warp.sh)" \
-          > "$parts_dir/mjx_warp.skipped"
       fi ;;
-    warp_sleep)
-      if "$py" -c "import warp" 2> /dev/null; then
-        part warp_sleep "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py --impl warp "${sim[@]}" \
-          "${faster[@]}" --flag sleep=enable
-      else
-        echo "warp-lang is not installed (carry .warpA, then .warpB: benchmarks/gpu/pack_warp.sh)" \
-          > "$parts_dir/warp_sleep.skipped"
-      fi ;;
+    warp_sleep) have_warp warp_sleep && part warp_sleep "${LIMIT_S:-200}" "$py" \
+      benchmarks/bench_sim.py --impl warp "${sim[@]}" "${faster[@]}" --flag sleep=enable ;;
     support1) part support1 "${LIMIT_S:-200}" "$py" benchmarks/bench_sim.py "${sim[@]}" \
       "${faster[@]}" --support-condim 1 ;;
     profile) part profile "${LIMIT_S:-120}" "$py" benchmarks/profile_mjx.py "${profile[@]}" \
