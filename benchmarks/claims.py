@@ -289,11 +289,11 @@ def compare_runs(a: dict, b: dict, metric: str = "cost", alpha: float = 0.05) ->
         raise ValueError("the runs have different seeds: their repetitions are not paired")
     if not np.array_equal(a["test_contexts"], b["test_contexts"]):
         raise ValueError("the runs have different test contexts")
-    labels_b = {label: (s, p) for label, s, p in _arms(b)}
+    arms_a, labels_b = _arms(a), {label: (s, p) for label, s, p in _arms(b)}
     moved = sorted(
         {
             label.split("/")[0]
-            for label, s, _ in _arms(a)
+            for label, s, _ in arms_a
             if label in labels_b and s != labels_b[label][0]
         }
     )
@@ -304,7 +304,7 @@ def compare_runs(a: dict, b: dict, metric: str = "cost", alpha: float = 0.05) ->
         )
     n_a, n_b = list(np.asarray(a["n_demos"])), list(np.asarray(b["n_demos"]))
     rows = []
-    for label, sa, pa in _arms(a):
+    for label, sa, pa in arms_a:
         if label not in labels_b:
             continue
         sb, pb = labels_b[label]
