@@ -314,8 +314,12 @@ def test_mjx_contact_caps_drop_no_penetrating_contact(full_pour_states):
     from mujoco import mjx
 
     merged = PouringEnv("1d", "mjx", support_condim=1)
-    dims = np.asarray(mjx.make_data(mjx.put_model(merged.model))._impl.contact.dim)
-    assert dims.tolist() == [1] * MJX_CAPS["max_contact_points"]
+    merged_data = mjx.make_data(mjx.put_model(merged.model))._impl
+    assert np.asarray(merged_data.contact.dim).tolist() == [1] * MJX_CAPS["max_contact_points"]
+    # constraint rows per step (envs/SCENE.md): 500 condim-1 + 4 x 200 pyramidal condim-3 rows
+    # + 7 arm joint limits, against 500 + 7 with the support in the condim-1 group
+    rows = mjx.make_data(mjx.put_model(env.model))._impl.efc_J.shape[0]
+    assert (rows, merged_data.efc_J.shape[0]) == (1307, 507)
     missing, phantom, n = _compare_contacts(merged.model, qpos)
     assert n > 2000 and not missing and not phantom, (n, missing[:5], phantom[:5])
 
