@@ -48,6 +48,5 @@ def configure_cpu_runtime() -> None:
         )
         return
     os.environ.setdefault(INTRA_OP_THREADS_VARIABLE, "1")
-    # Kept from before the cause was found: computations run in the calling thread, so a
-    # traceback points at the call that failed. Harmless either way.
+    # Computations run in the calling thread, so a traceback points at the call that failed.
     jax.config.update("jax_cpu_enable_async_dispatch", False)

@@ -4,6 +4,7 @@ import datetime
 import os
 import shutil
 import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -15,10 +16,40 @@ os.environ.setdefault(
 )
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
 
-import jax
-import pytest
+# The tests compile hundreds of small programs and run each a few times, so XLA:CPU compiles
+# them unoptimised: LLVM at -O0 and the classic elemental emitters. Measured on 2 cores, a BGMM
+# fit compiles in 0.7 s instead of 2.7 s and runs in 1.4 instead of 0.7 ms; the same code is
+# computed (results agree to float rounding), and user programs keep XLA's defaults.
+# BPROMP_TEST_XLA_DEFAULTS=1 runs the suite with XLA's defaults.
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
 
-from bpromp_jax.runtime import configure_cpu_runtime
+
+def _xla_accepts(flags: str) -> bool:
+    """Whether this jaxlib's XLA knows ``flags`` (it aborts the process on an unknown flag)."""
+    probe = "import jax, jax.numpy as jnp; jax.jit(jnp.sin)(jnp.ones(2)).block_until_ready()"
+    env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
+    done = subprocess.run(
+        [sys.executable, "-c", probe], env=env, capture_output=True, timeout=120, check=False
+    )
+    return done.returncode == 0
+
+
+def _use_test_xla_flags() -> None:
+    """Add TEST_XLA_FLAGS to XLA_FLAGS once (xdist workers and subprocesses inherit it)."""
+    current = os.environ.get("XLA_FLAGS", "")
+    if os.environ.get("BPROMP_TEST_XLA_DEFAULTS") or all(f in current for f in TEST_XLA_FLAGS):
+        return
+    flags = " ".join([current, *TEST_XLA_FLAGS]).strip()
+    if _xla_accepts(flags):
+        os.environ["XLA_FLAGS"] = flags
+
+
+_use_test_xla_flags()
+
+import jax  # noqa: E402  (after the XLA settings above)
+import pytest  # noqa: E402
+
+from bpromp_jax.runtime import configure_cpu_runtime  # noqa: E402
 
 # One XLA:CPU intra-op thread: the batched-LAPACK deadlock (bpromp_jax/runtime.py).
 configure_cpu_runtime()
