@@ -79,22 +79,23 @@ def test_top_component_distribution_is_one_component(x64):
 
 
 def test_mixture_mean_is_unchanged(x64):
-    """The default rule is the mean of predictive.weight_moments (to float64 rounding: the two
-    sides are compiled apart) in the estimator and in the strategies."""
+    """The default rule is the mean of predictive.weight_moments, bit for bit, in the estimator
+    and in the strategies (both sides op by op: programs compiled apart may round apart)."""
     c, tr = _demos(12, 2)
     model = BayesianProMP(random_state=0).fit(c, tr)
     q = np.array([[0.2, 0.3], [0.7, 0.9]])
-    cond = predictive.conditional(model.model_, jax.numpy.asarray(q))
-    w = jax.vmap(lambda x: predictive.weight_moments(model.model_, x).mean)(cond)
-    np.testing.assert_allclose(
-        model.predict(q), np.asarray(promp.reconstruct(model.basis_, w), dtype=float), rtol=1e-12
-    )
     ours = make_strategy("ours", 2)
     X = np.concatenate([c, model.weights_], axis=1)
     fitted = ours.fit(jax.random.key(0), X, 12, np.diag([0.01] * 2 + [1.0] * 20))
-    cond = predictive.conditional(fitted, jax.numpy.asarray(q))
-    w = jax.vmap(lambda x: predictive.weight_moments(fitted, x).mean)(cond)
-    np.testing.assert_allclose(ours.predict(fitted, q), w, rtol=1e-12, atol=1e-15)
+    with jax.disable_jit():
+        cond = predictive.conditional(model.model_, jax.numpy.asarray(q))
+        w = jax.vmap(lambda x: predictive.weight_moments(model.model_, x).mean)(cond)
+        np.testing.assert_array_equal(
+            model.predict(q), np.asarray(promp.reconstruct(model.basis_, w), dtype=float)
+        )
+        cond = predictive.conditional(fitted, jax.numpy.asarray(q))
+        w = jax.vmap(lambda x: predictive.weight_moments(fitted, x).mean)(cond)
+        np.testing.assert_array_equal(ours.predict(fitted, q), w)
 
 
 def test_strategy_top_component_picks_one_component_mean(x64):
