@@ -278,36 +278,53 @@ def border_share(results: dict, low: float = 0.1, high: float = 0.95) -> dict:
     return out
 
 
-def compare_runs(a: dict, b: dict, metric: str = "cost", alpha: float = 0.05) -> list[dict]:
+def compare_runs(
+    a: dict, b: dict, metric: str = "cost", alpha: float = 0.05, versus: str | None = None
+) -> list[dict]:
     """Two runs of the same task, seed, test contexts and strategy positions (e.g. requests in
     batches against single requests): per (strategy, rule) of both, at every number of
     demonstrations poured in both, run ``a``'s mean metric against ``b``'s, paired by
     repetition (a repetition starts from the same initial demonstrations and draws the same
     keys in both runs). ``metric``: "cost",
-    "trajectory_error" or "mean_entropy" (the same for every rule)."""
+    "trajectory_error" or "mean_entropy" (the same for every rule).
+
+    ``versus``: a strategy of ``b``; every arm of ``a`` is then compared with that strategy's
+    arm of the same rule (e.g. a run with another ``--density-weight`` against the Random of a
+    run that has it), paired through the initial demonstrations that every strategy of a
+    repetition shares; positions do not matter then."""
     if a["config"]["experiment"]["seed"] != b["config"]["experiment"]["seed"]:
         raise ValueError("the runs have different seeds: their repetitions are not paired")
     if not np.array_equal(a["test_contexts"], b["test_contexts"]):
         raise ValueError("the runs have different test contexts")
     arms_a, labels_b = _arms(a), {label: (s, p) for label, s, p in _arms(b)}
-    moved = sorted(
-        {
-            label.split("/")[0]
-            for label, s, _ in arms_a
-            if label in labels_b and s != labels_b[label][0]
-        }
-    )
-    if moved:  # a strategy's keys fold in its position (docs/experiments.md)
-        raise ValueError(
-            f"strategies {moved} stand at other positions in the two runs' strategy lists: "
-            "their random draws differ, so their repetitions are not paired"
+    if versus is not None:
+        if not any(label.split("/")[0] == versus for label in labels_b):
+            names = sorted({label.split("/")[0] for label in labels_b})
+            raise ValueError(f"the other run has no strategy {versus!r}; it has {names}")
+    else:
+        moved = sorted(
+            {
+                label.split("/")[0]
+                for label, s, _ in arms_a
+                if label in labels_b and s != labels_b[label][0]
+            }
         )
+        if moved:  # a strategy's keys fold in its position (docs/experiments.md)
+            raise ValueError(
+                f"strategies {moved} stand at other positions in the two runs' strategy lists: "
+                "their random draws differ, so their repetitions are not paired"
+            )
     n_a, n_b = list(np.asarray(a["n_demos"])), list(np.asarray(b["n_demos"]))
     rows = []
     for label, sa, pa in arms_a:
-        if label not in labels_b:
+        if versus is not None:
+            rule = label.split("/")[1] if "/" in label else None
+            other = f"{versus}/{rule}" if f"{versus}/{rule}" in labels_b else versus
+        else:
+            other = label
+        if other not in labels_b:
             continue
-        sb, pb = labels_b[label]
+        sb, pb = labels_b[other]
         if metric == "mean_entropy":  # (S, R, I): the same for every rule
             va, vb = np.asarray(a[metric])[sa], np.asarray(b[metric])[sb]
         else:
@@ -320,7 +337,7 @@ def compare_runs(a: dict, b: dict, metric: str = "cost", alpha: float = 0.05) ->
             outcome, p_value = compare(x, y, alpha)
             rows.append(
                 {
-                    "arm": label,
+                    "arm": label if versus is None else f"{label} vs {other}",
                     "n_demos": int(n),
                     "a": float(np.mean(x)),
                     "b": float(np.mean(y)),
@@ -377,15 +394,24 @@ def main(argv=None) -> list[dict]:
         help="another run of the same task and seed (e.g. single requests against a --batch "
         "run): print each run's metric and mean entropy against it, paired by repetition",
     )
+    ap.add_argument(
+        "--versus",
+        default=None,
+        metavar="STRATEGY",
+        help="with --against: compare every arm of each run with this strategy of the other "
+        "run (the same rule), e.g. random",
+    )
     a = ap.parse_args(argv)
     from bpromp_jax import io
 
+    if a.versus is not None and a.against is None:
+        ap.error("--versus needs --against")
     if a.against is not None:
         other = _load(a.against)[1]
         for run in a.runs:
             for metric in (a.metric, "mean_entropy"):
                 try:
-                    rows = compare_runs(_load(run)[1], other, metric, a.alpha)
+                    rows = compare_runs(_load(run)[1], other, metric, a.alpha, a.versus)
                 except ValueError as e:  # runs that are not paired
                     raise SystemExit(f"error: {run} against {a.against}: {e}") from None
                 print(f"\n## {run} against {a.against} ({metric})\n")

@@ -139,3 +139,37 @@ def test_the_command_line_refuses_runs_that_are_not_paired():
     args = [str(root / "al_1d_density"), "--against", str(root / "al_1d_heldout")]
     with pytest.raises(SystemExit, match=r"\['random'\] stand at other positions"):
         claims.main(args)
+
+
+def test_versus_compares_every_arm_with_one_strategy_of_the_other_run():
+    """``--versus random``: run a's arms against run b's Random of the same rule, SciPy's
+    paired test on the per-repetition means; positions do not matter; an unknown strategy is
+    named."""
+    a = _results({"ours": [1.0, 1.0]})
+    b = _results({"random": [3.0, -1.0]}, seed=1)
+    for r in (a, b):
+        r["config"]["experiment"] = {"seed": 0}
+        r["test_contexts"] = np.linspace(0.2, 0.8, 3)[:, None]
+    b["strategies"] = b["strategies"][[1, 0, 2, 3]]  # Random first: allowed with versus
+    b["cost"] = b["cost"][[1, 0, 2, 3]]
+    rows = claims.compare_runs(a, b, versus="random")
+    e = list(a["n_demos"]).index(10)
+    top = next(
+        r
+        for r in rows
+        if r["arm"] == "ours/top_component vs random/top_component" and r["n_demos"] == 10
+    )
+    x, y = a["cost"][0, :, e, 1].mean(-1), b["cost"][0, :, e, 1].mean(-1)
+    assert top["p"] == pytest.approx(wilcoxon(x, y).pvalue, rel=1e-12)
+    assert top["outcome"] == "higher"  # Ours +1 against Random -1
+    mm = next(
+        r
+        for r in rows
+        if r["arm"] == "ours/mixture_mean vs random/mixture_mean" and r["n_demos"] == 10
+    )
+    assert mm["outcome"] == "lower"  # Ours +1 against Random +3
+    assert not any(r["arm"].startswith("gp") for r in rows)  # no rule to match
+    with pytest.raises(ValueError, match="no strategy 'ours_density'"):
+        claims.compare_runs(a, b, versus="ours_density")
+    with pytest.raises(SystemExit):
+        claims.main(["x", "--versus", "random"])
