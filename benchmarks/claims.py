@@ -298,8 +298,8 @@ def compare_runs(
         raise ValueError("the runs have different test contexts")
     arms_a, labels_b = _arms(a), {label: (s, p) for label, s, p in _arms(b)}
     if versus is not None:
-        if not any(label.split("/")[0] == versus for label in labels_b):
-            names = sorted({label.split("/")[0] for label in labels_b})
+        names = [str(s) for s in b["strategies"]]
+        if versus not in names:
             raise ValueError(f"the other run has no strategy {versus!r}; it has {names}")
     else:
         moved = sorted(
@@ -317,11 +317,10 @@ def compare_runs(
     n_a, n_b = list(np.asarray(a["n_demos"])), list(np.asarray(b["n_demos"]))
     rows = []
     for label, sa, pa in arms_a:
-        if versus is not None:
-            rule = label.split("/")[1] if "/" in label else None
+        other = label
+        if versus is not None:  # the same rule's arm, or the strategy's only arm
+            rule = label.partition("/")[2]
             other = f"{versus}/{rule}" if f"{versus}/{rule}" in labels_b else versus
-        else:
-            other = label
         if other not in labels_b:
             continue
         sb, pb = labels_b[other]

@@ -141,12 +141,12 @@ def test_the_command_line_refuses_runs_that_are_not_paired():
         claims.main(args)
 
 
-def test_versus_compares_every_arm_with_one_strategy_of_the_other_run():
+def test_versus_compares_every_arm_with_one_strategy_of_the_other_run(capsys):
     """``--versus random``: run a's arms against run b's Random of the same rule, SciPy's
     paired test on the per-repetition means; positions do not matter; an unknown strategy is
     named."""
     a = _results({"ours": [1.0, 1.0]})
-    b = _results({"random": [3.0, -1.0]}, seed=1)
+    b = _results({"random": [3.0, -1.0]})  # the same base per repetition: paired
     for r in (a, b):
         r["config"]["experiment"] = {"seed": 0}
         r["test_contexts"] = np.linspace(0.2, 0.8, 3)[:, None]
@@ -171,5 +171,6 @@ def test_versus_compares_every_arm_with_one_strategy_of_the_other_run():
     assert not any(r["arm"].startswith("gp") for r in rows)  # no rule to match
     with pytest.raises(ValueError, match="no strategy 'ours_density'"):
         claims.compare_runs(a, b, versus="ours_density")
-    with pytest.raises(SystemExit):
-        claims.main(["x", "--versus", "random"])
+    with pytest.raises(SystemExit) as stop:  # argparse's usage error, before any file is read
+        claims.main(["no_such_run", "--versus", "random"])
+    assert stop.value.code == 2 and "--versus needs --against" in capsys.readouterr().err
