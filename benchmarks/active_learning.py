@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -219,6 +220,12 @@ def check_args(a: argparse.Namespace) -> None:
         raise SystemExit("error: --density-weight must be >= 0")
     if a.batch < 1:
         raise SystemExit(f"error: --batch must be >= 1, got {a.batch}")
+    if a.stall_timeout is not None and not (
+        math.isfinite(a.stall_timeout) and a.stall_timeout >= 0
+    ):
+        raise SystemExit(
+            f"error: --stall-timeout must be >= 0 (0: in-process), got {a.stall_timeout}"
+        )
     for name in ("repetitions", "test_contexts"):
         if getattr(a, name) < 1:
             raise SystemExit(f"error: --{name.replace('_', '-')} must be >= 1")

@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
-from typing import NamedTuple
+from numbers import Integral, Real
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from sklearn.base import BaseEstimator, clone
 from sklearn.utils import check_random_state
+from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
 from bpromp_jax import acquisition, entropy, predictive, promp
@@ -132,6 +134,31 @@ class BayesianProMP(BaseEstimator):
     ``contexts_`` (N, D_c), ``n_context_``, ``n_steps_``, ``n_dims_``.
     """
 
+    # checked by ``fit`` before any work (scikit-learn's parameter validation)
+    _parameter_constraints: ClassVar[dict] = {
+        "n_basis": [Interval(Integral, 1, None, closed="left")],
+        "n_components": [Interval(Integral, 1, None, closed="left"), None],
+        "n_steps": [Interval(Integral, 2, None, closed="left"), None],
+        "normalize_basis": ["boolean"],
+        "ridge": [Interval(Real, 0, None, closed="left")],
+        "context_std": [Interval(Real, 0, None, closed="neither")],
+        "weight_std": [Interval(Real, 0, None, closed="neither")],
+        "context_bounds": ["array-like", None],
+        "alpha": [Interval(Real, 0, 1, closed="neither")],
+        "prediction": [StrOptions(set(predictive.PREDICTIONS))],
+        **{
+            name: BayesianGaussianMixture._parameter_constraints[name]
+            for name in (
+                "weight_concentration_prior_type",
+                "max_iter",
+                "tol",
+                "n_init",
+                "init_params",
+                "random_state",
+            )
+        },
+    }
+
     def __init__(
         self,
         *,
@@ -230,8 +257,12 @@ class BayesianProMP(BaseEstimator):
         The computation's precision follows the input, as in scikit-learn: float32 when both
         are float32 arrays, float64 otherwise (a scoped ``jax.enable_x64``; the global setting
         is left as it was). Returns self.
+
+        Raises:
+            ValueError: a parameter out of its range (e.g. ``context_std <= 0``, ``alpha`` not
+                in (0, 1), an unknown ``prediction``), or bad contexts / trajectories.
         """
-        predictive.check_prediction(self.prediction)
+        self._validate_params()
         dtype = np.float32 if _is_float32(contexts) and _is_float32(trajectories) else np.float64
         with jax.enable_x64(dtype == np.float64):
             return self._fit(contexts, trajectories, dtype)

@@ -132,6 +132,18 @@ def default_grid_size(n_context: int) -> int:
     return {1: 100, 2: 20, 3: 10}.get(n_context, 5)
 
 
+def _check_estimator_params(params: Any) -> None:
+    """ValueError unless ``params`` (a dict) holds only :class:`BayesianProMP` parameters that
+    the session does not manage itself, each within its range."""
+    if not isinstance(params, dict):
+        raise ValueError(f"estimator parameters must be a dict, got {type(params).__name__}")
+    allowed = set(BayesianProMP().get_params()) - _MANAGED
+    unknown = sorted(set(params) - allowed)
+    if unknown:
+        raise ValueError(f"unknown estimator parameter(s) {unknown}; allowed: {sorted(allowed)}")
+    BayesianProMP(**params)._validate_params()  # InvalidParameterError is a ValueError
+
+
 class TeachingSession:
     """A teaching session stored in a folder (see the module docstring for the layout).
 
@@ -196,12 +208,7 @@ class TeachingSession:
         context_names = _names("context", context_names)
         dim_names = _names("dimension", dim_names)
         b = check_box(bounds, len(context_names), flat=True)
-        allowed = set(BayesianProMP().get_params()) - _MANAGED
-        unknown = sorted(set(estimator_params) - allowed)
-        if unknown:
-            raise ValueError(
-                f"unknown estimator parameter(s) {unknown}; allowed: {sorted(allowed)}"
-            )
+        _check_estimator_params(estimator_params)
         settings = {
             "format": FORMAT,
             "version": VERSION,
@@ -261,15 +268,8 @@ class TeachingSession:
         missing = sorted(_SETTINGS_KEYS - set(settings))
         if missing:
             raise ValueError(f"{path / SETTINGS_FILE} lacks the setting(s) {missing}")
-        params = settings["estimator_params"]
-        allowed = set(BayesianProMP().get_params()) - _MANAGED
-        unknown = sorted(set(params) - allowed) if isinstance(params, dict) else ["(not a dict)"]
-        if unknown:
-            raise ValueError(
-                f"{path / SETTINGS_FILE}: unknown estimator parameter(s) {unknown}; "
-                f"allowed: {sorted(allowed)}"
-            )
         try:
+            _check_estimator_params(settings["estimator_params"])
             names = _names("context", settings["context_names"])
             _names("dimension", settings["dim_names"])
             check_box(settings["bounds"], len(names), flat=True)

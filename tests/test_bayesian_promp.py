@@ -118,6 +118,27 @@ def test_bad_input_is_rejected(mutate, match):
         BayesianProMP(context_bounds=[[0.05, 1.0]]).fit(c, tr)
 
 
+@pytest.mark.parametrize(
+    ("params", "match"),
+    [
+        ({"context_std": -0.1}, "context_std"),  # squared in the prior: -0.1 would act as 0.1
+        ({"weight_std": 0.0}, "weight_std"),
+        ({"alpha": 1.0}, "alpha"),
+        ({"prediction": "median"}, "prediction"),
+        ({"n_basis": 0}, "n_basis"),
+        ({"ridge": -1.0}, "ridge"),
+        ({"init_params": "nope"}, "init_params"),
+    ],
+)
+def test_bad_parameters_are_rejected_before_the_fit(params, match, monkeypatch):
+    def no_work(*args, **kwargs):
+        raise AssertionError("the fit started")
+
+    monkeypatch.setattr(BayesianProMP, "_fit", no_work)
+    with pytest.raises(ValueError, match=f"'{match}' parameter"):
+        BayesianProMP(**params).fit(*_linear_demos(5)[:2])
+
+
 def test_bad_query_is_rejected(x64, fitted):
     model, _, _ = fitted
     with pytest.raises(ValueError, match="dimensions"):

@@ -347,7 +347,8 @@ def test_sharded_over_two_host_devices_equals_single_device(tmp_path, reference)
 def cli(*args):
     from benchmarks import active_learning
 
-    return active_learning.main([*args, "--no-progress", "--stall-timeout", "0"])
+    watchdog = [] if "--stall-timeout" in args else ["--stall-timeout", "0"]  # 0: in-process
+    return active_learning.main([*args, "--no-progress", *watchdog])
 
 
 @pytest.mark.parametrize(
@@ -370,6 +371,8 @@ def cli(*args):
         (["--stop-after", "-1"], "--stop-after must be >= 1"),
         (["--density-weight", "-1"], "--density-weight must be >= 0"),
         (["--batch", "0"], "--batch must be >= 1"),
+        (["--stall-timeout", "-5"], "--stall-timeout must be >= 0"),
+        (["--stall-timeout", "nan"], "--stall-timeout must be >= 0"),
     ],
 )
 def test_cli_rejects_bad_configuration_before_any_work(tmp_path, args, match):

@@ -331,6 +331,7 @@ def one_demo(tmp_path_factory) -> tuple[TeachingSession, Path]:
     """A session with one demonstration and the input files of the bad-input cases."""
     root = tmp_path_factory.mktemp("bad")
     s = make_session(root / "s", 1)
+    make_session(root / "s3", 3)  # enough demonstrations to fit: the checks under test decide
     write_csv(root / "nan.csv", np.where(np.eye(10, 2) > 0, np.nan, 0.5))
     write_csv(root / "inf.csv", np.full((10, 2), np.inf))
     write_csv(root / "cols.csv", np.ones((10, 3)), header=None)
@@ -350,38 +351,50 @@ def _init(folder: str, *extra: str, bounds=("0", "1")) -> list[str]:
     return ["init", folder, "--contexts", "a", "--bounds", *bounds, "--dims", "x", *extra]
 
 
-PREDICT = ["predict", "{s}", "--context", "0.5", "0.5"]
+def _add(file: str, *context: str) -> list[str]:
+    return ["add", "{s}", "{r}/" + file, "--context", *context]
 
+
+PREDICT = ["predict", "{s}", "--context", "0.5", "0.5"]
+PREDICT3 = ["predict", "{s3}", "--context", "0.5", "0.5"]
+NEXT3 = ["next", "{s3}", "--method", "continuous"]
+
+# case: (a phrase the one-line error must contain, the command line)
 BAD_CLI = {
-    "context outside the box": ["add", "{s}", "{r}/good.csv", "--context", "1.5", "0.5"],
-    "context of the wrong dimension": ["add", "{s}", "{r}/good.csv", "--context", "0.5"],
-    "context with NaN": ["add", "{s}", "{r}/good.csv", "--context", "nan", "0.5"],
-    "trajectory with NaN": ["add", "{s}", "{r}/nan.csv", "--context", "0.5", "0.5"],
-    "trajectory with inf": ["add", "{s}", "{r}/inf.csv", "--context", "0.5", "0.5"],
-    "trajectory with a huge value": ["add", "{s}", "{r}/huge.csv", "--context", "0.5", "0.5"],
-    "wrong number of columns": ["add", "{s}", "{r}/cols.csv", "--context", "0.5", "0.5"],
-    "too short": ["add", "{s}", "{r}/short.csv", "--context", "0.5", "0.5"],
-    "header not the dimensions": ["add", "{s}", "{r}/header.csv", "--context", "0.5", "0.5"],
-    "ragged CSV": ["add", "{s}", "{r}/ragged.csv", "--context", "0.5", "0.5"],
-    "missing file": ["add", "{s}", "{r}/missing.csv", "--context", "0.5", "0.5"],
-    "not an NPY file": ["add", "{s}", "{r}/garbage.npy", "--context", "0.5", "0.5"],
-    "unsupported file type": ["add", "{s}", "{r}/traj.txt", "--context", "0.5", "0.5"],
-    "duplicate": ["add", "{s}", "{r}/dup.csv", "--context", "{c0}", "{c1}"],
-    "next with one demonstration": ["next", "{s}"],
-    "predict with one demonstration": PREDICT,
-    "predict outside the box": ["predict", "{s}", "--context", "0.5", "-1"],
-    "predict into the session's own file": [*PREDICT, "--out", "{s}/demos/0000.npz"],
-    "predict into the session folder": [*PREDICT, "--out", "{s}/notes.csv", "--force"],
-    "predict with an unknown rule": [*PREDICT, "--prediction", "median"],
-    "next with no starts": ["next", "{s}", "--method", "continuous", "--starts", "0"],
-    "next with negative starts": ["next", "{s}", "--method", "continuous", "--starts", "-3"],
-    "init over a session": _init("{s}"),
-    "init with bad bounds": _init("{r}/new", bounds=("1", "0")),
-    "init with a seed beyond 2^32": _init("{r}/new2", "--seed", "4294967296"),
-    "init with fewer steps than basis functions": _init("{r}/new3", "--steps", "10"),
-    "remove an unknown id": ["remove", "{s}", "7"],
-    "not a session": ["status", "{r}"],
-    "usage error": ["add", "{s}", "{r}/good.csv"],
+    "context outside the box": ("outside the box", _add("good.csv", "1.5", "0.5")),
+    "context of the wrong dimension": ("must have 2 value", _add("good.csv", "0.5")),
+    "context with NaN": ("NaN", _add("good.csv", "nan", "0.5")),
+    "trajectory with NaN": ("NaN", _add("nan.csv", "0.5", "0.5")),
+    "trajectory with inf": ("infinity", _add("inf.csv", "0.5", "0.5")),
+    "trajectory with a huge value": ("exceeds", _add("huge.csv", "0.5", "0.5")),
+    "wrong number of columns": ("must have 2 column", _add("cols.csv", "0.5", "0.5")),
+    "too short": ("minimum of 2", _add("short.csv", "0.5", "0.5")),
+    "header not the dimensions": ("must name the dimensions", _add("header.csv", "0.5", "0.5")),
+    "ragged CSV": ("cannot parse", _add("ragged.csv", "0.5", "0.5")),
+    "missing file": ("No such file", _add("missing.csv", "0.5", "0.5")),
+    "not an NPY file": ("cannot read", _add("garbage.npy", "0.5", "0.5")),
+    "unsupported file type": ("unsupported file type", _add("traj.txt", "0.5", "0.5")),
+    "duplicate": ("already stored", _add("dup.csv", "{c0}", "{c1}")),
+    "next with one demonstration": ("at least 2 demonstrations", ["next", "{s}"]),
+    "predict with one demonstration": ("at least 2 demonstrations", PREDICT),
+    "predict outside the box": ("outside the box", ["predict", "{s3}", "--context", "0.5", "-1"]),
+    "predict into the session's own file": (
+        "inside the session folder", [*PREDICT3, "--out", "{s3}/index.csv", "--force"]
+    ),
+    "predict into the session folder": (
+        "inside the session folder", [*PREDICT3, "--out", "{s3}/notes.csv", "--force"]
+    ),
+    "predict with an unknown rule": ("unknown prediction", [*PREDICT3, "--prediction", "median"]),
+    "next with no starts": ("n_starts", [*NEXT3, "--starts", "0"]),
+    "next with negative starts": ("n_starts", [*NEXT3, "--starts", "-3"]),
+    "init over a session": ("not an empty folder", _init("{s}")),
+    "init with bad bounds": ("lower < upper", _init("{r}/new", bounds=("1", "0"))),
+    "init with a seed beyond 2^32": ("at most 2^32", _init("{r}/new2", "--seed", "4294967296")),
+    "init with fewer steps than basis": ("below n_basis", _init("{r}/new3", "--steps", "10")),
+    "init with a negative prior std": ("context_std", _init("{r}/new4", "--context-std", "-0.1")),
+    "remove an unknown id": ("no demonstration 7", ["remove", "{s}", "7"]),
+    "not a session": ("not a session folder", ["status", "{r}"]),
+    "usage error": ("required: --context", ["add", "{s}", "{r}/good.csv"]),
 }  # fmt: skip
 
 
@@ -389,12 +402,14 @@ BAD_CLI = {
 def test_bad_input_is_rejected_in_one_line_and_changes_nothing(one_demo, case, capsys):
     s, root = one_demo
     c0, c1 = (repr(float(v)) for v in s.demonstrations()[0][0])
-    args = [a.format(s=s.path, r=root, c0=c0, c1=c1) for a in BAD_CLI[case]]
+    phrase, template = BAD_CLI[case]
+    args = [a.format(s=s.path, s3=root / "s3", r=root, c0=c0, c1=c1) for a in template]
     before = folder_digest(root)
     rc, _, err = run_cli(capsys, *args)
     assert rc != 0
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in err, err
+    assert phrase in lines[0], err
     assert folder_digest(root) == before
 
 
@@ -403,27 +418,44 @@ def test_bad_input_from_python_raises_value_error_and_changes_nothing(one_demo):
     before = folder_digest(root)
     c, tr = s.demonstrations(raw=True)
     good = oracle([0.5, 0.5], 20)
+    s3 = TeachingSession.open(root / "s3")
+    new = root / "n"
     bad = [
-        lambda: s.add([0.5, 1.01], good),
-        lambda: s.add([0.5, 0.5, 0.5], good),
-        lambda: s.add(0.5, good),
-        lambda: s.add([0.5, 0.5], good[:, :1]),
-        lambda: s.add([0.5, 0.5], good[:1]),
-        lambda: s.add([0.5, 0.5], np.where(good > 1, np.nan, good)),
-        lambda: s.add([0.5, 0.5], [[1, 2], [3]]),
-        lambda: s.add(c[0], tr[0] + 1e-12),  # a duplicate within the tolerance
-        lambda: s.next(),
-        lambda: s.next(method="bayesian"),
-        lambda: s.predict([2.0, 0.5]),
-        lambda: s.status(grid_size=1),
-        lambda: TeachingSession.create(s.path, ["a"], [[0, 1]], ["x"]),
-        lambda: TeachingSession.create(root / "n", ["a", "a"], BOUNDS, ["x"]),
-        lambda: TeachingSession.create(root / "n", ["a"], [[0, 1]], ["x"], n_steps=1),
-        lambda: TeachingSession.create(root / "n", ["a"], [[0, 1]], ["x"], bogus=1),
-        lambda: TeachingSession.open(root),
+        ("outside the box", lambda: s.add([0.5, 1.01], good)),
+        ("must have 2 value", lambda: s.add([0.5, 0.5, 0.5], good)),
+        ("must have 2 value", lambda: s.add(0.5, good)),
+        ("must have 2 column", lambda: s.add([0.5, 0.5], good[:, :1])),
+        ("minimum of 2", lambda: s.add([0.5, 0.5], good[:1])),
+        ("NaN", lambda: s.add([0.5, 0.5], np.where(good > 1, np.nan, good))),
+        ("numeric array", lambda: s.add([0.5, 0.5], [[1, 2], [3]])),
+        ("already stored", lambda: s.add(c[0], tr[0] + 1e-12)),  # a duplicate within the tolerance
+        ("at least 2 demonstrations", lambda: s.next()),
+        ("method must be", lambda: s3.next(method="bayesian")),
+        ("outside the box", lambda: s3.predict([2.0, 0.5])),
+        ("grid_size", lambda: s.status(grid_size=1)),
+        ("not an empty folder", lambda: TeachingSession.create(s.path, ["a"], [[0, 1]], ["x"])),
+        ("unique", lambda: TeachingSession.create(new, ["a", "a"], BOUNDS, ["x"])),
+        ("n_steps", lambda: TeachingSession.create(new, ["a"], [[0, 1]], ["x"], n_steps=1)),
+        ("bogus", lambda: TeachingSession.create(new, ["a"], [[0, 1]], ["x"], bogus=1)),
+        ("not a session folder", lambda: TeachingSession.open(root)),
     ]
-    for i, call in enumerate(bad):
-        with pytest.raises(ValueError):
+    # estimator parameters out of range are refused when the session is created, not at the
+    # first fit
+    for name, value in [
+        ("prediction", "median"),
+        ("alpha", 2.0),
+        ("max_iter", -1),
+        ("tol", -1.0),
+        ("init_params", "nope"),
+    ]:
+        bad.append(
+            (
+                name,
+                lambda kw={name: value}: TeachingSession.create(new, ["a"], [[0, 1]], ["x"], **kw),
+            )
+        )
+    for i, (phrase, call) in enumerate(bad):
+        with pytest.raises(ValueError, match=phrase):
             call()
         assert folder_digest(root) == before, i
     # with allow_duplicate the same demonstration goes in (documented choice)
