@@ -1,7 +1,7 @@
 """Process-wide JAX settings for the command-line entry points and the tests (never on import).
 
-The XLA:CPU deadlock (JAX 0.10.2; found with gdb on a hung runner, reproduced by
-``tests/test_runtime.py``): jaxlib's LAPACK kernels (``lapack_dpotrf_ffi``, the batched
+The XLA:CPU deadlock (JAX 0.10.2; the native stacks of a hung process show it, and
+``tests/test_runtime.py`` runs the remedy on a program that has it): jaxlib's LAPACK kernels (``lapack_dpotrf_ffi``, the batched
 Cholesky behind ``jnp.linalg.cholesky``, and the other batched factorizations) split a large
 batch (batch x flops per matrix >= 2e5) into chunks, schedule them on XLA's intra-op thread pool
 and block until they finish. The kernel itself runs on a worker of that same pool whenever the

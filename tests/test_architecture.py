@@ -42,23 +42,50 @@ def test_a_lower_package_never_imports_a_higher_one(folder, forbidden):
     assert not {k: v for k, v in bad.items() if v}
 
 
+#: the library's modules and packages: ``bpromp_jax.<name>`` for any other name is an object
+#: re-exported by ``bpromp_jax/__init__``, the facade itself
+SUBMODULES = {p.stem for p in (ROOT / "bpromp_jax").glob("*.py")} | {
+    p.parent.name for p in (ROOT / "bpromp_jax").glob("*/__init__.py")
+}
+
+
+def upward_imports(path: Path) -> list[str]:
+    """What ``path`` imports from the facade: a facade module, an object of
+    ``bpromp_jax/__init__`` (``from bpromp_jax import BayesianProMP``), or ``import bpromp_jax``."""
+    tree = ast.parse(path.read_text())
+    bare = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names} & {
+        "bpromp_jax"
+    }
+    dotted = [m for m in imported_modules(path) if m.startswith("bpromp_jax.")]
+    up = [m for m in dotted if m.split(".")[1] in FACADE or m.split(".")[1] not in SUBMODULES]
+    return sorted(set(up) | bare)
+
+
 def test_the_functional_core_never_imports_the_facade():
     files = [ROOT / "bpromp_jax" / f"{name}.py" for name in CORE]
     files += _sources("bpromp_jax/strategies")
-    bad = {}
-    for p in files:
-        up = sorted(
-            m
-            for m in imported_modules(p)
-            if m.startswith("bpromp_jax.") and m.split(".")[1] in FACADE
-        )
-        if up:
-            bad[str(p.relative_to(ROOT))] = up
-    assert not bad
+    bad = {str(p.relative_to(ROOT)): upward_imports(p) for p in files}
+    assert not {k: v for k, v in bad.items() if v}
 
 
-def test_the_checker_sees_an_upward_import(tmp_path):
-    """The rule can fail: a core module importing the estimator is caught."""
+@pytest.mark.parametrize(
+    "source",
+    [
+        "def f():\n    from bpromp_jax.bayesian_promp import BayesianProMP\n",
+        "from bpromp_jax import BayesianProMP\n",
+        "from bpromp_jax import session\n",
+        "import bpromp_jax\n",
+        "import bpromp_jax.mixture as m\n",
+    ],
+)
+def test_the_checker_sees_an_upward_import(tmp_path, source):
+    """The rule can fail: each way of reaching the facade from a core module is caught."""
     p = tmp_path / "m.py"
-    p.write_text("def f():\n    from bpromp_jax.bayesian_promp import BayesianProMP\n")
-    assert "bpromp_jax.bayesian_promp" in imported_modules(p)
+    p.write_text(source)
+    assert upward_imports(p)
+
+
+def test_the_checker_lets_core_imports_pass(tmp_path):
+    p = tmp_path / "m.py"
+    p.write_text("from bpromp_jax import predictive, validation\nimport bpromp_jax.bgmm as b\n")
+    assert upward_imports(p) == []

@@ -43,16 +43,17 @@ def test_one_gaussian_prediction_is_the_linear_regression_of_weights(x64, fitted
     np.testing.assert_allclose(model.predict(query), expected, atol=0.02)
 
 
-def test_distribution_decomposes_and_sampling_agrees(x64, fitted):
+def test_distribution_matches_samples_of_the_predictive(x64, fitted):
+    """``total`` against Monte Carlo; its split into aleatoric and epistemic parts is checked
+    against Eqs. 10-13 in tests/test_predictive.py."""
     model, _, _ = fitted
     dist = model.predict_distribution([[0.3], [1.0]], full_covariance=True)
-    np.testing.assert_allclose(
-        dist.total_std**2, dist.aleatoric_std**2 + dist.epistemic_std**2, rtol=1e-9
-    )
-    np.testing.assert_allclose(
-        dist.total_cov, dist.aleatoric_cov + dist.epistemic_cov, rtol=1e-9, atol=1e-14
-    )
     assert dist.aleatoric_cov.shape == (2, 60, 60)
+    np.testing.assert_allclose(
+        np.sqrt(np.diagonal(dist.total_cov, axis1=1, axis2=2)),
+        dist.total_std.reshape(2, 60),
+        rtol=1e-9,
+    )
     samples = model.sample([0.3], n_samples=20_000, random_state=1)
     assert samples.shape == (20_000, 60, 1)
     np.testing.assert_allclose(

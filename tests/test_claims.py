@@ -59,16 +59,13 @@ def test_verdicts_and_p_values():
 
 
 def test_single_stage_claim_and_cli(tmp_path):
-    res = _results({"ours": [-3.0, 0.0]})
+    res = _results({"ours": [-3.0, 3.0]})  # ours cheaper under one rule, dearer under the other
     res["cost"][:, :, 3] = res["cost"][:, :, 2]  # pour stage 5 as well
     ev = claims.evaluate_run(res)
     one = next(c for c in ev["rules"]["mixture_mean"] if "at 5" in c["claim"])
     assert one["verdict"] == "holds" and one["tests"][0]["at"] == [5, 5]
-    assert next(c for c in ev["rules"]["top_component"] if "at 5" in c["claim"])["verdict"] in (
-        "not shown",
-        "holds",
-        "reversed",
-    )
+    other = next(c for c in ev["rules"]["top_component"] if "at 5" in c["claim"])
+    assert other["verdict"] == "reversed"
     with pytest.raises(SystemExit, match="not found"):
         claims.main([str(tmp_path / "missing")])
 

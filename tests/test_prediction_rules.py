@@ -70,9 +70,6 @@ def test_top_component_distribution_is_one_component(x64):
     c, tr = _demos(30, 1)
     top = BayesianProMP(random_state=0, prediction="top_component").fit(c, tr)
     dist = top.predict_distribution([[0.3], [0.8]])
-    np.testing.assert_allclose(
-        dist.total_std**2, dist.aleatoric_std**2 + dist.epistemic_std**2, rtol=1e-9
-    )
     # one component's spread: no between-component variance, so far below the mixture's
     mix = BayesianProMP(random_state=0).fit(c, tr).predict_distribution([[0.3], [0.8]])
     assert np.all(dist.aleatoric_std.max(axis=(1, 2)) < mix.aleatoric_std.max(axis=(1, 2)))
@@ -117,5 +114,5 @@ def test_unknown_prediction_is_refused():
     with pytest.raises(ValueError, match="unknown prediction 'median'"):
         make_strategy("ours", 1, prediction="median")
     c, tr = _demos(6, 1)
-    with pytest.raises(ValueError, match="unknown prediction"):
+    with pytest.raises(ValueError, match="'prediction' parameter .* among"):
         BayesianProMP(prediction="median").fit(c, tr)

@@ -109,14 +109,22 @@ def test_gaussian_limit_matches_closed_form_conditioning(x64):
     np.testing.assert_allclose(cond.log_weights, log_resp, atol=1e-5)
 
 
-def test_aleatoric_plus_epistemic_is_total_and_epistemic_grows_with_distance(x64):
+def test_aleatoric_and_epistemic_split_eq10_and_epistemic_grows_with_distance(x64):
     est, _ = _fit(n=25, dc=1, dw=4, k=1)
     model = predictive.conditional_model(est.state_, est.config_, n_context=1)
     m = float(model.context_means[0, 0])
     cs = jnp.asarray(m + np.linspace(0.0, 2.0, 9))[:, None]
     cond = predictive.conditional(model, cs)
     total, al, ep = predictive.scale_matrices(model, cond)
-    np.testing.assert_allclose(total, al + ep, rtol=1e-12)
+    # Eqs. 10-13 from scikit-learn's attributes: L = (dof + delta^2) / (dof + D_c) S, split into
+    # dof / (dof + D_c) S (aleatoric) and delta^2 / (dof + D_c) S (epistemic)
+    [(_, loc, scale, dof)] = _scipy_joint(est)
+    schur = scale[1:, 1:] - np.outer(scale[1:, 0], scale[0, 1:]) / scale[0, 0]
+    for i, c in enumerate(np.asarray(cs[:, 0])):
+        delta2 = (c - loc[0]) ** 2 / scale[0, 0]
+        np.testing.assert_allclose(al[i, 0], dof / (dof + 1) * schur, rtol=1e-9)
+        np.testing.assert_allclose(ep[i, 0], delta2 / (dof + 1) * schur, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(total[i, 0], (dof + delta2) / (dof + 1) * schur, rtol=1e-9)
     np.testing.assert_allclose(np.diff(np.asarray(al[:, 0, 0, 0])), 0.0, atol=1e-15)
     ep_trace = np.trace(np.asarray(ep[:, 0]), axis1=-2, axis2=-1)
     assert np.all(np.diff(ep_trace) > 0) and ep_trace[0] < 1e-12

@@ -254,7 +254,7 @@ def test_a_demonstration_written_around_the_checks_is_listed_and_repairable(tmp_
     s = make_session(tmp_path / "s", 3)
     path = s.path / "demos" / "0002.npz"
     arrays = dict(np.load(path))
-    arrays["trajectory"] = arrays["trajectory"] * 1e300  # what `add` refuses today
+    arrays["trajectory"] = arrays["trajectory"] * 1e300  # beyond what `add` accepts
     np.savez(path, **arrays)
     rc, _, err = run_cli(capsys, "next", s.path, "--no-plot")
     assert rc == 1 and "0002.npz" in err and "beyond" in err, err
