@@ -17,6 +17,7 @@ from typing import ClassVar, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 from sklearn.base import BaseEstimator, clone
 from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, StrOptions
@@ -169,7 +170,7 @@ class BayesianProMP(BaseEstimator):
         ridge: float = 0.0,
         context_std: float = 0.1,
         weight_std: float = 1.0,
-        context_bounds=None,
+        context_bounds: ArrayLike | None = None,
         alpha: float = 0.5,
         prediction: str = "mixture_mean",
         weight_concentration_prior_type: str = "dirichlet_process",
@@ -177,7 +178,7 @@ class BayesianProMP(BaseEstimator):
         tol: float = 1e-3,
         n_init: int = 1,
         init_params: str = "kmeans",
-        random_state=None,
+        random_state: int | np.random.RandomState | None = None,
     ):
         self.n_basis = n_basis
         self.n_components = n_components
@@ -251,7 +252,9 @@ class BayesianProMP(BaseEstimator):
 
     # -- fitting ---------------------------------------------------------------------------
 
-    def fit(self, contexts, trajectories):
+    def fit(
+        self, contexts: ArrayLike, trajectories: ArrayLike | Sequence[ArrayLike]
+    ) -> BayesianProMP:
         """Fit to contexts (N, D_c) and trajectories (N, T, D) or a list of (T_i, D).
 
         The computation's precision follows the input, as in scikit-learn: float32 when both
@@ -348,14 +351,14 @@ class BayesianProMP(BaseEstimator):
         one = np.atleast_2d(np.asarray(context, dtype=float)).reshape(1, -1)
         return jax.tree.map(lambda a: a[0], self._conditioned(one)[1])
 
-    def predict(self, contexts) -> np.ndarray:
+    def predict(self, contexts: ArrayLike) -> np.ndarray:
         """Predicted trajectories for contexts (B, D_c); (B, T, D): E[tau | c] (the default
         ``prediction``) or the mean of the most likely component."""
         return self.predict_distribution(contexts).mean
 
     @_in_model_precision
     def predict_distribution(
-        self, contexts, full_covariance: bool = False
+        self, contexts: ArrayLike, full_covariance: bool = False
     ) -> TrajectoryDistribution:
         """Mean and total / aleatoric / epistemic spread of p(tau | c) (TrajectoryDistribution).
 
@@ -389,12 +392,17 @@ class BayesianProMP(BaseEstimator):
             )
         return out
 
-    def aleatoric_covariance(self, contexts) -> np.ndarray:
+    def aleatoric_covariance(self, contexts: ArrayLike) -> np.ndarray:
         """Aleatoric covariance of tau (time-major) for contexts (B, D_c); (B, T*D, T*D)."""
         return self.predict_distribution(contexts, full_covariance=True).aleatoric_cov
 
     @_in_model_precision
-    def sample(self, context, n_samples: int = 1, random_state=None) -> np.ndarray:
+    def sample(
+        self,
+        context: ArrayLike,
+        n_samples: int = 1,
+        random_state: int | np.random.RandomState | None = None,
+    ) -> np.ndarray:
         """Trajectories drawn from p(tau | c) at ONE context (D_c,); (n_samples, T, D)."""
         check_int("n_samples", n_samples, 1)
         cond = self._conditioned_at(context)
@@ -403,7 +411,7 @@ class BayesianProMP(BaseEstimator):
         return np.asarray(promp.reconstruct(self.basis_, w), dtype=float)
 
     @_in_model_precision
-    def epistemic_entropy(self, contexts, bound: str = "lower") -> np.ndarray:
+    def epistemic_entropy(self, contexts: ArrayLike, bound: str = "lower") -> np.ndarray:
         """H_lower (or the KL upper bound) of the epistemic part at contexts (B, D_c); (B,)."""
         c, _ = self._conditioned(contexts)
         h = entropy.epistemic_entropy(
@@ -414,12 +422,12 @@ class BayesianProMP(BaseEstimator):
     @_in_model_precision
     def next_context(
         self,
-        grid=None,
-        bounds=None,
-        exclude=None,
+        grid: ArrayLike | None = None,
+        bounds: ArrayLike | None = None,
+        exclude: ArrayLike | None = None,
         n_starts: int = 32,
         n_steps: int = 100,
-        random_state=None,
+        random_state: int | np.random.RandomState | None = None,
     ) -> np.ndarray:
         """The context to demonstrate next: argmax of H_lower over ``grid`` (G, D_c), or by
         continuous search in ``bounds`` (D_c, 2) (default: ``context_bounds``).
@@ -469,12 +477,12 @@ class BayesianProMP(BaseEstimator):
     def next_contexts(
         self,
         q: int,
-        grid=None,
-        bounds=None,
-        exclude=None,
+        grid: ArrayLike | None = None,
+        bounds: ArrayLike | None = None,
+        exclude: ArrayLike | None = None,
         n_starts: int = 32,
         n_steps: int = 100,
-        random_state=None,
+        random_state: int | np.random.RandomState | None = None,
     ) -> np.ndarray:
         """``q`` contexts for one round of demonstrations (beyond the paper); (q, D_c).
 
@@ -522,7 +530,9 @@ class BayesianProMP(BaseEstimator):
         return np.stack(picks)
 
     @_in_model_precision
-    def condition_via_points(self, context, times, positions, noise=1e-6) -> ConditionedProMP:
+    def condition_via_points(
+        self, context: ArrayLike, times: ArrayLike, positions: ArrayLike, noise: float = 1e-6
+    ) -> ConditionedProMP:
         """Condition p(w | c) at ONE context on via-points.
 
         Each component's Student-t is moment-matched to a Gaussian (covariance

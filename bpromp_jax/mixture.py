@@ -26,6 +26,7 @@ from typing import Any, ClassVar
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.special import logsumexp, softmax
 from sklearn.base import BaseEstimator, DensityMixin
 from sklearn.exceptions import ConvergenceWarning
@@ -208,12 +209,12 @@ class BayesianGaussianMixture(DensityMixin, BaseEstimator):
 
     # -- fitting ---------------------------------------------------------------------------
 
-    def fit(self, X, y=None):
+    def fit(self, X: ArrayLike, y: None = None) -> BayesianGaussianMixture:
         """Fit the variational posterior to ``X`` (n_samples, n_features); returns self."""
         self.fit_predict(X, y)
         return self
 
-    def fit_predict(self, X, y=None):
+    def fit_predict(self, X: ArrayLike, y: None = None) -> np.ndarray:
         """Fit to ``X`` (n_samples, n_features) and return its component labels (n_samples,)."""
         self._validate_params()
         X = validate_data(self, X, dtype=[np.float64, np.float32], ensure_min_samples=2)
@@ -370,23 +371,23 @@ class BayesianGaussianMixture(DensityMixin, BaseEstimator):
             w = _weighted_log_prob(jnp.asarray(X_pad, dtype), self.state_, config=self.config_)
             return np.asarray(w, dtype=np.float64)[:n]
 
-    def score_samples(self, X):
+    def score_samples(self, X: ArrayLike) -> np.ndarray:
         """Log-likelihood of each sample; (n_samples,)."""
         return logsumexp(self._weighted_log_prob(X), axis=1)
 
-    def score(self, X, y=None):
+    def score(self, X: ArrayLike, y: None = None) -> float:
         """Mean log-likelihood of ``X``."""
         return float(np.mean(self.score_samples(X)))
 
-    def predict(self, X):
+    def predict(self, X: ArrayLike) -> np.ndarray:
         """Most probable component of each sample; (n_samples,)."""
         return np.argmax(self._weighted_log_prob(X), axis=1)
 
-    def predict_proba(self, X):
+    def predict_proba(self, X: ArrayLike) -> np.ndarray:
         """Responsibilities of each component for each sample; (n_samples, n_components)."""
         return softmax(self._weighted_log_prob(X), axis=1)
 
-    def sample(self, n_samples=1):
+    def sample(self, n_samples: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Draw ``n_samples`` samples; returns X (n_samples, n_features) and labels."""
         check_is_fitted(self)
         if n_samples < 1:

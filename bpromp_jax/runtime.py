@@ -1,14 +1,15 @@
 """Process-wide JAX settings for the command-line entry points and the tests (never on import).
 
 The XLA:CPU deadlock (JAX 0.10.2; the native stacks of a hung process show it, and
-``tests/test_runtime.py`` runs the remedy on a program that has it): jaxlib's LAPACK kernels (``lapack_dpotrf_ffi``, the batched
-Cholesky behind ``jnp.linalg.cholesky``, and the other batched factorizations) split a large
-batch (batch x flops per matrix >= 2e5) into chunks, schedule them on XLA's intra-op thread pool
-and block until they finish. The kernel itself runs on a worker of that same pool whenever the
-thunk executor runs independent operations concurrently. With as many independent batched
-factorizations in flight as the pool has workers (2 on a 2-core machine; a vmapped BGMM fit per
-strategy is enough), every worker waits for chunks that only a free worker could run: all
-threads sleep, the main thread waits in ``CpuPjRtRawLoadedExecutable::Execute`` forever.
+``tests/test_runtime.py`` runs the remedy on a program that has it): jaxlib's LAPACK kernels
+(``lapack_dpotrf_ffi``, the batched Cholesky behind ``jnp.linalg.cholesky``, and the other
+batched factorizations) split a large batch (batch x flops per matrix >= 2e5) into chunks,
+schedule them on XLA's intra-op thread pool and block until they finish. The kernel itself runs
+on a worker of that same pool whenever the thunk executor runs independent operations
+concurrently. With as many independent batched factorizations in flight as the pool has workers
+(2 on a 2-core machine; a vmapped BGMM fit per strategy is enough), every worker waits for
+chunks that only a free worker could run: all threads sleep, the main thread waits in
+``CpuPjRtRawLoadedExecutable::Execute`` forever.
 
 An intra-op pool of one thread (``PJRT_NPROC=1``, read when the CPU client is created) makes
 the kernels run their batch inline, so nothing waits on the pool. It costs XLA's intra-op

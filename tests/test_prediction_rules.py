@@ -114,5 +114,5 @@ def test_unknown_prediction_is_refused():
     with pytest.raises(ValueError, match="unknown prediction 'median'"):
         make_strategy("ours", 1, prediction="median")
     c, tr = _demos(6, 1)
-    with pytest.raises(ValueError, match="'prediction' parameter .* among"):
+    with pytest.raises(ValueError, match=r"'prediction' parameter .* among"):
         BayesianProMP(prediction="median").fit(c, tr)
