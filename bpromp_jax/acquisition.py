@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from numpy.typing import ArrayLike
 
 from bpromp_jax import bgmm, entropy, predictive
 from bpromp_jax.predictive import DOF_MARGIN, ConditionalModel
@@ -31,7 +32,7 @@ from bpromp_jax.predictive import DOF_MARGIN, ConditionalModel
 Array = jax.Array
 
 
-def box_grid(bounds, grid_size: int) -> np.ndarray:
+def box_grid(bounds: ArrayLike, grid_size: int) -> np.ndarray:
     """A tensor grid of candidate contexts over the box ``bounds`` (D_c, 2), ``grid_size``
     evenly spaced values per axis, corners included; (grid_size ** D_c, D_c), last axis
     fastest (NumPy: grids are built once, on the host)."""

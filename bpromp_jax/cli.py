@@ -37,6 +37,7 @@ def _format(values) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``bpromp-jax`` parser: subcommands init, add, next, predict, remove and status."""
     parser = _Parser(
         prog=PROG,
         description="Active learning of Bayesian ProMPs with a human demonstrator "

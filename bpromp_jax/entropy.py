@@ -226,8 +226,13 @@ def gaussian_entropy(cov: Array) -> Array:
     return 0.5 * d * (math.log(2.0 * math.pi) + 1.0) + 0.5 * _logdet(jnp.linalg.cholesky(cov))
 
 
-def chernoff_divergence(mean_i, cov_i, mean_j, cov_j, alpha: float = 0.5) -> Array:
-    """Chernoff alpha-divergence between two Gaussians (paper Eq. 16); ()."""
+def chernoff_divergence(
+    mean_i: Array, cov_i: Array, mean_j: Array, cov_j: Array, alpha: float = 0.5
+) -> Array:
+    """Chernoff alpha-divergence between two Gaussians (paper Eq. 16); ().
+
+    ``mean_i``, ``mean_j`` are (D,), ``cov_i``, ``cov_j`` (D, D) positive definite.
+    """
     mixed = (1.0 - alpha) * cov_i + alpha * cov_j
     chol = jnp.linalg.cholesky(mixed)
     z = solve_triangular(chol, mean_i - mean_j, lower=True)
@@ -238,8 +243,8 @@ def chernoff_divergence(mean_i, cov_i, mean_j, cov_j, alpha: float = 0.5) -> Arr
     )
 
 
-def kl_divergence(mean_i, cov_i, mean_j, cov_j) -> Array:
-    """KL(N_i || N_j); ()."""
+def kl_divergence(mean_i: Array, cov_i: Array, mean_j: Array, cov_j: Array) -> Array:
+    """KL(N_i || N_j) of means (D,) and covariances (D, D); ()."""
     d = mean_i.shape[-1]
     chol_j = jnp.linalg.cholesky(cov_j)
     a = solve_triangular(chol_j, jnp.linalg.cholesky(cov_i), lower=True)

@@ -29,14 +29,15 @@ import functools
 import itertools
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from numpy.typing import ArrayLike
 
 from bpromp_jax import acquisition, entropy, io, predictive
 from bpromp_jax.strategies import make_strategy
@@ -135,6 +136,8 @@ class ExperimentConfig:
         return self.eval_at
 
     def to_dict(self) -> dict:
+        """The configuration as JSON-ready values (tuples as lists; ``density_weight`` and
+        ``batch`` left out at their defaults, so older records compare equal)."""
         d = {**dataclasses.asdict(self), "strategies": list(self.strategies)}
         d["predictions"] = list(self.predictions)
         d["eval_at"] = None if self.eval_at is None else list(self.eval_at)
@@ -145,7 +148,7 @@ class ExperimentConfig:
         return d
 
 
-def check_eval_at(eval_at, n_initial: int, n_max: int) -> None:
+def check_eval_at(eval_at: Iterable[int], n_initial: int, n_max: int) -> None:
     """ValueError unless ``eval_at`` is non-empty, strictly increasing, in [n_initial, n_max]."""
     stages = list(eval_at)
     if not stages:
@@ -194,6 +197,7 @@ class Task:
 
     @property
     def n_context(self) -> int:
+        """D_c, the number of context dimensions (rows of ``bounds`` (D_c, 2))."""
         return int(self.bounds.shape[0])
 
     @property
@@ -203,6 +207,7 @@ class Task:
 
     @property
     def uses_database(self) -> bool:
+        """Whether demonstrations come from the ``candidates`` database (else: a box task)."""
         return self.candidates is not None
 
     def validate(self, config: ExperimentConfig) -> None:
@@ -241,7 +246,12 @@ class Task:
 
 
 def heldout_contexts(
-    bounds, n: int, *, seed: int = 0, margin: float = 0.1, grid_axes=None
+    bounds: ArrayLike,
+    n: int,
+    *,
+    seed: int = 0,
+    margin: float = 0.1,
+    grid_axes: Sequence[ArrayLike] | None = None,
 ) -> np.ndarray:
     """``n`` held-out test contexts in the interior of the box ``bounds`` (D_c, 2); (n, D_c).
 
@@ -307,7 +317,7 @@ class StepOutput(NamedTuple):
     batch_contexts: Array | None = None
 
 
-def uses_predictions(strategy) -> bool:
+def uses_predictions(strategy: Any) -> bool:
     """Whether ``strategy`` predicts by a selectable rule (the BGMM strategies)."""
     return dataclasses.is_dataclass(strategy) and any(
         f.name == "prediction" for f in dataclasses.fields(strategy)
@@ -445,10 +455,12 @@ class RunState:
     elapsed: float = 0.0
 
     def arrays(self) -> dict[str, np.ndarray]:
+        """Every field as a NumPy array, by name (what the checkpoint stores)."""
         return {f.name: np.asarray(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> RunState:
+        """The state :meth:`arrays` stored (checkpoints of older releases are upgraded)."""
         arrays = dict(arrays)
         if "seconds" not in arrays:  # a checkpoint of a release that did not time the parts
             arrays["seconds"] = np.full((arrays["cost"].shape[2], 2), np.nan)
@@ -528,7 +540,11 @@ def _plans_a_round(config: ExperimentConfig, e: int) -> bool:
 
 
 def evaluate_once(
-    config: ExperimentConfig, task: Task, state: RunState, strategies: tuple, devices=None
+    config: ExperimentConfig,
+    task: Task,
+    state: RunState,
+    strategies: tuple,
+    devices: Sequence[jax.Device] | None = None,
 ) -> StepOutput:
     """:func:`model_step` at ``state.completed`` (NumPy outputs)."""
     dtype = jnp.dtype(config.dtype)
@@ -566,7 +582,11 @@ def evaluate_once(
 
 
 def advance(
-    config: ExperimentConfig, task: Task, state: RunState, strategies: tuple, devices=None
+    config: ExperimentConfig,
+    task: Task,
+    state: RunState,
+    strategies: tuple,
+    devices: Sequence[jax.Device] | None = None,
 ) -> RunState:
     """One evaluation at ``n_initial + state.completed`` demonstrations, then the requests."""
     e = state.completed
@@ -642,7 +662,7 @@ def run(
     *,
     resume: bool = False,
     stop_after: int | None = None,
-    devices=None,
+    devices: Sequence[jax.Device] | None = None,
     progress: bool = True,
     strategy_options: dict | None = None,
 ) -> RunState:

@@ -78,5 +78,6 @@ def save_json(path: str | os.PathLike, obj: Any) -> None:
 
 
 def load_json(path: str | os.PathLike) -> Any:
+    """The object a JSON file holds (what :func:`save_json` wrote)."""
     with open(path) as f:
         return json.load(f)

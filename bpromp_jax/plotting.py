@@ -8,10 +8,20 @@ from __future__ import annotations
 import io as _io
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bpromp_jax import io
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+    from matplotlib.image import AxesImage
+
+    from bpromp_jax.bayesian_promp import BayesianProMP
+    from bpromp_jax.session import Prediction
 
 #: display names and colours of the strategies (one colour each: curves share a figure)
 LABELS = {
@@ -24,7 +34,9 @@ LABELS = {
 COLORS = {"ours": "C3", "ours_density": "C4", "random": "C0", "gp": "C2", "conkey19": "C1"}
 
 
-def save_figure(fig, stem: str | Path, formats: Sequence[str] = ("png", "pdf")) -> list[Path]:
+def save_figure(
+    fig: Figure, stem: str | Path, formats: Sequence[str] = ("png", "pdf")
+) -> list[Path]:
     """Write ``fig`` as ``stem.png`` and ``stem.pdf`` (atomically); returns the paths."""
     paths = []
     for fmt in formats:
@@ -61,7 +73,7 @@ def plot_learning_curves(
     predictions: Sequence[str] = ("mixture_mean",),
     trajectory_error: np.ndarray | None = None,
     reference_cost: np.ndarray | None = None,
-):
+) -> Figure:
     """Figs. 4-6: (a) mean epistemic entropy and (b) task cost against the demonstrations,
     with (c) the trajectory error when given; one row per prediction rule.
 
@@ -115,7 +127,7 @@ def plot_learning_curves(
 
 
 def draw_entropy_map(
-    ax,
+    ax: Axes,
     grid: np.ndarray,
     values: np.ndarray,
     demos: np.ndarray,
@@ -125,7 +137,7 @@ def draw_entropy_map(
     marginal_scales: np.ndarray | None = None,
     labels: Sequence[str] = ("c1", "c2"),
     min_weight: float = 1e-3,
-):
+) -> AxesImage:
     """Fig. 7 on ``ax``: H_lower over a 2-D context grid, demonstrations (grey stars), the
     next query (red star) and the context marginals (2-sigma ellipses of each Student-t
     component's scale matrix, alpha by weight; components below ``min_weight`` are skipped).
@@ -169,8 +181,19 @@ def draw_entropy_map(
     return im
 
 
-def draw_entropy_curve(ax, grid, values, demos, query=None, label="c"):
-    """The 1-D analogue of Fig. 7: H_lower over the context line, demos and the query."""
+def draw_entropy_curve(
+    ax: Axes,
+    grid: np.ndarray,
+    values: np.ndarray,
+    demos: np.ndarray,
+    query: np.ndarray | None = None,
+    label: str = "c",
+) -> None:
+    """The 1-D analogue of Fig. 7: H_lower over the context line, demos and the query.
+
+    Args:
+        grid: (E, 1) contexts (any order). values: (E,). demos: (n, 1). query: (1,).
+    """
     order = np.argsort(grid[:, 0])
     ax.plot(grid[order, 0], values[order], color="C4")
     y0 = np.nanmin(values)
@@ -181,8 +204,18 @@ def draw_entropy_curve(ax, grid, values, demos, query=None, label="c"):
     ax.set_ylabel("H_lower")
 
 
-def draw_trajectory_band(ax, t, mean, std, color="C0", alpha=0.25, label=None, width=2.0):
-    """Shade mean +- ``width`` std of one trajectory dimension over time steps ``t`` (T,)."""
+def draw_trajectory_band(
+    ax: Axes,
+    t: np.ndarray,
+    mean: np.ndarray,
+    std: np.ndarray,
+    color: str = "C0",
+    alpha: float = 0.25,
+    label: str | None = None,
+    width: float = 2.0,
+) -> None:
+    """Shade mean +- ``width`` std of one trajectory dimension over time steps ``t`` (T,);
+    ``mean`` and ``std`` are (T,)."""
     ax.fill_between(
         t, mean - width * std, mean + width * std, color=color, alpha=alpha, lw=0, label=label
     )
@@ -193,7 +226,14 @@ def describe_context(names: Sequence[str], context: Sequence[float]) -> str:
     return ", ".join(f"{n} = {v:.4g}" for n, v in zip(names, context, strict=True))
 
 
-def plot_next_request(model, grid, values, query, bounds, names: Sequence[str]):
+def plot_next_request(
+    model: BayesianProMP,
+    grid: np.ndarray,
+    values: np.ndarray,
+    query: np.ndarray,
+    bounds: ArrayLike,
+    names: Sequence[str],
+) -> Figure:
     """Fig. 7 of a fitted :class:`bpromp_jax.BayesianProMP`: H_lower over the box (a curve for
     D_c = 1, a map with the context marginal's components for D_c = 2, one slice per axis
     through the query above), the demonstrated contexts and the next query.
@@ -249,7 +289,9 @@ def plot_next_request(model, grid, values, query, bounds, names: Sequence[str]):
     return fig
 
 
-def plot_prediction(pred, demos: np.ndarray, dim_names: Sequence[str], title: str = ""):
+def plot_prediction(
+    pred: Prediction, demos: np.ndarray, dim_names: Sequence[str], title: str = ""
+) -> Figure:
     """A predicted trajectory distribution: the mean with +-2 std bands (total and aleatoric)
     over the demonstrations, one panel per dimension.
 

@@ -109,10 +109,12 @@ class ConditionalModel(NamedTuple):
 
     @property
     def n_context(self) -> int:
+        """D_c, the context dimension (last axis of ``context_means`` (K, D_c))."""
         return self.context_means.shape[-1]
 
     @property
     def n_weights(self) -> int:
+        """D_w, the weight dimension (last axis of ``weight_means`` (K, D_w))."""
         return self.weight_means.shape[-1]
 
 

@@ -281,10 +281,12 @@ class TeachingSession:
 
     @property
     def context_names(self) -> list[str]:
+        """The D_c context names, in the order of a context's values."""
         return list(self.settings["context_names"])
 
     @property
     def dim_names(self) -> list[str]:
+        """The D trajectory dimension names, in the order of a trajectory's columns."""
         return list(self.settings["dim_names"])
 
     @property
@@ -294,10 +296,12 @@ class TeachingSession:
 
     @property
     def n_context(self) -> int:
+        """D_c, the number of context dimensions."""
         return len(self.settings["context_names"])
 
     @property
     def n_dims(self) -> int:
+        """D, the number of trajectory dimensions."""
         return len(self.settings["dim_names"])
 
     def grid(self, grid_size: int | None = None) -> np.ndarray:
@@ -408,7 +412,7 @@ class TeachingSession:
         """Ids of the demonstrations (their file numbers), in order."""
         return [i for i, _ in self._demo_files()]
 
-    def demonstrations(self, raw: bool = False):
+    def demonstrations(self, raw: bool = False) -> tuple[np.ndarray, np.ndarray | list[np.ndarray]]:
         """The demonstrations, in the order they were added.
 
         Returns:

@@ -12,10 +12,14 @@ import io as _io
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bpromp_jax import io
+
+if TYPE_CHECKING:
+    from bpromp_jax.session import Prediction
 
 
 def load_trajectory_file(path: str | os.PathLike, dim_names: Sequence[str]) -> np.ndarray:
@@ -71,9 +75,12 @@ def load_trajectory_file(path: str | os.PathLike, dim_names: Sequence[str]) -> n
     return data[:, [header.index(n) for n in names]]
 
 
-def write_prediction_csv(path: str | os.PathLike, pred, dim_names: Sequence[str]):
+def write_prediction_csv(
+    path: str | os.PathLike, pred: Prediction, dim_names: Sequence[str]
+) -> None:
     """A prediction as CSV (atomic): ``step`` and per dimension mean, aleatoric and epistemic
-    standard deviations, at full float64 precision."""
+    standard deviations, at full float64 precision; ``pred``'s arrays are (T, D), one CSV row
+    per time step."""
     columns = [np.arange(len(pred.mean))]
     header = ["step"]
     for j, name in enumerate(dim_names):

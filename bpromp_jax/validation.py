@@ -11,12 +11,13 @@ import math
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 #: the largest seed NumPy and scikit-learn accept
 MAX_SEED = 2**32 - 1
 
 
-def check_finite(name: str, a) -> None:
+def check_finite(name: str, a: ArrayLike) -> None:
     """ValueError naming the first NaN / inf entry of ``a``."""
     a = np.asarray(a)
     if not np.all(np.isfinite(a)):

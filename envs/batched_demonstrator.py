@@ -21,6 +21,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import DTypeLike
+from numpy.typing import ArrayLike
 
 from envs import kinematics, mjx_engine, particles, scene
 from envs.demonstrator import (
@@ -52,7 +54,7 @@ class PolicyParams(NamedTuple):
     theta_max: jax.Array
 
     @classmethod
-    def from_demo_params(cls, p: DemoParams, dtype=jnp.float32) -> PolicyParams:
+    def from_demo_params(cls, p: DemoParams, dtype: DTypeLike = jnp.float32) -> PolicyParams:
         """(B,) arrays of ``dtype`` from the NumPy parameter sets."""
         return cls(*(jnp.asarray(getattr(p, f), dtype) for f in cls._fields))
 
@@ -78,8 +80,8 @@ class Observation(NamedTuple):
     at_spout: jax.Array  # in the pitcher above the spout notch's floor, on its way out
 
 
-def initial_policy_state(window: int, dtype=jnp.float32) -> PolicyState:
-    """Upright, waiting, no outflow seen."""
+def initial_policy_state(window: int, dtype: DTypeLike = jnp.float32) -> PolicyState:
+    """Upright, waiting, no outflow seen (``left_history`` (window,) zeros)."""
     return PolicyState(
         phase=jnp.asarray(WAIT, jnp.int32),
         theta=jnp.zeros((), dtype),
@@ -88,7 +90,9 @@ def initial_policy_state(window: int, dtype=jnp.float32) -> PolicyState:
     )
 
 
-def observe(pos, vel, theta, active, tau: float) -> Observation:
+def observe(
+    pos: jax.Array, vel: jax.Array, theta: jax.Array, active: jax.Array, tau: float
+) -> Observation:
     """Counts of one environment: particle positions and velocities (n, 3), the commanded tilt
     () (the servos track the pitcher within mm), active (n,) bool, the drag time constant."""
     ppos, pmat = kinematics.pitcher_pose_from_tilt(theta)
@@ -109,7 +113,7 @@ def observe(pos, vel, theta, active, tau: float) -> Observation:
 
 
 def decide(
-    state: PolicyState, obs: Observation, params: PolicyParams, desired, dt: float
+    state: PolicyState, obs: Observation, params: PolicyParams, desired: jax.Array, dt: float
 ) -> tuple[PolicyState, jax.Array]:
     """One control step of the policy (``envs.demonstrator`` module docstring, steps 1-5).
 
@@ -154,7 +158,9 @@ def decide(
     return new, predicted
 
 
-def command(task: str, theta, grasp_height):
+def command(
+    task: str, theta: jax.Array, grasp_height: float | jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """This step's command of a tilt () and its TCP target: (command (D,), position (3,),
     rotation (3, 3)); the 3-D task commands the equivalent 6-D TCP pose."""
     if task == "3d":
@@ -207,7 +213,7 @@ def _episode_fn(env: PouringEnv, record_states: bool, batch: int):
 
 def demonstrate_mjx(
     env: PouringEnv,
-    contexts,
+    contexts: ArrayLike,
     seed: int = 0,
     params: DemoParams | None = None,
     *,

@@ -22,10 +22,15 @@ import hashlib
 import json
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bpromp_jax import io
+
+if TYPE_CHECKING:
+    from envs.pouring import PouringEnv
 
 FORMAT_VERSION = 1
 DATA_DIR = Path(__file__).resolve().parent / "data"
@@ -48,12 +53,13 @@ def database_contexts(task: str) -> np.ndarray:
     raise ValueError(f"databases exist for tasks '1d' and '2d', got {task!r}")
 
 
-def scene_hash(env) -> str:
+def scene_hash(env: PouringEnv) -> str:
     """sha256 of the environment's MJCF string."""
     return hashlib.sha256(env.xml.encode()).hexdigest()
 
 
 def path_for(task: str, data_dir: Path | str | None = None) -> Path:
+    """``pouring_{task}.npz`` in ``data_dir`` (default: the shipped ``envs/data``)."""
     return Path(data_dir or DATA_DIR) / f"pouring_{task}.npz"
 
 
@@ -63,7 +69,7 @@ def _env(task: str):
     return PouringEnv(task, "cpu")
 
 
-def metadata(task: str, seed: int, env=None) -> dict:
+def metadata(task: str, seed: int, env: PouringEnv | None = None) -> dict:
     """The metadata a database of ``task`` generated with ``seed`` carries."""
     env = env or _env(task)
     return {
@@ -90,7 +96,7 @@ def generate(
     task: str,
     seed: int = DEFAULT_SEED,
     *,
-    indices=None,
+    indices: ArrayLike | None = None,
     progress: bool = True,
 ) -> dict:
     """Generate the database (or only its entries ``indices``) with the demonstrator.

@@ -41,6 +41,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from envs import kinematics, mujoco_c, particles, scene
 from envs.pouring import PouringEnv
@@ -101,7 +102,9 @@ class DemoResult:
 WAIT, APPROACH, POUR, BACK, HOLD = range(5)
 
 
-def heading_to_mug(pos, vel, tau):
+def heading_to_mug(
+    pos: np.ndarray | jax.Array, vel: np.ndarray | jax.Array, tau: float
+) -> np.ndarray | jax.Array:
     """(..., n) True for particles above the rim whose drag-limited flight lands in the mug.
 
     pos, vel (..., n, 3), NumPy or JAX arrays; ``tau`` the particles' drag time constant (s).
@@ -137,7 +140,7 @@ class DemoStart(NamedTuple):
     qpos0: np.ndarray  # (B, nq) at rest, particles in the upright pitcher
 
 
-def start(env: PouringEnv, contexts, seed: int, params: DemoParams | None) -> DemoStart:
+def start(env: PouringEnv, contexts: ArrayLike, seed: int, params: DemoParams | None) -> DemoStart:
     """Validate contexts (B, D_c), draw the variability (unless given) and place the scene."""
     c = env.check_contexts(contexts)
     p = params if params is not None else DemoParams.sample(np.random.default_rng(seed), len(c))
@@ -151,7 +154,7 @@ def start(env: PouringEnv, contexts, seed: int, params: DemoParams | None) -> De
 
 def demonstrate(
     env: PouringEnv,
-    contexts,
+    contexts: ArrayLike,
     seed: int = 0,
     params: DemoParams | None = None,
     *,

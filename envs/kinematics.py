@@ -28,6 +28,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from envs import scene
 
@@ -97,7 +98,7 @@ def fk_tcp(q: jax.Array) -> tuple[jax.Array, jax.Array]:
     return pos, rot
 
 
-def pitcher_in_tcp(grasp_height) -> tuple[np.ndarray, np.ndarray]:
+def pitcher_in_tcp(grasp_height: float | jax.Array) -> tuple[jax.Array, jax.Array]:
     """Pitcher frame in the TCP frame for a grasp height in [0, 1]: (offset (3,), rot (3, 3)).
 
     The TCP holds the handle (``scene.HANDLE_OFFSET`` behind the outer wall) at height
@@ -132,27 +133,30 @@ def pitcher_pose_from_tilt(theta: jax.Array) -> tuple[jax.Array, jax.Array]:
     return pos.reshape(*th.shape, 3), mat.reshape(*th.shape, 3, 3)
 
 
-def tcp_from_pitcher(pos, mat, grasp_height) -> tuple[jax.Array, jax.Array]:
-    """TCP pose that puts the pitcher frame at (pos (..., 3), mat (..., 3, 3))."""
+def tcp_from_pitcher(
+    pos: jax.Array, mat: jax.Array, grasp_height: float | jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """TCP pose (position (..., 3), rotation (..., 3, 3)) that puts the pitcher frame at
+    (pos (..., 3), mat (..., 3, 3)) for a scalar grasp height."""
     off, r_pt = pitcher_in_tcp(grasp_height)
     r_tcp = mat @ r_pt.T
     p_tcp = pos - jnp.einsum("...ij,j->...i", r_tcp, off)
     return p_tcp, r_tcp
 
 
-def pose6_from_tcp(pos, mat) -> jax.Array:
+def pose6_from_tcp(pos: jax.Array, mat: jax.Array) -> jax.Array:
     """(..., 3), (..., 3, 3) TCP pose -> (..., 6) command [position, Euler vs. home]."""
     delta = mat @ jnp.asarray(TCP_HOME_MAT).T
     return jnp.concatenate([pos, mat_to_euler(delta)], axis=-1)
 
 
-def tcp_from_pose6(pose6) -> tuple[jax.Array, jax.Array]:
+def tcp_from_pose6(pose6: ArrayLike) -> tuple[jax.Array, jax.Array]:
     """(..., 6) command -> TCP (position (..., 3), rotation (..., 3, 3))."""
     p = jnp.asarray(pose6)
     return p[..., :3], euler_to_mat(p[..., 3:]) @ jnp.asarray(TCP_HOME_MAT, p.dtype)
 
 
-def tilt_to_pose6(theta, grasp_height) -> jax.Array:
+def tilt_to_pose6(theta: ArrayLike, grasp_height: float | jax.Array) -> jax.Array:
     """Tilt angles (...,) -> the equivalent 6-D TCP commands (..., 6) for a grasp height."""
     pos, mat = pitcher_pose_from_tilt(theta)
     return pose6_from_tcp(*tcp_from_pitcher(pos, mat, grasp_height))

@@ -9,11 +9,19 @@ batch across JAX devices (``shard_batch``) and dispatches a rollout asynchronous
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import DTypeLike
+from numpy.typing import ArrayLike
 
 from envs import kinematics, particles, scene
+
+if TYPE_CHECKING:
+    from mujoco import mjx
 
 #: MuJoCo Warp's overflow flags of a buffer that is too small (its ``OverflowType``; the
 #: solver's iteration-limit flags are not overflows), with the PhysicsConfig field to raise
@@ -28,7 +36,7 @@ WARP_BUFFER_OVERFLOWS = {
 }
 
 
-def check_warp_overflow(flags) -> None:
+def check_warp_overflow(flags: ArrayLike) -> None:
     """RuntimeError naming every MuJoCo Warp buffer that overflowed in any environment of a
     batch (``flags``: the episodes' overflow bit masks); contacts are never dropped silently."""
     flags = np.asarray(flags, dtype=np.int64)
@@ -69,14 +77,22 @@ def check_warp_available() -> None:
     )
 
 
-def episode_start(mx, d_template, body_pos, qpos0, q_init):
+def episode_start(
+    mx: mjx.Model,
+    d_template: mjx.Data,
+    body_pos: jax.Array,
+    qpos0: jax.Array,
+    q_init: jax.Array,
+) -> tuple[mjx.Model, mjx.Data]:
     """One environment's model and first state: the pitcher body moved to its grasp height
     (``body_pos`` (3,)), the state ``qpos0`` (nq,) holding the arm at ``q_init`` (7,)."""
     m = mx.replace(body_pos=mx.body_pos.at[scene.PITCHER_BODY_ID].set(body_pos))
     return m, d_template.replace(qpos=qpos0, ctrl=q_init)
 
 
-def advance(m, d, q_prev, q_next, n_substeps: int):
+def advance(
+    m: mjx.Model, d: mjx.Data, q_prev: jax.Array, q_next: jax.Array, n_substeps: int
+) -> mjx.Data:
     """One control period of MJX physics: ``n_substeps`` ``mjx.step`` calls (``lax.scan``)
     with the servo targets interpolated linearly from q_prev (7,) to q_next (7,), as
     ``mujoco_c.ctrl_schedule`` does for MuJoCo C."""
@@ -91,7 +107,9 @@ def advance(m, d, q_prev, q_next, n_substeps: int):
     return d
 
 
-def final_counts(m, d, n_active, warp: bool):
+def final_counts(
+    m: mjx.Model, d: mjx.Data, n_active: jax.Array, warp: bool
+) -> tuple[jax.Array, jax.Array]:
     """(counts (3,) [in_mug, in_pitcher, spilled] of the first ``n_active`` particles at the
     end of an episode, MuJoCo Warp's overflow flags (0 for the JAX implementation))."""
     from mujoco import mjx
@@ -114,7 +132,7 @@ class MjxEngine:
         self._model = None
         self._fns: dict[tuple, object] = {}
 
-    def put_model(self):
+    def put_model(self) -> mjx.Model:
         """The ``mjx.Model`` of the scene (built once)."""
         if self._model is None:
             from mujoco import mjx
@@ -135,13 +153,15 @@ class MjxEngine:
             self._model = mx
         return self._model
 
-    def cached(self, key, build):
+    def cached(self, key: tuple, build: Callable[[], Any]) -> Any:
         """The compiled program under ``key``, built by ``build()`` on first use."""
         if key not in self._fns:
             self._fns[key] = build()
         return self._fns[key]
 
-    def episode_fn(self, record: bool, batch: int | None = None):
+    def episode_fn(
+        self, record: bool, batch: int | None = None
+    ) -> Callable[..., tuple[jax.Array, jax.Array | None, jax.Array]]:
         """jit(vmap(episode)): (body_pos (B, 3), qpos0 (B, nq), q_init (B, 7),
         targets (B, T, 7), n_active (B,)) -> (counts (B, 3), qpos (B, T, nq) or None,
         overflow (B, ...) int: MuJoCo Warp's overflow flags after the episode, 0 for JAX).
@@ -174,7 +194,7 @@ class MjxEngine:
 
         return self.cached((record, batch if warp else None), build)
 
-    def data_template(self, batch: int | None = None):
+    def data_template(self, batch: int | None = None) -> mjx.Data:
         """The ``mjx.Data`` every episode starts from (its qpos and ctrl are replaced).
         MuJoCo Warp sizes its buffers for ``batch`` worlds (``PhysicsConfig.warp_sizes``)."""
         from mujoco import mjx
@@ -185,19 +205,29 @@ class MjxEngine:
         return mjx.make_data(self.put_model(), **kw)
 
     @staticmethod
-    def float_dtype():
+    def float_dtype() -> DTypeLike:
         """The episodes' float type: float32 unless x64 is on."""
         return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
 
-    def start_inputs(self, h, qpos0, q_init) -> tuple:
+    def start_inputs(
+        self, h: ArrayLike, qpos0: ArrayLike, q_init: ArrayLike
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
         """``episode_start``'s device arrays for a batch: body_pos (B, 3) of the grasp
         heights ``h`` (B,), qpos0 (B, nq), q_init (B, 7)."""
         f = self.float_dtype()
         bp = np.stack([kinematics.pitcher_body_pos(x) for x in h])
         return jnp.asarray(bp, f), jnp.asarray(qpos0, f), jnp.asarray(q_init, f)
 
-    def device_inputs(self, n_active, h, q_init, targets, qpos0):
-        """Device arrays for ``episode_fn`` (float32 unless x64 is on)."""
+    def device_inputs(
+        self,
+        n_active: ArrayLike,
+        h: ArrayLike,
+        q_init: ArrayLike,
+        targets: ArrayLike,
+        qpos0: ArrayLike,
+    ) -> tuple[jax.Array, ...]:
+        """Device arrays for ``episode_fn`` (float32 unless x64 is on): body_pos (B, 3),
+        qpos0 (B, nq), q_init (B, 7), targets (B, T, 7) and n_active (B,) int32."""
         return (
             *self.start_inputs(h, qpos0, q_init),
             jnp.asarray(targets, self.float_dtype()),
@@ -224,7 +254,15 @@ class MjxEngine:
         sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
         return tuple(jax.device_put(a, sharding) for a in arrays), pad
 
-    def start(self, n_active, h, q_init, targets, qpos0, record_every):
+    def start(
+        self,
+        n_active: ArrayLike,
+        h: ArrayLike,
+        q_init: ArrayLike,
+        targets: ArrayLike,
+        qpos0: np.ndarray,
+        record_every: int | None,
+    ) -> Callable[[], tuple[np.ndarray, np.ndarray | None]]:
         """Dispatch an MJX rollout; returns ``finish() -> (counts (B, 3), qpos or None)``,
         which waits for it (JAX dispatch is asynchronous: the host is free until then)."""
         b = len(qpos0)

@@ -7,10 +7,15 @@ solver warm start reset to zero at each call, so a pour is deterministic for any
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import mujoco
 import numpy as np
 
 from envs import particles
+
+if TYPE_CHECKING:
+    from envs.pouring import PouringEnv
 
 
 class CpuStepper:
@@ -58,12 +63,15 @@ class CpuStepper:
         return state[:, 1 + nq : 1 + nq + nv].copy()
 
     def close(self) -> None:
+        """Stop the rollout threads (the stepper cannot step afterwards)."""
         if self._roll is not None:
             self._roll.close()
             self._roll = None
 
 
-def counts(env, qpos, grasp_height, n_active) -> np.ndarray:
+def counts(
+    env: PouringEnv, qpos: np.ndarray, grasp_height: np.ndarray, n_active: np.ndarray
+) -> np.ndarray:
     """(B, 3) [in_mug, in_pitcher, spilled] of states qpos (B, nq) (MuJoCo C FK)."""
     out = np.empty((len(qpos), 3), dtype=int)
     # one MjData (each has a 32 MB arena); models of all grasp heights share its sizes
@@ -79,14 +87,17 @@ def counts(env, qpos, grasp_height, n_active) -> np.ndarray:
     return out
 
 
-def ctrl_schedule(env, q_prev, q_next) -> np.ndarray:
+def ctrl_schedule(env: PouringEnv, q_prev: np.ndarray, q_next: np.ndarray) -> np.ndarray:
     """(B, n_sub, 7) servo targets over one control period, linear from q_prev to q_next."""
     w = (np.arange(1, env.n_substeps + 1) / env.n_substeps)[None, :, None]
     return q_prev[:, None] + w * (q_next - q_prev)[:, None]
 
 
-def initial_state(env, qpos0, q_init, grasp_height) -> np.ndarray:
-    """(B, nstate) MuJoCo full-physics states at rest."""
+def initial_state(
+    env: PouringEnv, qpos0: np.ndarray, q_init: np.ndarray, grasp_height: np.ndarray
+) -> np.ndarray:
+    """(B, nstate) MuJoCo full-physics states at rest: qpos0 (B, nq), servo targets q_init
+    (B, 7), grasp heights (B,)."""
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     n = mujoco.mj_stateSize(env.model, spec)
     out = np.empty((len(qpos0), n))
@@ -100,7 +111,15 @@ def initial_state(env, qpos0, q_init, grasp_height) -> np.ndarray:
     return out
 
 
-def rollout(env, n_active, h, q_init, targets, qpos0, record_every):
+def rollout(
+    env: PouringEnv,
+    n_active: np.ndarray,
+    h: np.ndarray,
+    q_init: np.ndarray,
+    targets: np.ndarray,
+    qpos0: np.ndarray,
+    record_every: int | None,
+) -> tuple[np.ndarray, np.ndarray | None]:
     """MuJoCo C pours of prepared inputs (``PouringEnv.prepare``): counts (B, 3) and the
     recorded qpos (B, R, nq) or None."""
     stepper = CpuStepper(env, h)

@@ -13,6 +13,7 @@ NumPy and JAX arrays alike where noted (``xp``); the MJCF itself is ``envs/scene
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +34,9 @@ from envs.scene import (
     SPOUT_NOTCH_DEPTH,
     park_positions,
 )
+
+if TYPE_CHECKING:
+    from mujoco import mjx
 
 
 # ======================================================================================
@@ -125,7 +129,7 @@ def reset(
     mujoco.mj_forward(model, data)
 
 
-def particle_positions(qpos) -> np.ndarray:
+def particle_positions(qpos: np.ndarray | jax.Array) -> np.ndarray | jax.Array:
     """(n_particles, 3) particle world positions from a qpos vector (numpy or jax)."""
     return qpos[N_ARM:].reshape(-1, 3)
 
@@ -133,25 +137,34 @@ def particle_positions(qpos) -> np.ndarray:
 # ======================================================================================
 # predicates (numpy or jax arrays; positions (..., 3))
 # ======================================================================================
-def in_mug(positions):
-    """True where a particle centre is inside the mug (radially within the inner wall,
-    between the mug's floor and its rim)."""
+def in_mug(positions: np.ndarray | jax.Array) -> np.ndarray | jax.Array:
+    """(...,) True where a particle centre (..., 3) is inside the mug (radially within the
+    inner wall, between the mug's floor and its rim)."""
     dx = positions[..., 0] - MUG_POS[0]
     dy = positions[..., 1] - MUG_POS[1]
     z = positions[..., 2]
     return (dx * dx + dy * dy < MUG_INNER_RADIUS**2) & (z > MUG_FLOOR_Z) & (z < MUG_RIM_Z)
 
 
-def in_pitcher_frame(positions, pitcher_pos, pitcher_mat):
+def in_pitcher_frame(
+    positions: np.ndarray | jax.Array,
+    pitcher_pos: np.ndarray | jax.Array,
+    pitcher_mat: np.ndarray | jax.Array,
+) -> np.ndarray | jax.Array:
     """True where a particle centre is inside the pitcher whose frame (origin = centre of the
-    inner bottom, z = axis) has world position ``pitcher_pos`` and rotation ``pitcher_mat``."""
+    inner bottom, z = axis) has world position ``pitcher_pos`` and rotation ``pitcher_mat``.
+
+    positions (..., 3), pitcher_pos (3,), pitcher_mat (3, 3) or (9,) -> (...,) bool.
+    """
     local = (positions - pitcher_pos) @ pitcher_mat.reshape(3, 3)
     rho2 = local[..., 0] ** 2 + local[..., 1] ** 2
     z = local[..., 2]
     return (rho2 < PITCHER_INNER_RADIUS**2) & (z > 0.0) & (z < PITCHER_HEIGHT)
 
 
-def pitcher_pose(data, body_id: int = PITCHER_BODY_ID):
+def pitcher_pose(
+    data: mujoco.MjData | mjx.Data, body_id: int = PITCHER_BODY_ID
+) -> tuple[np.ndarray | jax.Array, np.ndarray | jax.Array]:
     """(position (3,), rotation (3, 3)) of the pitcher frame from ``data.xpos/xmat``.
 
     Works with ``mujoco.MjData`` and ``mjx.Data`` (xmat (nbody, 9) or (nbody, 3, 3)).
@@ -159,13 +172,23 @@ def pitcher_pose(data, body_id: int = PITCHER_BODY_ID):
     return data.xpos[body_id], data.xmat[body_id].reshape(3, 3)
 
 
-def in_pitcher(positions, data, body_id: int = PITCHER_BODY_ID):
-    """True where a particle centre is inside the pitcher; pitcher pose from ``data``."""
+def in_pitcher(
+    positions: np.ndarray | jax.Array,
+    data: mujoco.MjData | mjx.Data,
+    body_id: int = PITCHER_BODY_ID,
+) -> np.ndarray | jax.Array:
+    """(...,) True where a particle centre (..., 3) is inside the pitcher; pitcher pose from
+    ``data``."""
     pos, mat = pitcher_pose(data, body_id)
     return in_pitcher_frame(positions, pos, mat)
 
 
-def count_particles(positions, data, n_active: int, body_id: int = PITCHER_BODY_ID):
+def count_particles(
+    positions: np.ndarray | jax.Array,
+    data: mujoco.MjData | mjx.Data,
+    n_active: int,
+    body_id: int = PITCHER_BODY_ID,
+) -> tuple[np.integer | jax.Array, np.integer | jax.Array, np.integer | jax.Array]:
     """(n_mug, n_pitcher, n_spilled) among the first ``n_active`` particles.
 
     A particle counts in the mug if ``in_mug``, else in the pitcher if ``in_pitcher``, else
@@ -179,14 +202,25 @@ def count_particles(positions, data, n_active: int, body_id: int = PITCHER_BODY_
     return n_mug, n_pitcher, n_active - n_mug - n_pitcher
 
 
-def spilled(positions, data, n_active: int, body_id: int = PITCHER_BODY_ID):
-    """True for active particles neither in the mug nor in the pitcher (False when parked)."""
+def spilled(
+    positions: np.ndarray | jax.Array,
+    data: mujoco.MjData | mjx.Data,
+    n_active: int,
+    body_id: int = PITCHER_BODY_ID,
+) -> np.ndarray | jax.Array:
+    """(n,) True for active particles (positions (n, 3)) neither in the mug nor in the pitcher
+    (False when parked)."""
     n = positions.shape[0]
     active = np.arange(n) < n_active
     return active & ~in_mug(positions) & ~in_pitcher(positions, data, body_id)
 
 
-def count_masked(positions, pitcher_pos, pitcher_mat, n_active):
+def count_masked(
+    positions: np.ndarray | jax.Array,
+    pitcher_pos: np.ndarray | jax.Array,
+    pitcher_mat: np.ndarray | jax.Array,
+    n_active: int | np.ndarray | jax.Array,
+) -> tuple[np.integer | jax.Array, np.integer | jax.Array, np.integer | jax.Array]:
     """(n_mug, n_pitcher, n_spilled) of the first ``n_active`` particles (traceable in JAX).
 
     positions (n, 3); pitcher pose (3,), (3, 3). Same rules as ``count_particles``.

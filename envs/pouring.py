@@ -67,6 +67,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from numpy.typing import ArrayLike
 
 from envs import kinematics, mujoco_c, particles, scene
 from envs import physics as physics_config
@@ -235,9 +236,10 @@ class PouringEnv:
 
     @property
     def nq(self) -> int:
+        """nq, the length of ``qpos`` (7 arm joints, then 3 slide joints per particle)."""
         return int(self.model.nq)
 
-    def check_contexts(self, contexts) -> np.ndarray:
+    def check_contexts(self, contexts: ArrayLike) -> np.ndarray:
         """Validated (B, D_c) float64 copy of ``contexts``; ValueError if malformed."""
         c = np.asarray(contexts, dtype=float)
         if c.ndim != 2 or c.shape[1] != self.context_dim or c.shape[0] < 1:
@@ -256,7 +258,7 @@ class PouringEnv:
             )
         return np.clip(c, lo, hi)
 
-    def check_trajectories(self, trajectories, batch: int) -> np.ndarray:
+    def check_trajectories(self, trajectories: ArrayLike, batch: int) -> np.ndarray:
         """Validated (B, T, D) float64 copy; ValueError on a wrong shape, NaN/inf, or a
         command beyond ``COMMAND_LIMITS`` (not a pose of this scene)."""
         x = np.asarray(trajectories, dtype=float)
@@ -275,19 +277,19 @@ class PouringEnv:
             )
         return x
 
-    def n_active(self, contexts) -> np.ndarray:
+    def n_active(self, contexts: ArrayLike) -> np.ndarray:
         """(B,) particles in the pitcher: max(1, round(pitcher_fill * n_particles))."""
         c = np.asarray(contexts, dtype=float)
         return np.clip(np.rint(c[:, 0] * self.n_particles), 1, self.n_particles).astype(int)
 
-    def desired(self, contexts) -> np.ndarray:
+    def desired(self, contexts: ArrayLike) -> np.ndarray:
         """(B,) desired particle count in the mug."""
         c = np.asarray(contexts, dtype=float)
         if self.task == "1d":
             return np.full(len(c), self.mug_capacity, dtype=int)
         return np.rint(c[:, 1] * self.mug_capacity).astype(int)
 
-    def grasp_heights(self, contexts) -> np.ndarray:
+    def grasp_heights(self, contexts: ArrayLike) -> np.ndarray:
         """(B,) grasp heights (0.5 for the 1-D / 2-D tasks)."""
         c = np.asarray(contexts, dtype=float)
         if self.task == "3d":
@@ -295,7 +297,7 @@ class PouringEnv:
         return np.full(len(c), DEFAULT_GRASP_HEIGHT)
 
     # ---------------------------------------------------------------- kinematics
-    def home_arm_qpos(self, grasp_height) -> np.ndarray:
+    def home_arm_qpos(self, grasp_height: ArrayLike) -> np.ndarray:
         """(B, 7) arm configurations holding the pitcher upright at home."""
         h = np.asarray(grasp_height, dtype=float).reshape(-1)
         out = np.tile(scene.HOME_QPOS, (len(h), 1))
@@ -304,7 +306,7 @@ class PouringEnv:
             out[other] = np.asarray(kinematics.ik_home_batch(jnp.asarray(h[other], jnp.float32)))
         return out
 
-    def tilt_to_command(self, theta, grasp_height) -> np.ndarray:
+    def tilt_to_command(self, theta: ArrayLike, grasp_height: ArrayLike) -> np.ndarray:
         """Tilt angles (B, T) -> trajectories (B, T, D) of this task (3-D: TCP poses)."""
         th = np.asarray(theta, dtype=float)
         if self.task != "3d":
@@ -313,7 +315,9 @@ class PouringEnv:
         out = _tilt_to_pose6_batch(jnp.asarray(th, jnp.float32), jnp.asarray(h, jnp.float32))
         return np.asarray(out, dtype=float)
 
-    def target_poses(self, trajectories, grasp_height) -> tuple[np.ndarray, np.ndarray]:
+    def target_poses(
+        self, trajectories: ArrayLike, grasp_height: ArrayLike
+    ) -> tuple[jax.Array, jax.Array]:
         """TCP targets (B, T, 3), (B, T, 3, 3) of validated trajectories (B, T, D)."""
         x = jnp.asarray(trajectories, jnp.float32)
         h = jnp.asarray(grasp_height, jnp.float32)
@@ -322,7 +326,9 @@ class PouringEnv:
         pos, mat = kinematics.pitcher_pose_from_tilt(x[..., 0])
         return jax.vmap(kinematics.tcp_from_pitcher)(pos, mat, h)
 
-    def joint_targets(self, trajectories, grasp_height, q_init) -> np.ndarray:
+    def joint_targets(
+        self, trajectories: ArrayLike, grasp_height: ArrayLike, q_init: ArrayLike
+    ) -> np.ndarray:
         """IK joint targets (B, T, 7) of validated trajectories (B, T, D)."""
         tp, tm = self.target_poses(trajectories, grasp_height)
         fn = _ik_fn(self.ik_iterations)
@@ -330,7 +336,7 @@ class PouringEnv:
         return np.asarray(q, dtype=float)
 
     # ---------------------------------------------------------------- initial state
-    def initial_qpos(self, n_active, q_init) -> np.ndarray:
+    def initial_qpos(self, n_active: ArrayLike, q_init: ArrayLike) -> np.ndarray:
         """(B, nq): arm at ``q_init`` (B, 7), particles in the upright pitcher's lattice
         (first n_active) or parked (the same places in every environment)."""
         n_active = np.asarray(n_active).reshape(-1)
@@ -354,7 +360,9 @@ class PouringEnv:
             self._models[key] = m
         return self._models[key]
 
-    def prepare(self, contexts, trajectories):
+    def prepare(
+        self, contexts: ArrayLike, trajectories: ArrayLike
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Validate and derive everything a rollout needs.
 
         Returns (contexts (B, D_c), n_active (B,), grasp_height (B,), q_init (B, 7),
@@ -370,7 +378,12 @@ class PouringEnv:
 
     # ---------------------------------------------------------------- rollouts
     def rollout(
-        self, contexts, trajectories, *, record_every: int | None = None, on_cpu=None
+        self,
+        contexts: ArrayLike,
+        trajectories: ArrayLike,
+        *,
+        record_every: int | None = None,
+        on_cpu: ArrayLike | None = None,
     ) -> RolloutResult:
         """Run B pours.
 
@@ -411,7 +424,7 @@ class PouringEnv:
             record_times=times,
         )
 
-    def task_cost(self, contexts, trajectories) -> np.ndarray:
+    def task_cost(self, contexts: ArrayLike, trajectories: ArrayLike) -> np.ndarray:
         """(B,) |final particles in the mug - desired| of rolling out ``trajectories``."""
         return self.rollout(contexts, trajectories).cost
 
@@ -423,7 +436,7 @@ class PouringEnv:
             self._mjx = MjxEngine(self)
         return self._mjx
 
-    def cpu_mask(self, batch: int, on_cpu=None) -> np.ndarray:
+    def cpu_mask(self, batch: int, on_cpu: ArrayLike | None = None) -> np.ndarray:
         """(batch,) bool: the environments MuJoCo C pours in a ``"hybrid"`` rollout."""
         if on_cpu is None:
             n_cpu = round(self.cpu_share * batch)

@@ -17,14 +17,22 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from envs import kinematics, particles, scene
 
+if TYPE_CHECKING:
+    import mujoco
+    from matplotlib.figure import Figure
 
-def pitcher_pose_from_qpos(arm_qpos, grasp_height: float) -> tuple[np.ndarray, np.ndarray]:
+
+def pitcher_pose_from_qpos(
+    arm_qpos: ArrayLike, grasp_height: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Pitcher frame (pos (3,), mat (3, 3)) of an arm configuration (7,)."""
     p, r = kinematics.fk_tcp(jnp.asarray(arm_qpos, jnp.float32))
     off, r_pt = kinematics.pitcher_in_tcp(grasp_height)
@@ -57,14 +65,14 @@ def _mug_outline():
 
 
 def plot_states(
-    qpos,
-    times=None,
+    qpos: ArrayLike,
+    times: np.ndarray | None = None,
     *,
     n_active: int | None = None,
     grasp_height: float = 0.5,
     path: str | Path | None = None,
     max_panels: int = 8,
-):
+) -> Figure:
     """Side views (y, z) of recorded states of one environment.
 
     Args:
@@ -138,8 +146,8 @@ def _gl_context(backend: str, width: int, height: int):
 
 
 def render_frames(
-    model,
-    qpos,
+    model: mujoco.MjModel,
+    qpos: ArrayLike,
     *,
     width: int = 640,
     height: int = 480,

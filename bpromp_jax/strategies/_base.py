@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import functools
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -30,15 +30,25 @@ class Strategy(Protocol):
     name: str
     n_context: int
 
-    def fit(self, key: Array, X: Array, n_demos: Array, covariance_prior: Array): ...
+    def fit(self, key: Array, X: Array, n_demos: Array, covariance_prior: Array) -> Any:
+        """The strategy's model (a pytree) fitted to the first ``n_demos`` rows of the padded
+        data ``X`` (N_max, D_c + D_w) under the prior (D_c + D_w, D_c + D_w)."""
+        ...
 
-    def predict(self, model, contexts: Array) -> Array: ...
+    def predict(self, model: Any, contexts: Array) -> Array:
+        """Predicted weights (B, D_w) at contexts (B, D_c)."""
+        ...
 
     def select(
-        self, key: Array, model, candidates: Array, exclude: Array
-    ) -> tuple[Array, Array]: ...
+        self, key: Array, model: Any, candidates: Array, exclude: Array
+    ) -> tuple[Array, Array]:
+        """The next context among candidates (G, D_c) not excluded (G,) bool: its index ()
+        and the candidates' scores (G,)."""
+        ...
 
-    def select_in_box(self, key: Array, model, bounds: Array) -> Array: ...
+    def select_in_box(self, key: Array, model: Any, bounds: Array) -> Array:
+        """The next context (D_c,) inside the box ``bounds`` (D_c, 2)."""
+        ...
 
 
 # ----------------------------------------------------------------------------------------------
@@ -128,7 +138,7 @@ class _Interface:
 
     n_context: int
 
-    def fit(self, key: Array, X: Array, n_demos: Array, covariance_prior: Array):
+    def fit(self, key: Array, X: Array, n_demos: Array, covariance_prior: Array) -> Any:
         """The model of the first ``n_demos`` rows of ``X`` (N_max, D_c + D_w); a pytree.
 
         Args:
@@ -145,7 +155,7 @@ class _Interface:
         _check_shapes(self.n_context, X=X, covariance_prior=prior)
         return self._fit(key, X, jnp.asarray(n_demos, jnp.int32), prior)
 
-    def predict(self, model, contexts: Array) -> Array:
+    def predict(self, model: Any, contexts: Array) -> Array:
         """Mean weights E[w | c] at contexts (M, D_c); (M, D_w)."""
         if _all_concrete(contexts):
             validate_contexts(contexts, self.n_context)
@@ -153,7 +163,9 @@ class _Interface:
         _check_shapes(self.n_context, contexts=contexts)
         return self._predict(model, contexts)
 
-    def select(self, key: Array, model, candidates: Array, exclude: Array) -> tuple[Array, Array]:
+    def select(
+        self, key: Array, model: Any, candidates: Array, exclude: Array
+    ) -> tuple[Array, Array]:
         """The next context among candidates (G, D_c), never an ``exclude``d (G,) one.
 
         Returns:
@@ -166,7 +178,7 @@ class _Interface:
         _check_shapes(self.n_context, candidates=candidates, exclude=exclude)
         return self._select(key, model, candidates, exclude)
 
-    def select_in_box(self, key: Array, model, bounds: Array) -> Array:
+    def select_in_box(self, key: Array, model: Any, bounds: Array) -> Array:
         """The next context inside the box ``bounds`` (D_c, 2) [lower, upper]; (D_c,)."""
         if _all_concrete(bounds):
             validate_bounds(bounds, self.n_context)

@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bpromp_jax.validation import check_box, check_finite
 
@@ -31,7 +32,9 @@ def _check_context_array(name: str, a, n_context: int, letter: str) -> np.ndarra
     return c
 
 
-def validate_data(X, n_demos, n_context: int, covariance_prior=None) -> None:
+def validate_data(
+    X: ArrayLike, n_demos: ArrayLike, n_context: int, covariance_prior: ArrayLike | None = None
+) -> None:
     """Check demonstrations ``X`` (..., N_max, D_c + D_w) and ``n_demos`` (...).
 
     Leading (repetition) axes are allowed. Requires 2 <= n_demos <= N_max (integers) and finite
@@ -64,7 +67,9 @@ def validate_data(X, n_demos, n_context: int, covariance_prior=None) -> None:
             raise ValueError("covariance_prior must be symmetric positive definite")
 
 
-def validate_candidates(candidates, n_context: int, exclude=None) -> None:
+def validate_candidates(
+    candidates: ArrayLike, n_context: int, exclude: ArrayLike | None = None
+) -> None:
     """Check candidates (..., G, D_c) (G >= 1, finite) and ``exclude`` (..., G) bool.
 
     At least one candidate per set must be allowed.
@@ -80,12 +85,12 @@ def validate_candidates(candidates, n_context: int, exclude=None) -> None:
             raise ValueError("every candidate is excluded: nothing to select")
 
 
-def validate_contexts(contexts, n_context: int) -> None:
+def validate_contexts(contexts: ArrayLike, n_context: int) -> None:
     """Check query contexts (..., M, D_c): M >= 1 and finite."""
     _check_context_array("contexts", contexts, n_context, "M")
 
 
-def validate_bounds(bounds, n_context: int) -> None:
+def validate_bounds(bounds: ArrayLike, n_context: int) -> None:
     """Check a context box (D_c, 2): finite, lower < upper."""
     check_box(_as_float_array("bounds", bounds), n_context)
 
@@ -93,13 +98,13 @@ def validate_bounds(bounds, n_context: int) -> None:
 def check_inputs(
     strategy: Strategy,
     *,
-    X=None,
-    n_demos=None,
-    covariance_prior=None,
-    candidates=None,
-    exclude=None,
-    contexts=None,
-    bounds=None,
+    X: ArrayLike | None = None,
+    n_demos: ArrayLike | None = None,
+    covariance_prior: ArrayLike | None = None,
+    candidates: ArrayLike | None = None,
+    exclude: ArrayLike | None = None,
+    contexts: ArrayLike | None = None,
+    bounds: ArrayLike | None = None,
 ) -> None:
     """Validate concrete inputs of ``strategy``'s methods (not jitted); raise ValueError.
 
