@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 ROOT = Path(__file__).resolve().parents[1]
 ARGS = ["1d", "--strategies", "random", "--repetitions", "1", "--iterations", "1"]
@@ -75,23 +77,72 @@ def test_a_failing_run_is_reported_as_a_failure(tmp_path):
 
 
 def _fake_warp_parts(root: Path, payload: bytes) -> None:
-    """What pack_warp.sh writes, for a tiny fake warp: .warpA (checksum + first part),
-    .warpB (the rest of warp.so.xz + the tar of the other files)."""
+    """What pack_warp.sh writes, for a tiny fake warp, over three folders: .warpA (checksum,
+    listing, first part), .warpB (second and third parts), .warpC (last part + the tar of the
+    other files)."""
     import hashlib
     import lzma
 
-    a, b = root / ".warpA", root / ".warpB"
-    a.mkdir()
-    b.mkdir()
-    (a / "warp_so.sha256").write_text(hashlib.sha256(payload).hexdigest() + "\n")
+    folders = {name: root / name for name in (".warpA", ".warpB", ".warpC")}
+    for f in folders.values():
+        f.mkdir()
+    (folders[".warpA"] / "warp_so.sha256").write_text(hashlib.sha256(payload).hexdigest() + "\n")
     xz = lzma.compress(payload)
-    (a / "warp.so.xz.part0").write_bytes(xz[: len(xz) // 2])
-    (b / "warp.so.xz.part1").write_bytes(xz[len(xz) // 2 :])
+    cuts = np.linspace(0, len(xz), 5).astype(int)
+    where = [".warpA", ".warpB", ".warpB", ".warpC"]
+    listing = []
+    for k, folder in enumerate(where):
+        (folders[folder] / f"warp.so.xz.part{k}").write_bytes(xz[cuts[k] : cuts[k + 1]])
+        listing.append(f"{folder} warp.so.xz.part{k}")
     pkg = root / "pkg"
     (pkg / "warp" / "bin").mkdir(parents=True)
     (pkg / "warp" / "__init__.py").write_text("")
-    with tarfile.open(b / "warp_rest.tar.xz", "w:xz") as tar:
+    with tarfile.open(folders[".warpC"] / "warp_rest.tar.xz", "w:xz") as tar:
         tar.add(pkg / "warp", arcname="warp")
+    listing.append(".warpC warp_rest.tar.xz")
+    (folders[".warpA"] / "warp_parts").write_text("\n".join(listing) + "\n")
+
+
+def _split_warp():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "split_warp", ROOT / "benchmarks" / "gpu" / "split_warp.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    n_data=st.integers(1, 5000),
+    n_rest=st.integers(1, 300),
+    room=st.integers(300, 2000),
+    first_extra=st.integers(0, 299),
+)
+def test_split_warp_fits_every_call_and_keeps_every_byte(n_data, n_rest, room, first_extra):
+    data = bytes(np.random.default_rng(n_data).integers(0, 256, n_data, dtype=np.uint8))
+    rest = b"r" * n_rest
+    folders = _split_warp().split(data, rest, room, first_extra)
+    names = [name for name, _ in folders]
+    assert names == [f".warp{chr(ord('A') + i)}" for i in range(len(folders))]
+    for i, (_, files) in enumerate(folders):
+        assert sum(map(len, files.values())) <= room - (first_extra if i == 0 else 0)
+    parts = {k: v for _, files in folders for k, v in files.items()}
+    assert b"".join(parts[f"warp.so.xz.part{k}"] for k in range(len(parts) - 1)) == data
+    assert parts["warp_rest.tar.xz"] == rest
+    # no call more than needed: every folder but the last is too full to take the rest
+    for i, (_, files) in enumerate(folders[:-1]):
+        budget = room - (first_extra if i == 0 else 0)
+        assert budget - sum(map(len, files.values())) < n_rest
+
+
+def test_split_warp_refuses_a_tree_that_leaves_no_room():
+    with pytest.raises(ValueError, match="no room"):
+        _split_warp().split(b"x" * 10, b"r", room=100, first_extra=100)
+    with pytest.raises(ValueError, match="more than 26"):
+        _split_warp().split(b"x" * 10_000, b"r", room=100, first_extra=0)
 
 
 def _source_setup_warp(cwd: Path, stage: Path, site: Path):
@@ -103,31 +154,35 @@ def _source_setup_warp(cwd: Path, stage: Path, site: Path):
     )
 
 
-def test_warp_parts_assemble_over_two_calls_and_are_checked(tmp_path):
+def test_warp_parts_assemble_over_consecutive_calls_and_are_checked(tmp_path):
     payload = np.random.default_rng(0).bytes(200_000)
     src = tmp_path / "src"
     src.mkdir()
     _fake_warp_parts(src, payload)
     stage, site = tmp_path / "stage", tmp_path / "site"
-    call1, call2 = tmp_path / "call1", tmp_path / "call2"  # each call carries one folder
-    call1.mkdir()
-    call2.mkdir()
-    (src / ".warpA").rename(call1 / ".warpA")
-    (src / ".warpB").rename(call2 / ".warpB")
-    first = _source_setup_warp(call1, stage, site)
+    calls = []
+    for folder in (".warpA", ".warpB", ".warpC"):  # each call carries one folder
+        call = tmp_path / f"call{folder}"
+        call.mkdir()
+        (src / folder).rename(call / folder)
+        calls.append(call)
+    first = _source_setup_warp(calls[0], stage, site)
     assert "carry .warpB in the next call" in first.stderr
     assert str(site) not in first.stdout
-    second = _source_setup_warp(call2, stage, site)
-    assert "warp installed" in second.stdout, second.stderr
-    assert f"PYTHONPATH={site}" in second.stdout
+    second = _source_setup_warp(calls[1], stage, site)
+    assert "carry .warpC in the next call" in second.stderr
+    assert str(site) not in second.stdout
+    third = _source_setup_warp(calls[2], stage, site)
+    assert "warp installed" in third.stdout, third.stderr
+    assert f"PYTHONPATH={site}" in third.stdout
     assert (site / "warp" / "bin" / "warp.so").read_bytes() == payload
     assert (site / "warp" / "__init__.py").exists()
-    # a damaged part is refused, not installed (both folders in one call also work)
+    # a damaged part is refused, not installed
     stage2, site2 = tmp_path / "stage2", tmp_path / "site2"
     bad = tmp_path / "bad"
     bad.mkdir()
     _fake_warp_parts(bad, payload)
-    part = bad / ".warpB" / "warp.so.xz.part1"
+    part = bad / ".warpB" / "warp.so.xz.part1"  # all folders in one call
     data = bytearray(part.read_bytes())
     data[len(data) // 2] ^= 0xFF  # one flipped byte inside the compressed payload
     part.write_bytes(bytes(data))

@@ -5,7 +5,7 @@
 #   mjx_warp  the same with MuJoCo Warp (impl="warp"; one part per CUDA graph mode of
 #             GRAPH_MODES and broad phase of BROADPHASES, default MJX's and MuJoCo Warp's
 #             choices), once warp-lang is installed
-#             (benchmarks/gpu/setup_warp.sh: .warpA in one call, .warpB in the next; before
+#             (benchmarks/gpu/setup_warp.sh: .warpA, .warpB, ... in consecutive calls; before
 #             that the part is recorded as skipped, and everything else is measured);
 #   support1  mjx_jax's pours with a frictionless table and floor (--support-condim 1: their
 #             contacts join the capped condim-1 group, 507 instead of 1,307 constraint rows);
@@ -23,7 +23,7 @@
 # DEMO_BATCH=400, DEMO_COMPARE=32, LIMIT_S: every part's limit, TINY=1: the CPU smoke configuration; PYTHON
 # names the interpreter, OUT the folder)
 source benchmarks/gpu/setup.sh
-if [ -d .warpA ] || [ -d .warpB ] || [ -f /tmp/warp/site_ok ]; then
+if compgen -G ".warp[A-Z]" > /dev/null || [ -f /tmp/warp/site_ok ]; then
   source benchmarks/gpu/setup_warp.sh
 fi
 py=${PYTHON:-python}
@@ -51,7 +51,7 @@ part() {  # part NAME LIMIT_S COMMAND...: its report in $parts_dir/NAME.json
 
 have_warp() {  # have_warp NAME: true with warp-lang importable, else NAME is recorded as skipped
   "$py" -c "import warp" 2> /dev/null && return 0
-  echo "warp-lang is not installed (carry .warpA, then .warpB: benchmarks/gpu/pack_warp.sh)" \
+  echo "warp-lang is not installed (carry .warpA, .warpB, ... in consecutive calls: benchmarks/gpu/pack_warp.sh)" \
     > "$parts_dir/$1.skipped"
   return 1
 }

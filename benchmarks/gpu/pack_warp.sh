@@ -1,16 +1,20 @@
 #!/usr/bin/env bash
-# Packs warp-lang (MJX's Warp implementation) for a device whose calls carry at most 64 MiB:
-# the ~150 MB wheel without its CPU compiler (warp-clang.so), examples and tests, warp.so
-# xz-compressed (~81 MB), in two folders that travel with two consecutive calls of a warm
-# machine: .warpA (28 MB, beside the ~29 MB of .whl and the ~4 MB tree) and .warpB. On the device,
-# `source benchmarks/gpu/setup_warp.sh` in each call; the second one installs it.
+# Packs warp-lang (MJX's Warp implementation) for a device whose calls carry at most 64 MiB
+# (the working tree, tracked and untracked-not-ignored files, plus the carried folders): the
+# ~150 MB wheel without its CPU compiler (warp-clang.so), examples and tests, warp.so
+# xz-compressed (~81 MB), split over folders .warpA, .warpB, ... that travel with consecutive
+# calls of a warm machine. Each folder is sized to fit beside the tree as it is now (less
+# MARGIN_MB, default 4, for results written meanwhile); .warpA also beside .whl (the MuJoCo
+# wheels of the first call). .warpA/warp_parts lists every folder's files. On the device,
+# `source benchmarks/gpu/setup_warp.sh` in each call; the call that completes the set installs it.
 # Usage: bash benchmarks/gpu/pack_warp.sh [VERSION]   (default: the warp-lang that the installed
-# mujoco-mjx[warp] pins; PYTHON names the interpreter that has it, default .venv/bin/python)
+# mujoco-mjx[warp] pins; PYTHON names the interpreter that has it, default .venv/bin/python;
+# LIMIT_MB the device's carry limit in MiB, default 64)
 set -euo pipefail
 version=${1:-$("${PYTHON:-.venv/bin/python}" -c "
 from importlib.metadata import requires
 print(next(r.split('==')[1].split(';')[0].strip() for r in requires('mujoco-mjx') if r.startswith('warp-lang==')))")}
-echo "warp-lang $version" 
+echo "warp-lang $version"
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
@@ -19,9 +23,6 @@ mkdir "$work/x"
 (cd "$work/x" && unzip -q ../warp_lang-*.whl \
   && rm -rf warp/bin/warp-clang.so warp/examples warp/tests \
   && mv warp/bin/warp.so ../warp.so && tar -cJf ../warp_rest.tar.xz .)
-rm -rf .warpA .warpB && mkdir .warpA .warpB
-sha256sum "$work/warp.so" | cut -d' ' -f1 > .warpA/warp_so.sha256
-xz -T0 -6 -c "$work/warp.so" | split -b 28000000 -d -a 1 - "$work/warp.so.xz.part"
-mv "$work/warp.so.xz.part0" .warpA/
-mv "$work"/warp.so.xz.part[1-9] "$work/warp_rest.tar.xz" .warpB/
-du -sh .warpA .warpB
+xz -T0 -6 -c "$work/warp.so" > "$work/warp.so.xz"
+rm -rf .warp[A-Z] && { git ls-files -z; git ls-files -z --others --exclude-standard; } > "$work/tree"
+python3 benchmarks/gpu/split_warp.py "$work" "${LIMIT_MB:-64}" "${MARGIN_MB:-4}"
