@@ -53,6 +53,8 @@ VARIANTS = {
     "faster-condim1-support": {**PHYSICS_PRESETS["faster"], "support_condim": 1},
     # bodies at rest are put to sleep and skipped (MuJoCo's default sleep tolerance)
     "faster-sleep": {**PHYSICS_PRESETS["faster"], "mujoco_flags": (("sleep", "enable"),)},
+    # the parked particles taken out of the simulation (no contacts, gravity compensated)
+    "faster-frozen-parked": {**PHYSICS_PRESETS["faster"], "freeze_parked": True},
 }
 
 

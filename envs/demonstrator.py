@@ -179,7 +179,7 @@ def demonstrate(
         return demonstrate_mjx(env, contexts, seed, params, record_states=record_states)
     b, p, n_active, desired, h, q_init, qpos0 = start(env, contexts, seed, params)
     state = mujoco_c.initial_state(env, qpos0, q_init, h)
-    stepper = mujoco_c.CpuStepper(env, h)
+    stepper = mujoco_c.CpuStepper(env, h, n_active)
     n = env.n_particles
     active = np.arange(n)[None] < n_active[:, None]
     tau = drag_time_constant(env)

@@ -23,11 +23,15 @@ class CpuStepper:
     (threads over the batch). Shared by ``PouringEnv`` and the demonstrator, so that a
     recorded demonstration replays exactly."""
 
-    def __init__(self, env, grasp_height) -> None:
+    def __init__(self, env, grasp_height, n_active=None) -> None:
         from mujoco import rollout
 
         self.env = env
-        self.models = [env.model_for(x) for x in np.asarray(grasp_height).reshape(-1)]
+        h = np.asarray(grasp_height, dtype=float).reshape(-1)
+        n = [None] * len(h) if n_active is None else np.asarray(n_active).reshape(-1)
+        # one model per environment: its grasp height and, with physics.freeze_parked, its
+        # active particles (the models share their sizes, so rollout takes them as a list)
+        self.models = [env.model_for(x, k) for x, k in zip(h, n, strict=True)]
         n = len(self.models)
         self.nthread = max(1, min(env.nthread, n))
         self.datas = [mujoco.MjData(self.models[0]) for _ in range(self.nthread)]
@@ -122,7 +126,7 @@ def rollout(
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """MuJoCo C pours of prepared inputs (``PouringEnv.prepare``): counts (B, 3) and the
     recorded qpos (B, R, nq) or None."""
-    stepper = CpuStepper(env, h)
+    stepper = CpuStepper(env, h, n_active)
     state = initial_state(env, qpos0, q_init, h)
     rec = [qpos0.copy()] if record_every else None
     q_prev = q_init

@@ -88,6 +88,11 @@ class PhysicsConfig:
         mujoco_flags: MuJoCo ``<flag>`` settings as ``(name, "enable" | "disable")`` pairs,
             e.g. ``(("island", "disable"),)``; names from ``MUJOCO_FLAGS``. MuJoCo C applies
             them all; MJX and MuJoCo Warp read the ones they implement.
+        freeze_parked: MuJoCo C only: the particles a pour leaves parked (beyond its
+            ``n_active``) collide with nothing and have their gravity compensated, so they stay
+            at their parking places exactly and cost no contacts (each parked ball otherwise
+            rests on the floor with a frictional contact of 4 rows). A model per particle
+            count; MJX and MuJoCo Warp, one model for the whole batch, ignore it.
     """
 
     solver: str = "Newton"
@@ -107,6 +112,7 @@ class PhysicsConfig:
     warp_broadphase: str | None = None
     support_condim: int = 3
     mujoco_flags: tuple[tuple[str, str], ...] = ()
+    freeze_parked: bool = False
 
     def __post_init__(self):
         if self.support_condim not in (1, 3):

@@ -225,7 +225,16 @@ class PouringEnv:
         self.impl = impl
         self.cpu_share = float(cpu_share)
         self.ik_iterations = int(ik_iterations)
-        self._models: dict[float, mujoco.MjModel] = {DEFAULT_GRASP_HEIGHT: self.model}
+        self._models: dict[tuple[float, int | None], mujoco.MjModel] = {
+            (DEFAULT_GRASP_HEIGHT, None): self.model
+        }
+        #: body ids of particle0, particle1, ... (particle i is active when i < n_active)
+        self._particle_bodies = np.array(
+            [
+                mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, f"particle{i}")
+                for i in range(self.n_particles)
+            ]
+        )
         self._mjx: MjxEngine | None = None
 
     # ---------------------------------------------------------------- contexts / inputs
@@ -351,12 +360,26 @@ class PouringEnv:
             out[b, scene.N_ARM :] = p.ravel()
         return out
 
-    def model_for(self, grasp_height: float) -> mujoco.MjModel:
-        """MuJoCo C model with the pitcher held at ``grasp_height`` (cached)."""
-        key = float(grasp_height)
+    def model_for(self, grasp_height: float, n_active: int | None = None) -> mujoco.MjModel:
+        """MuJoCo C model with the pitcher held at ``grasp_height`` (cached). With
+        ``physics.freeze_parked`` and ``n_active`` given, the particles from ``n_active`` on
+        collide with nothing and float where they are parked (gravity compensated); the
+        model's sizes, and so its states, are those of ``self.model`` either way."""
+        frozen = (
+            int(n_active)
+            if self.physics.freeze_parked and n_active is not None and n_active < self.n_particles
+            else None
+        )
+        key = (float(grasp_height), frozen)
         if key not in self._models:
             m = copy.deepcopy(self.model)
-            m.body_pos[scene.PITCHER_BODY_ID] = kinematics.pitcher_body_pos(key)
+            m.body_pos[scene.PITCHER_BODY_ID] = kinematics.pitcher_body_pos(key[0])
+            if frozen is not None:
+                parked = self._particle_bodies[frozen:]
+                m.body_gravcomp[parked] = 1.0
+                geoms = np.isin(m.geom_bodyid, parked)
+                m.geom_contype[geoms] = 0
+                m.geom_conaffinity[geoms] = 0
             self._models[key] = m
         return self._models[key]
 

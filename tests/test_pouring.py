@@ -629,3 +629,41 @@ def test_warp_graph_mode_is_a_checked_physics_setting():
     assert physics.default_config().replace(warp_graph_mode="WARP_STAGED").warp_graph_mode
     with pytest.raises(ValueError, match="warp_graph_mode must be one of"):
         physics.PhysicsConfig(warp_graph_mode="staged")
+
+
+def test_frozen_parked_particles_stay_parked_touch_nothing_and_leave_the_pour():
+    """``freeze_parked``: a pour's parked particles keep their parking places exactly and
+    make no contact, while without it they rest on the floor (sinking into it by the contact's
+    softness); the active particles still pour and every ball is counted."""
+    kw = dict(n_particles=20, duration=1.5, physics="faster")
+    c = np.array([[1.0], [0.25]])  # 20 active; 5 active and 15 parked
+    runs = {}
+    for freeze in (False, True):
+        env = PouringEnv("1d", "cpu", freeze_parked=freeze, **kw)
+        x = np.stack([_ramp(env, 135, 1.0)] * 2)[..., None]
+        runs[freeze] = (env, env.rollout(c, x, record_every=25))
+    env, res = runs[True]
+    parked = res.qpos[1, :, 7 + 3 * 5 :]
+    np.testing.assert_array_equal(parked, np.broadcast_to(parked[0], parked.shape))
+    sunk = runs[False][1].qpos[1, -1, 7 + 3 * 5 :] - parked[0]
+    assert np.abs(sunk).max() > 1e-5  # resting on the floor, the same balls move
+    for freeze, (_, r) in runs.items():
+        np.testing.assert_array_equal(r.in_mug + r.in_pitcher + r.spilled, [20, 5], err_msg=freeze)
+        assert r.in_pitcher[1] == 0 and r.in_mug[1] + r.spilled[1] == 5
+    # the frozen model: parked geoms collide with nothing, the state sizes are unchanged
+    m = env.model_for(0.5, 5)
+    assert m is env.model_for(0.5, 5) and m is not env.model_for(0.5, 20)
+    assert mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS) == mujoco.mj_stateSize(
+        env.model, mujoco.mjtState.mjSTATE_FULLPHYSICS
+    )
+    q = res.qpos[1, -1].copy()  # the poured balls rest in the mug or on the table
+    q[7 + 3 * 5 + 2 :: 3] -= 0.002  # every parked ball 2 mm into the floor
+    parked_geoms = set(np.flatnonzero(np.isin(m.geom_bodyid, env._particle_bodies[5:])))
+    touching = {}
+    for label, model in (("frozen", m), ("base", env.model)):
+        d = mujoco.MjData(model)
+        d.qpos[:] = q
+        mujoco.mj_forward(model, d)
+        touching[label] = {int(g) for k in range(d.ncon) for g in d.contact[k].geom}
+    assert touching["frozen"] and not touching["frozen"] & parked_geoms
+    assert touching["base"] & parked_geoms == parked_geoms
