@@ -216,8 +216,8 @@ def check_args(a: argparse.Namespace) -> None:
             raise SystemExit(f"error: --eval-at: {e}") from None
     if a.mean_precision_prior is not None and not a.mean_precision_prior > 0:
         raise SystemExit("error: --mean-precision-prior must be > 0")
-    if a.density_weight is not None and not a.density_weight >= 0:
-        raise SystemExit("error: --density-weight must be >= 0")
+    if a.density_weight is not None and not 0 <= a.density_weight < math.inf:
+        raise SystemExit("error: --density-weight must be a finite number >= 0")
     if a.batch < 1:
         raise SystemExit(f"error: --batch must be >= 1, got {a.batch}")
     if a.stall_timeout is not None and not (

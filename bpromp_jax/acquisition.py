@@ -95,10 +95,14 @@ grid_entropy = entropy.epistemic_entropy
 
 
 def argmax_grid(values: Array, exclude: Array | None = None) -> Array:
-    """Index of the largest value (G,), skipping ``exclude`` (G,) bool; first on ties."""
-    if exclude is not None:
-        values = jnp.where(exclude, -jnp.inf, values)
-    return jnp.argmax(values)
+    """Index of the largest value (G,), skipping ``exclude`` (G,) bool; first on ties. When
+    every allowed value is -inf, the first allowed index (never an excluded one while any
+    candidate is allowed)."""
+    if exclude is None:
+        return jnp.argmax(values)
+    masked = jnp.where(exclude, -jnp.inf, values)
+    best = jnp.argmax(masked)
+    return jnp.where(masked[best] == -jnp.inf, jnp.argmax(~exclude), best)
 
 
 @functools.partial(jax.jit, static_argnames=("alpha", "bound", "dof_margin"))

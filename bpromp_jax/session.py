@@ -669,7 +669,8 @@ class TeachingSession:
         """Fit and choose the context to demonstrate next (Algorithm 1): the argmax of the
         epistemic entropy H_lower over the grid, or by continuous search in the box. With
         ``count`` q > 1, q contexts for one round of demonstrations (beyond the paper:
-        :meth:`BayesianProMP.next_contexts`, the kriging-believer rule, distinct grid points).
+        :meth:`BayesianProMP.next_contexts`, the kriging-believer rule: distinct grid points on the
+        grid; in the box nothing but the believed demonstrations keeps them apart).
 
         Also records the uncertainty metrics in history.json (one entry per data state and
         seed: a second ``next`` on the same demonstrations replaces it) and, with ``plot``, writes

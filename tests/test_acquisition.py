@@ -48,6 +48,25 @@ def test_exclusion_skips_demonstrated_contexts(x64, models):
     assert int(second) == int(np.argsort(np.asarray(values))[-2])
 
 
+@pytest.mark.parametrize(
+    ("values", "exclude", "expected"),
+    [
+        ([1.0, 3.0, 2.0, 3.0], [False, False, False, False], 1),  # first on ties
+        ([1.0, 3.0, 2.0, 3.0], [False, True, False, False], 3),
+        ([5.0, -np.inf, -np.inf, -np.inf], [True, False, False, False], 1),  # never excluded 0
+        ([np.nan] * 4, [True, True, False, False], 2),  # NaN scores: the first allowed
+        ([-np.inf, 2.0, np.nan, 1.0], [True, True, True, False], 3),
+    ],
+)
+def test_argmax_never_returns_an_excluded_candidate_while_one_is_allowed(values, exclude, expected):
+    from bpromp_jax.strategies._base import _pick
+
+    v, e = jnp.asarray(values), jnp.asarray(exclude)
+    assert int(_pick(v, e)) == expected
+    if not np.isnan(values).any():
+        assert int(acquisition.argmax_grid(v, e)) == expected
+
+
 @pytest.mark.parametrize("dc", [1, 2])
 def test_continuous_search_finds_at_least_the_grid_maximum(x64, models, dc):
     model = models[dc]

@@ -46,11 +46,16 @@ def test_one_request_is_select_on_fit_with_the_documented_keys(x64, name):
 
 
 @settings(
-    max_examples=5, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
-@given(q=st.sampled_from([2, 5]), seed=st.integers(0, 1000), n_excluded=st.integers(0, 12))
-def test_a_batch_never_repeats_a_context_or_returns_an_excluded_one(x64, q, seed, n_excluded):
-    strategy = _make("ours")
+@given(
+    name=st.sampled_from(list(strategies.STRATEGIES)),
+    q=st.sampled_from([2, 5]),
+    seed=st.integers(0, 1000),
+    n_excluded=st.integers(0, 12),
+)
+def test_a_batch_never_repeats_a_context_or_returns_an_excluded_one(x64, name, q, seed, n_excluded):
+    strategy = _make(name)
     X, n, prior = _data(seed=seed % 7)
     rng = np.random.default_rng(seed)
     exclude = np.zeros(len(GRID), bool)
@@ -109,7 +114,7 @@ def test_bad_batch_sizes_are_refused():
 BOUNDS = np.array([[0.05, 1.0]])
 
 
-@pytest.mark.parametrize("name", ["ours", "random"])
+@pytest.mark.parametrize("name", ["ours", "ours_density", "random"])
 def test_a_round_in_the_box_starts_with_the_single_request(x64, name):
     """``select_batch_in_box``: q = 1 is ``select_in_box`` on ``fit`` with the documented keys;
     every pick lies in the box; vmapped over repetitions it gives each one's own round."""
@@ -123,9 +128,9 @@ def test_a_round_in_the_box_starts_with_the_single_request(x64, name):
     keys = jax.random.split(jax.random.key(5), 2)
     data = [_data(n=m, seed=s) for m, s in ((3, 1), (5, 2))]
     Xs, ns = jnp.stack([d[0] for d in data]), jnp.stack([d[1] for d in data])
-    rounds = jax.vmap(lambda k, x, m: strategy.select_batch_in_box(k, x, m, prior, BOUNDS, 3))(
-        keys, Xs, ns
-    )
+    rounds = jax.jit(
+        jax.vmap(lambda k, x, m: strategy.select_batch_in_box(k, x, m, prior, BOUNDS, 3))
+    )(keys, Xs, ns)
     assert rounds.shape == (2, 3, DC)
     assert np.all((rounds >= 0.05) & (rounds <= 1.0))
     for r in range(2):
@@ -144,3 +149,15 @@ def test_believing_a_request_in_the_box_moves_the_next_one_away(x64):
         strategy.select_batch_in_box(jax.random.key(0), X, n, prior, BOUNDS, 0)
     with pytest.raises(ValueError, match="bounds"):
         strategy.select_batch_in_box(jax.random.key(0), X, n, prior, np.array([[1.0, 0.0]]), 2)
+
+
+def test_a_dense_round_in_the_box_stays_among_the_demonstrations(x64):
+    """Ours-density with a heavy density term (lambda = 10) in the box: every pick of a round of
+    3 lies among the demonstrations (contexts 0.3-0.6), where Ours asks at the border."""
+    X, n, prior = _data()
+    key = jax.random.key(6)
+    dense = strategies.make_strategy("ours_density", DC, density_weight=10.0, n_starts=4)
+    picks = np.asarray(dense.select_batch_in_box(key, X, n, prior, BOUNDS, 3))[:, 0]
+    assert np.all((picks > 0.2) & (picks < 0.7)), picks
+    border = np.asarray(_make("ours").select_batch_in_box(key, X, n, prior, BOUNDS, 1))[0, 0]
+    assert border < 0.2 or border > 0.9, border

@@ -241,6 +241,12 @@ def test_next_contexts_are_distinct_believed_requests():
         model.next_contexts(39, grid=grid, exclude=exclude)
     with pytest.raises(ValueError, match="q must be an integer"):
         model.next_contexts(0, grid=grid)
+    # in the box: q = 1 is the continuous next_context, q = 3 stays inside the box
+    box = [[0.05, 1.0]]
+    kw = dict(bounds=box, n_starts=4, n_steps=30, random_state=2)
+    np.testing.assert_allclose(model.next_contexts(1, **kw)[0], model.next_context(**kw))
+    in_box = model.next_contexts(3, **kw)
+    assert in_box.shape == (3, 1) and np.all((in_box >= 0.05) & (in_box <= 1.0))
 
 
 def test_the_paper_prior_is_diagonal_with_its_standard_deviations():

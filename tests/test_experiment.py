@@ -369,7 +369,8 @@ def cli(*args):
         (["--strategies", "ours,ours"], "--strategies repeats a strategy: ours,ours"),
         (["--initial", "200"], "database holds 100 contexts, fewer than --initial"),
         (["--stop-after", "-1"], "--stop-after must be >= 1"),
-        (["--density-weight", "-1"], "--density-weight must be >= 0"),
+        (["--density-weight", "-1"], "--density-weight must be a finite number >= 0"),
+        (["--density-weight", "inf"], "--density-weight must be a finite number >= 0"),
         (["--batch", "0"], "--batch must be >= 1"),
         (["--stall-timeout", "-5"], "--stall-timeout must be >= 0"),
         (["--stall-timeout", "nan"], "--stall-timeout must be >= 0"),
@@ -535,6 +536,21 @@ def test_the_density_weight_is_recorded_only_where_it_is_set():
     ).to_dict()
     assert with_density["density_weight"] == 0.3
     assert with_density["strategies"] == ["ours", "ours_density"]
+
+
+def test_the_runner_passes_the_density_weight_to_ours_density(tmp_path, x64):
+    """Ours-density at lambda = 0, first in its run, asks what Ours asks first in its run (the
+    same keys); a heavy lambda changes the requests. So the runner's lambda reaches the
+    strategy."""
+    base = {**CONFIG.to_dict(), "predictions": ("mixture_mean",)}
+
+    def requests(name, strategies, **kw):
+        config = experiment.ExperimentConfig(**{**base, "strategies": strategies, **kw})
+        return run(tmp_path, name, config).next_index[0]
+
+    ours = requests("ours", ("ours",))
+    np.testing.assert_array_equal(requests("zero", ("ours_density",), density_weight=0.0), ours)
+    assert not np.array_equal(requests("heavy", ("ours_density",), density_weight=50.0), ours)
 
 
 def test_the_watchdog_allows_each_evaluation_its_pours():

@@ -96,7 +96,7 @@ def test_a_larger_density_weight_asks_nearer_the_demonstrations(x64):
     assert value >= np.asarray(scores).max() - 1e-3 * abs(float(value))  # the grid's best
 
 
-@pytest.mark.parametrize("bad", [-0.5, float("nan"), "1"])
+@pytest.mark.parametrize("bad", [-0.5, float("nan"), float("inf"), True, "1"])
 def test_a_bad_density_weight_is_refused(bad):
     with pytest.raises(ValueError, match="density_weight"):
         strategies.make_strategy("ours_density", 1, density_weight=bad)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import ClassVar
 
 import jax
@@ -197,8 +198,9 @@ class OursDensity(Ours):
 
     def __post_init__(self):
         super().__post_init__()
-        if not (isinstance(self.density_weight, (int, float)) and self.density_weight >= 0.0):
-            raise ValueError(f"density_weight must be a number >= 0, got {self.density_weight!r}")
+        w = self.density_weight
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 <= w < math.inf:
+            raise ValueError(f"density_weight must be a finite number >= 0, got {w!r}")
 
     def score(self, model: ConditionalModel, contexts: Array) -> Array:
         """H_lower(c) + lambda log p(c) at each context (M, D_c); (M,)."""
