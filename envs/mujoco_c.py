@@ -23,15 +23,18 @@ class CpuStepper:
     (threads over the batch). Shared by ``PouringEnv`` and the demonstrator, so that a
     recorded demonstration replays exactly."""
 
-    def __init__(self, env, grasp_height, n_active=None) -> None:
+    def __init__(
+        self, env: PouringEnv, grasp_height: np.ndarray, n_active: np.ndarray | None = None
+    ) -> None:
+        """``grasp_height`` (B,) and, for ``physics.freeze_parked``, ``n_active`` (B,)."""
         from mujoco import rollout
 
         self.env = env
         h = np.asarray(grasp_height, dtype=float).reshape(-1)
-        n = [None] * len(h) if n_active is None else np.asarray(n_active).reshape(-1)
+        active = [None] * len(h) if n_active is None else np.asarray(n_active).reshape(-1)
         # one model per environment: its grasp height and, with physics.freeze_parked, its
         # active particles (the models share their sizes, so rollout takes them as a list)
-        self.models = [env.model_for(x, k) for x, k in zip(h, n, strict=True)]
+        self.models = [env.model_for(x, k) for x, k in zip(h, active, strict=True)]
         n = len(self.models)
         self.nthread = max(1, min(env.nthread, n))
         self.datas = [mujoco.MjData(self.models[0]) for _ in range(self.nthread)]
