@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -120,7 +121,20 @@ def select_from_grid(
     return index, grid[index], values
 
 
-@functools.partial(jax.jit, static_argnames=("density_weight", "alpha", "bound", "dof_margin"))
+def _log_density_at(
+    model: ConditionalModel, c: Array, log_density: Callable[[Array], Array] | None
+) -> Array:
+    """log rho(c) at one context (D_c,): the user's ``log_density`` or, for None, the BGMM's
+    context marginal (Eq. 6); ()."""
+    if log_density is None:
+        return predictive.context_log_density(model, c)
+    c = c.astype(jnp.result_type(c, model.context_means))  # in the model's precision
+    return jnp.asarray(log_density(c), c.dtype).reshape(())
+
+
+@functools.partial(
+    jax.jit, static_argnames=("density_weight", "alpha", "bound", "dof_margin", "log_density")
+)
 def information_density(
     model: ConditionalModel,
     contexts: Array,
@@ -128,17 +142,20 @@ def information_density(
     alpha: float = 0.5,
     bound: str = "lower",
     dof_margin: float = DOF_MARGIN,
+    log_density: Callable[[Array], Array] | None = None,
 ) -> Array:
-    """H(c) + lambda log p(c) at contexts (M, D_c); (M,) (docs/method.md, Sec. 11).
+    """H(c) + lambda log rho(c) at contexts (M, D_c); (M,) (docs/method.md, Sec. 11).
 
     The paper's remedy for requests at the border (Sec. V-B), after Settles & Craven's
-    information density: the epistemic entropy bound weighted by the density p(c) of the
-    demonstrated contexts (:func:`bpromp_jax.predictive.context_log_density`, Eq. 6), in nats both;
+    information density: the epistemic entropy bound weighted by a density rho of the contexts
+    of interest, in nats both. rho is the density of the demonstrated contexts
+    (:func:`bpromp_jax.predictive.context_log_density`, Eq. 6) unless ``log_density``, a JAX
+    function of one context (D_c,) -> () (e.g. where the robot will be asked to act), is given;
     lambda = ``density_weight`` = 0 is the paper's acquisition.
     """
     h = entropy.epistemic_entropy(model, contexts, alpha, bound, dof_margin)
     if density_weight:
-        log_p = jax.vmap(predictive.context_log_density, in_axes=(None, 0))(model, contexts)
+        log_p = jax.vmap(_log_density_at, in_axes=(None, 0, None))(model, contexts, log_density)
         h = h + density_weight * log_p
     return h
 
@@ -153,6 +170,7 @@ def information_density(
         "bound",
         "dof_margin",
         "density_weight",
+        "log_density",
     ),
 )
 def continuous_search(
@@ -167,10 +185,11 @@ def continuous_search(
     dof_margin: float = DOF_MARGIN,
     initial: Array | None = None,
     density_weight: float = 0.0,
+    log_density: Callable[[Array], Array] | None = None,
 ) -> tuple[Array, Array]:
     """Maximise H(c) in the box ``bounds`` (D_c, 2) by projected gradient ascent; with
-    ``density_weight`` lambda > 0, the information-density score H(c) + lambda log p(c)
-    (:func:`information_density`).
+    ``density_weight`` lambda > 0, the information-density score H(c) + lambda log rho(c)
+    (:func:`information_density`; ``log_density`` as there).
 
     ``n_starts`` uniform random starts (plus optional ``initial`` (S, D_c) starts, e.g. the best
     grid point) run Adam on -H in a box-normalised coordinate, each step followed by a
@@ -187,7 +206,7 @@ def continuous_search(
         c = lo + u * width
         h = entropy.entropy_at(model, geom, c, alpha, bound, dof_margin)
         if density_weight:  # static: lambda = 0 is the paper's objective, term and all
-            h = h + density_weight * predictive.context_log_density(model, c)
+            h = h + density_weight * _log_density_at(model, c, log_density)
         return h
 
     starts = jax.random.uniform(key, (n_starts, bounds.shape[0]), dtype=bounds.dtype)

@@ -96,6 +96,34 @@ def test_a_larger_density_weight_asks_nearer_the_demonstrations(x64):
     assert value >= np.asarray(scores).max() - 1e-3 * abs(float(value))  # the grid's best
 
 
+def _near_0_8(c):
+    """A user's density of the contexts of interest: N(0.8, 0.05^2) over the 1-D box."""
+    return jax.scipy.stats.norm.logpdf(c[0], 0.8, 0.05)
+
+
+def test_a_user_given_density_pulls_the_requests_towards_it(x64):
+    """With ``log_density``, rho is the user's density instead of the demonstrations': the
+    grid scores are H + lambda log rho with rho from SciPy, and a heavy lambda asks near the
+    user's 0.8 on the grid and in the box, away from the demonstrations in [0.3, 0.5]."""
+    _, model = _fitted("ours")
+    strategy, _ = _fitted(
+        "ours_density", density_weight=10.0, log_density=_near_0_8, n_starts=8, n_steps=50
+    )
+    index, scores = strategy.select(jax.random.key(0), model, GRID, jnp.zeros(len(GRID), bool))
+    h = np.asarray(strategies.make_strategy("ours", 1).score(model, GRID))
+    ref = h + 10.0 * stats.norm(0.8, 0.05).logpdf(np.asarray(GRID[:, 0]))
+    np.testing.assert_allclose(scores, ref, rtol=1e-10, atol=1e-8)
+    assert abs(float(GRID[index, 0]) - 0.8) < 0.1
+    box = float(strategy.select_in_box(jax.random.key(1), model, BOX)[0])
+    assert abs(box - 0.8) < 0.1, box
+    # jit and vmap over repetitions take it as static configuration
+    keys = jax.random.split(jax.random.key(2), 2)
+    picks = jax.jit(jax.vmap(lambda k: strategy.select_in_box(k, model, BOX)))(keys)
+    assert np.all(np.abs(np.asarray(picks) - 0.8) < 0.1), picks
+    with pytest.raises(ValueError, match="log_density"):
+        strategies.make_strategy("ours_density", 1, log_density=0.8)
+
+
 @pytest.mark.parametrize("bad", [-0.5, float("nan"), float("inf"), True, "1"])
 def test_a_bad_density_weight_is_refused(bad):
     with pytest.raises(ValueError, match="density_weight"):

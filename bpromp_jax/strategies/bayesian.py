@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Callable
 from typing import ClassVar
 
 import jax
@@ -148,6 +149,9 @@ class Ours(_BGMMStrategy):
     def _density_weight(self) -> float:
         return 0.0
 
+    def _log_density(self) -> Callable[[Array], Array] | None:
+        return None
+
     @_method_jit
     def _select(
         self, key: Array, model: ConditionalModel, candidates: Array, exclude: Array
@@ -174,6 +178,7 @@ class Ours(_BGMMStrategy):
             dof_margin=self.dof_margin,
             initial=best[None],
             density_weight=self._density_weight(),
+            log_density=self._log_density(),
         )
         return jnp.clip(context, bounds[:, 0], bounds[:, 1])
 
@@ -191,25 +196,41 @@ class OursDensity(Ours):
     Attributes (besides :class:`Ours`'s):
         density_weight: lambda >= 0, in nats of entropy per nat of log density (default 1:
             equal weight, fixed before any experiment).
+        log_density: None for the BGMM's density of the demonstrated contexts, or a density of
+            the contexts of interest given by the user: a JAX function of one context (D_c,)
+            -> () log rho(c), differentiable for the box search; it is part of the static
+            configuration (compare and hash it by identity: define it once).
     """
 
     name: ClassVar[str] = "ours_density"
     density_weight: float = 1.0
+    log_density: Callable[[Array], Array] | None = None
 
     def __post_init__(self):
         super().__post_init__()
         w = self.density_weight
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 <= w < math.inf:
             raise ValueError(f"density_weight must be a finite number >= 0, got {w!r}")
+        if self.log_density is not None and not callable(self.log_density):
+            raise ValueError(f"log_density must be None or a function, got {self.log_density!r}")
 
     def score(self, model: ConditionalModel, contexts: Array) -> Array:
-        """H_lower(c) + lambda log p(c) at each context (M, D_c); (M,)."""
+        """H_lower(c) + lambda log rho(c) at each context (M, D_c); (M,)."""
         return acquisition.information_density(
-            model, contexts, float(self.density_weight), self.alpha, self.bound, self.dof_margin
+            model,
+            contexts,
+            float(self.density_weight),
+            self.alpha,
+            self.bound,
+            self.dof_margin,
+            self.log_density,
         )
 
     def _density_weight(self) -> float:
         return float(self.density_weight)
+
+    def _log_density(self) -> Callable[[Array], Array] | None:
+        return self.log_density
 
 
 @dataclasses.dataclass(frozen=True)
