@@ -375,6 +375,8 @@ class PouringEnv:
             m = copy.deepcopy(self.model)
             m.body_pos[scene.PITCHER_BODY_ID] = kinematics.pitcher_body_pos(key[0])
             if frozen is not None:
+                if self.model.ngravcomp == 0:  # MuJoCo skips gravcomp in such a model
+                    raise ValueError("freeze_parked needs a scene with gravity compensation")
                 parked = self._particle_bodies[frozen:]
                 m.body_gravcomp[parked] = 1.0
                 geoms = np.isin(m.geom_bodyid, parked)

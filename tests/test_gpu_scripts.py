@@ -160,6 +160,8 @@ def test_warp_parts_assemble_over_consecutive_calls_and_are_checked(tmp_path):
     src.mkdir()
     _fake_warp_parts(src, payload)
     stage, site = tmp_path / "stage", tmp_path / "site"
+    stage.mkdir()
+    (stage / "warp.so.xz.part9").write_bytes(b"left by an earlier pack")  # not listed: ignored
     calls = []
     for folder in (".warpA", ".warpB", ".warpC"):  # each call carries one folder
         call = tmp_path / f"call{folder}"

@@ -20,7 +20,8 @@ elif [ -f "$stage/warp_parts" ]; then
     echo "setup_warp.sh: part(s) collected; carry $missing in the next call" >&2
   else
     mkdir -p "$site" && tar -xJf "$stage/warp_rest.tar.xz" -C "$site" \
-      && ls "$stage"/warp.so.xz.part* | sort -V | xargs cat | xz -d > "$site/warp/bin/warp.so"
+      && awk '$2 ~ /^warp\.so\.xz\.part/ {print $2}' "$stage/warp_parts" \
+        | (cd "$stage" && xargs cat) | xz -d > "$site/warp/bin/warp.so"
     if [ "$(sha256sum "$site/warp/bin/warp.so" | cut -d' ' -f1)" = "$(cat "$stage/warp_so.sha256")" ]; then
       touch "$stage/site_ok"
       export PYTHONPATH=$site${PYTHONPATH:+:$PYTHONPATH}
