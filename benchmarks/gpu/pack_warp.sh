@@ -3,7 +3,7 @@
 # (the working tree, tracked and untracked-not-ignored files, plus the carried folders): the
 # ~150 MB wheel without its CPU compiler (warp-clang.so), examples and tests, warp.so
 # xz-compressed (~81 MB), split over folders .warpA, .warpB, ... that travel with consecutive
-# calls of a warm machine. Each folder is sized to fit beside the tree as it is now (less
+# calls of a warm machine. Each folder is sized to fit beside the tree at packing time (less
 # MARGIN_MB, default 4, for results written meanwhile); .warpA also beside .whl (the MuJoCo
 # wheels of the first call). .warpA/warp_parts lists every folder's files. On the device,
 # `source benchmarks/gpu/setup_warp.sh` in each call; the call that completes the set installs it.
