@@ -136,6 +136,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         "MJX) or faster (CG 4, 4 ms steps: ~3x in MuJoCo C); envs/SCENE.md gives the count "
         "differences",
     )
+    ap.add_argument(
+        "--freeze-parked",
+        action="store_true",
+        help="MuJoCo C evaluation pours: take the parked particles out of the simulation (no "
+        "contacts, gravity compensated; ~1.2x cheaper with faster, envs/SCENE.md); recorded "
+        "with the physics",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--precision", choices=("float32", "float64"), default="float64")
     ap.add_argument("--out", default=None, help="output folder (default outputs/al_<task>)")
@@ -220,6 +227,10 @@ def check_args(a: argparse.Namespace) -> None:
         raise SystemExit("error: --density-weight must be a finite number >= 0")
     if a.batch < 1:
         raise SystemExit(f"error: --batch must be >= 1, got {a.batch}")
+    if a.freeze_parked and a.backend == "mjx":
+        raise SystemExit(
+            "error: --freeze-parked acts on MuJoCo C pours only; --backend mjx has none"
+        )
     if a.stall_timeout is not None and not (
         math.isfinite(a.stall_timeout) and a.stall_timeout >= 0
     ):
@@ -329,6 +340,15 @@ def demonstrator_reference(a: argparse.Namespace, env, demo_env, contexts: np.nd
     return ref
 
 
+def physics_record(a: argparse.Namespace) -> dict:
+    """The evaluation physics as recorded in a run's configuration (a resume must match it);
+    ``freeze_parked`` only where set, so runs without it keep their records."""
+    record = {"preset": a.physics, **PHYSICS_PRESETS[a.physics]}
+    if a.freeze_parked:
+        record["freeze_parked"] = True
+    return record
+
+
 def build_task(a: argparse.Namespace):
     """The :class:`bpromp_jax.experiment.Task` of ``a.task`` on the pouring environment."""
     import jax
@@ -339,12 +359,14 @@ def build_task(a: argparse.Namespace):
     from envs import datasets
     from envs.pouring import PouringEnv
 
-    env = PouringEnv(a.task, a.backend, cpu_share=a.cpu_share, physics=a.physics)
+    env = PouringEnv(
+        a.task, a.backend, cpu_share=a.cpu_share, physics=a.physics, freeze_parked=a.freeze_parked
+    )
     test_contexts = test_contexts_for(a, env)
     cpu_reps = cpu_repetitions(a.backend, a.repetitions, a.cpu_share)
     basis = promp.rbf_basis(env.n_steps, N_BASIS, env.control_dim, dtype=np.float64)
     n_weights = N_BASIS * env.control_dim
-    same = a.backend == "cpu" and a.physics == "default"
+    same = a.backend == "cpu" and a.physics == "default" and not a.freeze_parked
     demo_env = env if same else PouringEnv(a.task, "cpu")  # demos: MuJoCo C, default physics
     reference = demonstrator_reference(a, env, demo_env, test_contexts)
 
@@ -371,7 +393,7 @@ def build_task(a: argparse.Namespace):
         "task": a.task,
         "backend": a.backend,
         "mujoco_c_repetitions": cpu_reps.tolist(),
-        "physics": {"preset": a.physics, **PHYSICS_PRESETS[a.physics]},
+        "physics": physics_record(a),
         "n_basis": N_BASIS,
         "n_steps": env.n_steps,
         "control_dim": env.control_dim,

@@ -372,6 +372,7 @@ def cli(*args):
         (["--density-weight", "-1"], "--density-weight must be a finite number >= 0"),
         (["--density-weight", "inf"], "--density-weight must be a finite number >= 0"),
         (["--batch", "0"], "--batch must be >= 1"),
+        (["--backend", "mjx", "--freeze-parked"], "--freeze-parked acts on MuJoCo C pours only"),
         (["--stall-timeout", "-5"], "--stall-timeout must be >= 0"),
         (["--stall-timeout", "nan"], "--stall-timeout must be >= 0"),
     ],
@@ -551,6 +552,16 @@ def test_the_runner_passes_the_density_weight_to_ours_density(tmp_path, x64):
     ours = requests("ours", ("ours",))
     np.testing.assert_array_equal(requests("zero", ("ours_density",), density_weight=0.0), ours)
     assert not np.array_equal(requests("heavy", ("ours_density",), density_weight=50.0), ours)
+
+
+def test_freeze_parked_is_recorded_with_the_physics_only_where_set():
+    from benchmarks import active_learning
+
+    plain = active_learning.physics_record(active_learning.parse_args(["--physics", "faster"]))
+    assert plain == {"preset": "faster", "solver": "CG", "iterations": 4, "ls_iterations": 4,
+                     "timestep": 0.004}  # fmt: skip
+    frozen = active_learning.parse_args(["--physics", "faster", "--freeze-parked"])
+    assert active_learning.physics_record(frozen) == {**plain, "freeze_parked": True}
 
 
 def test_the_watchdog_allows_each_evaluation_its_pours():
