@@ -22,3 +22,12 @@ def test_active_loop_example_lowers_the_entropy():
     assert len(h) == 4 and np.all(np.isfinite(h))
     assert h[-1] < h[0]
     assert all(np.isfinite(v) and v < 1.0 for v in out["errors"].values())
+
+
+def test_density_of_interest_example_asks_where_the_user_density_is():
+    from examples import density_of_interest
+
+    out = density_of_interest.main(n_rounds=4)
+    assert np.all((out["ours_density"] > 0.65) & (out["ours_density"] < 0.95)), out
+    border = (out["ours"] < 0.1) | (out["ours"] > 0.9)
+    assert border.sum() >= 2, out  # the paper's acquisition: the ends of the box
