@@ -25,7 +25,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from bpromp_jax import acquisition, entropy, predictive, promp
 from bpromp_jax.mixture import BayesianGaussianMixture
-from bpromp_jax.validation import check_box, check_finite, check_int
+from bpromp_jax.validation import check_box, check_density_weight, check_finite, check_int
 
 
 class TrajectoryDistribution(NamedTuple):
@@ -428,15 +428,20 @@ class BayesianProMP(BaseEstimator):
         n_starts: int = 32,
         n_steps: int = 100,
         random_state: int | np.random.RandomState | None = None,
+        density_weight: float = 0.0,
     ) -> np.ndarray:
         """The context to demonstrate next: argmax of H_lower over ``grid`` (G, D_c), or by
         continuous search in ``bounds`` (D_c, 2) (default: ``context_bounds``).
 
         ``exclude`` (G,) bool marks grid points not to propose (e.g. already demonstrated).
+        ``density_weight`` lambda > 0 (beyond the paper) maximises the information density
+        H_lower(c) + lambda log p(c) instead, p the density of the demonstrated contexts
+        (docs/method.md, Sec. 11); 0 is the paper's acquisition.
         """
         check_is_fitted(self)
         check_int("n_starts", n_starts, 1)
         check_int("n_steps", n_steps, 0)
+        lam = check_density_weight(density_weight)
         if grid is not None:
             g, _ = self._conditioned(grid)
             ex = None
@@ -447,9 +452,13 @@ class BayesianProMP(BaseEstimator):
                 if np.all(ex):
                     raise ValueError("every grid point is excluded")
                 ex = jnp.asarray(ex)
-            _, context, _ = acquisition.select_from_grid(
-                self.model_, g, ex, alpha=float(self.alpha)
-            )
+            if lam:
+                scores = acquisition.information_density(self.model_, g, lam, float(self.alpha))
+                context = g[acquisition.argmax_grid(scores, ex)]
+            else:
+                _, context, _ = acquisition.select_from_grid(
+                    self.model_, g, ex, alpha=float(self.alpha)
+                )
             return np.asarray(context, dtype=float)
         b = self._bounds(self.n_context_) if bounds is None else check_box(bounds, self.n_context_)
         if b is None:
@@ -470,6 +479,7 @@ class BayesianProMP(BaseEstimator):
             n_starts=int(n_starts),
             n_steps=int(n_steps),
             alpha=float(self.alpha),
+            density_weight=lam,
         )
         return np.asarray(context, dtype=float)
 
@@ -483,6 +493,7 @@ class BayesianProMP(BaseEstimator):
         n_starts: int = 32,
         n_steps: int = 100,
         random_state: int | np.random.RandomState | None = None,
+        density_weight: float = 0.0,
     ) -> np.ndarray:
         """``q`` contexts for one round of demonstrations (beyond the paper); (q, D_c).
 
@@ -490,10 +501,11 @@ class BayesianProMP(BaseEstimator):
         predicted weights there are believed as a pseudo-demonstration, the mixture is refitted
         and the next context chosen, ``q`` times. On a ``grid`` the contexts are distinct grid
         points (chosen ones are excluded from later rounds); ``q = 1`` is :meth:`next_context`.
-        This estimator is left as it is.
+        ``density_weight`` as for :meth:`next_context`. This estimator is left as it is.
         """
         check_is_fitted(self)
         check_int("q", q, 1)
+        check_density_weight(density_weight)
         ex = None
         if grid is not None:
             g = self._check_contexts(grid, self.n_context_)
@@ -523,6 +535,7 @@ class BayesianProMP(BaseEstimator):
                 n_starts=n_starts,
                 n_steps=n_steps,
                 random_state=random_state,
+                density_weight=density_weight,
             )
             if ex is not None:
                 ex[int(np.argmin(np.abs(g - context).sum(axis=1)))] = True

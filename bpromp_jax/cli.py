@@ -97,6 +97,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="contexts for one round of demonstrations (kriging believer; default 1)",
     )
     p.add_argument(
+        "--density-weight",
+        type=float,
+        default=0.0,
+        help="lambda > 0: ask by H_lower + lambda log p(c), nearer the demonstrations given "
+        "(information density, beyond the paper; default 0, the paper's acquisition)",
+    )
+    p.add_argument(
         "-q", "--quiet", action="store_true", help="print only the context values (for scripts)"
     )
 
@@ -171,6 +178,7 @@ def _next(a: argparse.Namespace) -> None:
         n_starts=a.starts,
         plot=not a.no_plot,
         count=a.count,
+        density_weight=a.density_weight,
     )
     if a.count > 1:  # one line per context, in the order they were chosen
         for context in found:

@@ -45,7 +45,13 @@ from bpromp_jax.bayesian_promp import BayesianProMP
 from bpromp_jax.plotting import describe_context
 from bpromp_jax.predictive import check_prediction
 from bpromp_jax.trajectory_files import write_prediction_csv
-from bpromp_jax.validation import check_box, check_int, check_positive, check_seed
+from bpromp_jax.validation import (
+    check_box,
+    check_density_weight,
+    check_int,
+    check_positive,
+    check_seed,
+)
 
 try:  # POSIX advisory locks keep a robot program and the console script from racing
     import fcntl
@@ -665,6 +671,7 @@ class TeachingSession:
         n_starts: int = 32,
         plot: bool = True,
         count: int = 1,
+        density_weight: float = 0.0,
     ) -> np.ndarray:
         """Fit and choose the context to demonstrate next (Algorithm 1): the argmax of the
         epistemic entropy H_lower over the grid, or by continuous search in the box. With
@@ -682,6 +689,9 @@ class TeachingSession:
                 ``n_starts`` random starts, :func:`bpromp_jax.acquisition.continuous_search`).
             grid_size: points per axis of the grid (None: the session's).
             seed: None for the session's.
+            density_weight: lambda > 0 asks by the information density H_lower(c) + lambda
+                log p(c) instead, nearer the demonstrations given (beyond the paper;
+                docs/method.md, Sec. 11); recorded in history.json.
 
         Returns:
             the context (D_c,), inside the box; with ``count`` > 1 the contexts (q, D_c) in the
@@ -694,19 +704,20 @@ class TeachingSession:
             raise ValueError(f"method must be 'grid' or 'continuous', got {method!r}")
         check_int("n_starts", n_starts, 1)
         check_int("count", count, 1)
+        lam = check_density_weight(density_weight)
         seed = self._seed(seed)
         grid = self.grid(grid_size)
         demos = self._load()
         model = self._fit(demos, seed)
         values, metrics = self._metrics(model, grid)
         if method == "grid":
-            found = model.next_contexts(count, grid=grid)
+            found = model.next_contexts(count, grid=grid, density_weight=lam)
             # the grid points themselves in float64 (the model computes in float32, whose
             # rounding could step outside the box)
             contexts = grid[[int(np.argmin(np.sum((grid - f) ** 2, axis=1))) for f in found]]
         else:
             found = model.next_contexts(
-                count, bounds=self.bounds, n_starts=n_starts, random_state=seed
+                count, bounds=self.bounds, n_starts=n_starts, random_state=seed, density_weight=lam
             )
             contexts = np.clip(found, self.bounds[:, 0], self.bounds[:, 1])
         context = contexts[0]
@@ -724,6 +735,8 @@ class TeachingSession:
         }
         if count > 1:
             entry["next_contexts"] = contexts.tolist()
+        if lam:
+            entry["density_weight"] = lam
         if plot:
             figure = self.path / FIGURE_DIR / f"next_{n:04d}"
             fig = plotting.plot_next_request(

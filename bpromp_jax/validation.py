@@ -77,3 +77,12 @@ def check_seed(seed: Any) -> int:
     if seed > MAX_SEED:
         raise ValueError(f"seed must be at most 2^32 - 1 = {MAX_SEED}, got {seed}")
     return seed
+
+
+def check_density_weight(density_weight: float) -> float:
+    """lambda of the information density (docs/method.md, Sec. 11) as a float; ValueError
+    unless a finite number >= 0 (bools refused)."""
+    w = density_weight
+    if isinstance(w, bool) or not isinstance(w, int | float) or not 0.0 <= w < math.inf:
+        raise ValueError(f"density_weight must be a finite number >= 0, got {w!r}")
+    return float(w)

@@ -96,6 +96,51 @@ def test_a_larger_density_weight_asks_nearer_the_demonstrations(x64):
     assert value >= np.asarray(scores).max() - 1e-3 * abs(float(value))  # the grid's best
 
 
+def test_the_estimator_and_the_session_ask_by_the_information_density(x64, tmp_path):
+    """``BayesianProMP.next_context(..., density_weight=lambda)``: lambda = 0 is the paper's
+    request; lambda = 10 asks the argmax of H_lower + 10 log p with p from SciPy (the mixture's
+    attributes), by the demonstrated [0.3, 0.5], on the grid and in the box; the session's
+    ``next`` and the CLI pass it on and record it."""
+    c, tr = _demonstrations()
+    model = BayesianProMP(context_bounds=[[0.05, 1.0]], random_state=0).fit(c, tr)
+    grid = np.linspace(0.05, 1.0, 96)[:, None]
+    paper = model.next_context(grid=grid)
+    np.testing.assert_array_equal(model.next_context(grid=grid, density_weight=0.0), paper)
+    assert paper[0] < 0.2 or paper[0] > 0.7
+    mix = model.mixture_
+    d = mix.means_.shape[1]
+    dof = mix.degrees_of_freedom_ + 1 - d
+    scale = ((1 + mix.mean_precision_) * mix.degrees_of_freedom_ / (dof * mix.mean_precision_))[
+        :, None, None
+    ] * mix.covariances_
+    log_p = np.log(
+        sum(
+            w * stats.multivariate_t(m[:1], s_[:1, :1], df=v).pdf(grid)
+            for w, m, s_, v in zip(mix.weights_, mix.means_, scale, dof, strict=True)
+        )
+    )
+    expected = grid[np.argmax(model.epistemic_entropy(grid) + 10.0 * log_p)]
+    np.testing.assert_array_equal(model.next_context(grid=grid, density_weight=10.0), expected)
+    assert 0.2 < expected[0] < 0.6  # by the demonstrations in [0.3, 0.5]
+    box = model.next_context(n_starts=8, n_steps=50, random_state=0, density_weight=10.0)
+    assert 0.2 < box[0] < 0.6, box
+    rounds = model.next_contexts(3, grid=grid, density_weight=10.0)
+    np.testing.assert_array_equal(rounds[0], expected)
+    with pytest.raises(ValueError, match="density_weight"):
+        model.next_context(grid=grid, density_weight=-1.0)
+
+    from bpromp_jax.cli import main as cli
+    from bpromp_jax.session import TeachingSession
+
+    s = TeachingSession.create(tmp_path / "s", ["fill"], [[0.05, 1.0]], ["x"], n_steps=30)
+    for ci, ti in zip(c, tr, strict=True):
+        s.add(ci, ti)
+    asked = s.next(plot=False, density_weight=10.0)
+    assert 0.2 < asked[0] < 0.6 and s.history()[-1]["density_weight"] == 10.0
+    assert cli(["next", str(s.path), "--density-weight", "10", "--no-plot", "-q"]) == 0
+    assert cli(["next", str(s.path), "--density-weight", "-1", "--no-plot"]) == 1
+
+
 def _near_0_8(c):
     """A user's density of the contexts of interest: N(0.8, 0.05^2) over the 1-D box."""
     return jax.scipy.stats.norm.logpdf(c[0], 0.8, 0.05)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from collections.abc import Callable
 from typing import ClassVar
 
@@ -24,6 +23,7 @@ from bpromp_jax.strategies._base import (
     _pick,
     uniform_in_box,
 )
+from bpromp_jax.validation import check_density_weight
 
 # ----------------------------------------------------------------------------------------------
 # Ours and Random: the paper's BGMM
@@ -208,9 +208,7 @@ class OursDensity(Ours):
 
     def __post_init__(self):
         super().__post_init__()
-        w = self.density_weight
-        if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 <= w < math.inf:
-            raise ValueError(f"density_weight must be a finite number >= 0, got {w!r}")
+        check_density_weight(self.density_weight)
         if self.log_density is not None and not callable(self.log_density):
             raise ValueError(f"log_density must be None or a function, got {self.log_density!r}")
 
