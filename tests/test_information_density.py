@@ -20,24 +20,29 @@ def _demonstrations(n=8, seed=0):
     return c, tr
 
 
-def test_context_density_is_the_predictive_mixtures_context_marginal(x64):
-    """log p(c) equals sum_k pi_k St(c | m_k^c, scale_k^cc, nu_k + 1 - d) built with SciPy from
-    the fitted mixture's attributes (Bishop Eq. 10.81-10.82 in covariance form)."""
-    c, tr = _demonstrations()
-    model = BayesianProMP(random_state=0).fit(c, tr)
-    mix = model.mixture_
+def _scipy_log_density(mix, grid: np.ndarray) -> np.ndarray:
+    """log sum_k pi_k St(c | m_k^c, scale_k^cc, nu_k + 1 - d) at 1-D contexts (G, 1), built
+    with SciPy from a fitted mixture's attributes (Bishop Eq. 10.81-10.82, covariance form)."""
     d = mix.means_.shape[1]
     dof = mix.degrees_of_freedom_ + 1 - d
     scale = ((1 + mix.mean_precision_) * mix.degrees_of_freedom_ / (dof * mix.mean_precision_))[
         :, None, None
     ] * mix.covariances_
-    grid = np.linspace(0.0, 1.2, 13)[:, None]
-    ref = np.log(
+    return np.log(
         sum(
             w * stats.multivariate_t(m[:1], s[:1, :1], df=v).pdf(grid)
             for w, m, s, v in zip(mix.weights_, mix.means_, scale, dof, strict=True)
         )
     )
+
+
+def test_context_density_is_the_predictive_mixtures_context_marginal(x64):
+    """log p(c) equals sum_k pi_k St(c | m_k^c, scale_k^cc, nu_k + 1 - d) built with SciPy from
+    the fitted mixture's attributes (Bishop Eq. 10.81-10.82 in covariance form)."""
+    c, tr = _demonstrations()
+    model = BayesianProMP(random_state=0).fit(c, tr)
+    grid = np.linspace(0.0, 1.2, 13)[:, None]
+    ref = _scipy_log_density(model.mixture_, grid)
     got = jax.vmap(predictive.context_log_density, in_axes=(None, 0))(model.model_, grid)
     np.testing.assert_allclose(got, ref, rtol=1e-9)
 
@@ -107,18 +112,7 @@ def test_the_estimator_and_the_session_ask_by_the_information_density(x64, tmp_p
     paper = model.next_context(grid=grid)
     np.testing.assert_array_equal(model.next_context(grid=grid, density_weight=0.0), paper)
     assert paper[0] < 0.2 or paper[0] > 0.7
-    mix = model.mixture_
-    d = mix.means_.shape[1]
-    dof = mix.degrees_of_freedom_ + 1 - d
-    scale = ((1 + mix.mean_precision_) * mix.degrees_of_freedom_ / (dof * mix.mean_precision_))[
-        :, None, None
-    ] * mix.covariances_
-    log_p = np.log(
-        sum(
-            w * stats.multivariate_t(m[:1], s_[:1, :1], df=v).pdf(grid)
-            for w, m, s_, v in zip(mix.weights_, mix.means_, scale, dof, strict=True)
-        )
-    )
+    log_p = _scipy_log_density(model.mixture_, grid)
     expected = grid[np.argmax(model.epistemic_entropy(grid) + 10.0 * log_p)]
     np.testing.assert_array_equal(model.next_context(grid=grid, density_weight=10.0), expected)
     assert 0.2 < expected[0] < 0.6  # by the demonstrations in [0.3, 0.5]
