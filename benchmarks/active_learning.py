@@ -326,8 +326,14 @@ def demonstrator_reference(a: argparse.Namespace, env, demo_env, contexts: np.nd
     from envs.demonstrator import demonstrate
 
     path = Path(a.out) / REFERENCE
+    physics = json.dumps(physics_record(a), sort_keys=True)
     if path.exists():
         ref = io.load_npz(path)
+        if "physics_json" in ref and str(ref["physics_json"]) != physics:
+            raise SystemExit(
+                f"error: {path} was poured with the physics {ref['physics_json']}, this run "
+                f"pours with {physics}; use another --out"
+            )
         if ref["contexts"].shape == contexts.shape and np.array_equal(ref["contexts"], contexts):
             return ref
         raise SystemExit(f"error: {path} holds other test contexts; use another --out")
@@ -336,7 +342,7 @@ def demonstrator_reference(a: argparse.Namespace, env, demo_env, contexts: np.nd
         trajectories = demonstrate(demo_env, contexts, seed=seed).trajectories
         cost = env.rollout(contexts, trajectories).cost
     ref = {"contexts": contexts, "trajectories": np.asarray(trajectories, float), "cost": cost}
-    io.save_npz(path, ref)
+    io.save_npz(path, {**ref, "physics_json": physics})  # the cost's physics, checked on reuse
     return ref
 
 

@@ -564,6 +564,34 @@ def test_freeze_parked_is_recorded_with_the_physics_only_where_set():
     assert active_learning.physics_record(frozen) == {**plain, "freeze_parked": True}
 
 
+def test_a_reference_poured_with_other_physics_is_refused(tmp_path):
+    """reference.npz records the physics its demonstrator cost was poured with; a run with
+    other physics refuses it before any pour (a file without the record is taken as it is)."""
+    import json
+
+    from benchmarks import active_learning
+    from bpromp_jax import io
+
+    contexts = np.array([[0.3], [0.7]])
+    base = {"contexts": contexts, "trajectories": np.zeros((2, 3, 1)), "cost": np.zeros(2)}
+    args = active_learning.parse_args(["--physics", "faster", "--out", str(tmp_path)])
+    path = tmp_path / active_learning.REFERENCE
+    default = json.dumps(
+        active_learning.physics_record(active_learning.parse_args([])), sort_keys=True
+    )
+    io.save_npz(path, {**base, "physics_json": default})
+    with pytest.raises(SystemExit, match="was poured with the physics"):
+        active_learning.demonstrator_reference(args, None, None, contexts)
+    io.save_npz(path, base)  # written before the physics was recorded
+    ref = active_learning.demonstrator_reference(args, None, None, contexts)
+    np.testing.assert_array_equal(ref["contexts"], contexts)
+    same = json.dumps(active_learning.physics_record(args), sort_keys=True)
+    io.save_npz(path, {**base, "physics_json": same})
+    np.testing.assert_array_equal(
+        active_learning.demonstrator_reference(args, None, None, contexts)["cost"], [0.0, 0.0]
+    )
+
+
 def test_the_watchdog_allows_each_evaluation_its_pours():
     """The default stall timeout is 2 s per pour of one evaluation (at least 900 s), so that a
     large evaluation on 2 cores is never taken for a hang: 2-D, 4 strategies x 2 rules of the
