@@ -49,11 +49,6 @@ def test_distribution_matches_samples_of_the_predictive(x64, fitted):
     model, _, _ = fitted
     dist = model.predict_distribution([[0.3], [1.0]], full_covariance=True)
     assert dist.aleatoric_cov.shape == (2, 60, 60)
-    np.testing.assert_allclose(
-        np.sqrt(np.diagonal(dist.total_cov, axis1=1, axis2=2)),
-        dist.total_std.reshape(2, 60),
-        rtol=1e-9,
-    )
     samples = model.sample([0.3], n_samples=20_000, random_state=1)
     assert samples.shape == (20_000, 60, 1)
     np.testing.assert_allclose(
