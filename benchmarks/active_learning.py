@@ -32,6 +32,7 @@ import argparse
 import json
 import math
 import os
+import shlex
 import sys
 import tempfile
 import time
@@ -630,20 +631,34 @@ def stall_seconds(a: argparse.Namespace) -> float:
     return max(STALL_MIN_S, STALL_S_PER_POUR * pours_per_evaluation(a))
 
 
+#: the environment variable through which the watchdog hands its child the command the user
+#: typed, so that summary.json records that rather than the child's own arguments
+COMMAND_ENV = "BPROMP_RUN_COMMAND"
+
+
+def command_line(argv: list[str] | None = None) -> str:
+    """The command summary.json records: the user's, also inside the watchdog's child."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    typed = shlex.join(["python", "benchmarks/active_learning.py", *args])
+    return os.environ.get(COMMAND_ENV) or typed
+
+
 def supervise(
     cmd: list[str],
     checkpoint: Path,
     stall_s: float,
     max_restarts: int = 5,
     poll_s: float = 2.0,
+    env: dict[str, str] | None = None,
 ) -> int:
-    """Run ``cmd``; when ``checkpoint`` has not changed for ``stall_s`` seconds, kill it and
-    run it again (the command resumes from the checkpoint, so the results are those of an
-    uninterrupted run). Returns the command's exit status (1 after ``max_restarts``)."""
+    """Run ``cmd`` (in ``env``, default this process's environment); when ``checkpoint`` has
+    not changed for ``stall_s`` seconds, kill it and run it again (the command resumes from
+    the checkpoint, so the results are those of an uninterrupted run). Returns the command's
+    exit status (1 after ``max_restarts``)."""
     import subprocess
 
     for attempt in range(max_restarts + 1):
-        proc = subprocess.Popen(cmd)
+        proc = subprocess.Popen(cmd, env=env)
         stamp, last = _mtime(checkpoint), time.monotonic()
         while proc.poll() is None:
             time.sleep(poll_s)
@@ -672,7 +687,8 @@ def main(argv=None) -> dict:
     if stall_s > 0:  # the work runs in a child process, restarted if it hangs
         args = list(sys.argv[1:] if argv is None else argv)
         cmd = [sys.executable, str(Path(__file__).resolve()), *args, "--stall-timeout", "0"]
-        status = supervise([*cmd, "--resume"], Path(a.out) / "checkpoint.npz", stall_s)
+        env = {**os.environ, COMMAND_ENV: command_line(argv)}
+        status = supervise([*cmd, "--resume"], Path(a.out) / "checkpoint.npz", stall_s, env=env)
         summary_path = Path(a.out) / "summary.json"
         if status != 0:
             raise SystemExit(status)
@@ -724,7 +740,7 @@ def main(argv=None) -> dict:
         "wall_s_model": round(float(np.nansum(state.seconds[:, 0])), 1),
         "wall_s_simulator": round(float(np.nansum(state.seconds[:, 1])), 1),
         "devices": [str(d) for d in jax.devices()],
-        "command": " ".join(sys.argv),
+        "command": command_line(argv),
         "host_cpu": provenance.cpu(),
         "cpu_count": os.cpu_count(),
         "versions": provenance.versions(),

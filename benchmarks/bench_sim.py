@@ -83,12 +83,23 @@ def _args(argv=None):
         choices=[m for m in WARP_BROADPHASES if m],
         help="--impl warp: MuJoCo Warp's broad phase (default: its own choice, NXN here)",
     )
+    ap.add_argument(
+        "--freeze-parked",
+        action="store_true",
+        help="MuJoCo C baselines: the parked particles collide with nothing and float "
+        "(PhysicsConfig.freeze_parked); needs --skip-mjx",
+    )
     ap.add_argument("--tiny", action="store_true", help="small CPU smoke configuration")
     ap.add_argument("--out", default=None, help="JSON file (default: stdout only)")
     a = ap.parse_args(argv)
     if any("=" not in f for f in a.flag):
         ap.error(f"--flag expects NAME=enable|disable, got {a.flag}")
     a.flag = [tuple(f.split("=", 1)) for f in a.flag]
+    if a.freeze_parked and (not a.skip_mjx or a.hybrid_batch):
+        ap.error(
+            "--freeze-parked is a MuJoCo C setting (MJX steps one model): "
+            "add --skip-mjx, drop --hybrid-batch"
+        )
     try:
         PhysicsConfig(mujoco_flags=a.flag)  # names and values checked before any work
     except ValueError as e:
@@ -110,6 +121,7 @@ def _env(a, backend, **extra):
         timestep=a.timestep,
         support_condim=a.support_condim,
         mujoco_flags=tuple(a.flag),
+        freeze_parked=a.freeze_parked,
     )
     if a.max_contact_points is not None:
         kw["max_contact_points"] = a.max_contact_points
@@ -143,7 +155,7 @@ def bench_cpu(a) -> dict:
 
     env = _env(a, "cpu")
     nthread = os.cpu_count() or 1
-    _, _, h, q_init, targets, qpos0 = _inputs(env, a, 1)
+    _, n_active, h, q_init, targets, qpos0 = _inputs(env, a, 1)
     # controls for cpu_steps physics steps (the episode's schedule, repeated if shorter)
     per = [
         mujoco_c.ctrl_schedule(env, targets[:, t - 1] if t else q_init, targets[:, t])[0]
@@ -151,7 +163,7 @@ def bench_cpu(a) -> dict:
     ]
     ctrl = np.concatenate(per)
     ctrl = np.resize(ctrl, (a.cpu_steps, ctrl.shape[1]))
-    m = env.model
+    m = env.model_for(float(h[0]), int(n_active[0]))  # env.model unless freeze_parked
     d = mujoco.MjData(m)
     d.qpos[:] = qpos0[0]
     d.ctrl[:] = q_init[0]

@@ -55,6 +55,12 @@ VARIANTS = {
     "faster-sleep": {**PHYSICS_PRESETS["faster"], "mujoco_flags": (("sleep", "enable"),)},
     # the parked particles taken out of the simulation (no contacts, gravity compensated)
     "faster-frozen-parked": {**PHYSICS_PRESETS["faster"], "freeze_parked": True},
+    # ... and put to sleep: untouched and at rest, they drop out of the step altogether
+    "faster-frozen-parked-sleep": {
+        **PHYSICS_PRESETS["faster"],
+        "freeze_parked": True,
+        "mujoco_flags": (("sleep", "enable"),),
+    },
 }
 
 

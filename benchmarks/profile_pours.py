@@ -90,7 +90,7 @@ def profile(env, contexts, trajectories, control_steps=None) -> dict:
     peak, peak_pairs = -1, Counter()
     wall = 0.0
     for b in range(len(contexts)):
-        m = env.model_for(h[b])
+        m = env.model_for(h[b], n_active[b])  # the parked particles frozen if the physics says
         d = mujoco.MjData(m)
         d.qpos[:] = qpos0[b]
         d.ctrl[:] = q_init[b]

@@ -527,6 +527,29 @@ def test_supervisor_restarts_a_hung_run_from_its_checkpoint(tmp_path):
     )
 
 
+def test_the_summary_records_the_users_command_also_inside_the_watchdogs_child(
+    tmp_path, monkeypatch
+):
+    """summary.json's command is the one typed (quoted for a shell), not the watchdog child's
+    arguments (`--stall-timeout 0 --resume` appended); the child gets it through the
+    environment that `supervise` passes on."""
+    from benchmarks import active_learning as al
+
+    monkeypatch.delenv(al.COMMAND_ENV, raising=False)
+    typed = al.command_line(["--task", "2d", "--out", "my runs/x"])
+    assert typed == "python benchmarks/active_learning.py --task 2d --out 'my runs/x'"
+    seen = tmp_path / "seen.txt"
+    code = (
+        "import os, pathlib\n"
+        "from benchmarks.active_learning import command_line\n"
+        "child = command_line(['--stall-timeout', '0', '--resume'])\n"
+        f"pathlib.Path({str(seen)!r}).write_text(child)\n"
+    )
+    env = {**os.environ, al.COMMAND_ENV: typed, "PYTHONPATH": str(Path(al.__file__).parents[1])}
+    status = al.supervise([sys.executable, "-c", code], seen, stall_s=60, poll_s=0.1, env=env)
+    assert status == 0 and seen.read_text() == typed
+
+
 def test_the_density_weight_is_recorded_only_where_it_is_set():
     """``density_weight`` is part of a run's recorded configuration (so a resume with another
     lambda is refused) and absent from the records of runs without it."""

@@ -601,6 +601,31 @@ def test_bench_sim_tiny_cpu_report_follows_the_time_step(tmp_path):
         bench_sim._args(["--flag", "sleep"])
 
 
+def test_bench_sim_freeze_parked_times_the_frozen_model(monkeypatch):
+    """--freeze-parked: the MuJoCo C baseline steps the model whose parked particles collide
+    with nothing (a 0.5 fill of 6 particles parks 3); refused beside MJX or the hybrid."""
+    from benchmarks import bench_sim
+
+    stepped = []
+    real_step = mujoco.mj_step
+    monkeypatch.setattr(mujoco, "mj_step", lambda m, d: (stepped.append(m), real_step(m, d)))
+    for frozen in (False, True):
+        stepped.clear()
+        argv = ["--tiny", "--skip-mjx", "--fill", "0.5", *(["--freeze-parked"] * frozen)]
+        bench_sim.bench_cpu(bench_sim._args(argv))
+        m = stepped[-1]
+        particles = [
+            g
+            for g in range(m.ngeom)
+            if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "").startswith("particle")
+        ]
+        assert len(particles) == 6
+        np.testing.assert_array_equal(m.geom_contype[particles], [1, 1, 1] + [1 - frozen] * 3)
+    for extra in ([], ["--skip-mjx", "--hybrid-batch", "2"]):
+        with pytest.raises(SystemExit):
+            bench_sim._args(["--freeze-parked", *extra])
+
+
 def test_hybrid_split_defaults_and_bad_masks():
     """The default split sends the last round(cpu_share * B) environments to MuJoCo C; a mask
     of the wrong shape, a mask for another backend and a share outside [0, 1] are refused."""
