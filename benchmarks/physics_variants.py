@@ -55,6 +55,20 @@ VARIANTS = {
     "faster-sleep": {**PHYSICS_PRESETS["faster"], "mujoco_flags": (("sleep", "enable"),)},
     # the parked particles taken out of the simulation (no contacts, gravity compensated)
     "faster-frozen-parked": {**PHYSICS_PRESETS["faster"], "freeze_parked": True},
+    # a whole pour in one mujoco.rollout call (warm start carried across control periods)
+    "faster-one-rollout": {**PHYSICS_PRESETS["faster"], "one_rollout_per_pour": True},
+    # ... where MuJoCo's sleeping can engage (bodies at rest skipped)
+    "faster-one-rollout-sleep": {
+        **PHYSICS_PRESETS["faster"],
+        "one_rollout_per_pour": True,
+        "mujoco_flags": (("sleep", "enable"),),
+    },
+    "faster-one-rollout-frozen-parked-sleep": {
+        **PHYSICS_PRESETS["faster"],
+        "one_rollout_per_pour": True,
+        "freeze_parked": True,
+        "mujoco_flags": (("sleep", "enable"),),
+    },
     # ... and put to sleep: untouched and at rest, they drop out of the step altogether
     "faster-frozen-parked-sleep": {
         **PHYSICS_PRESETS["faster"],

@@ -2,7 +2,9 @@
 
 One ``rollout`` call per control step (the servo targets interpolated over its substeps), the
 solver warm start reset to zero at each call, so a pour is deterministic for any thread count
-(``CpuStepper``). The demonstrator steps the same ``CpuStepper``.
+(``CpuStepper``). The demonstrator steps the same ``CpuStepper``. With
+``PhysicsConfig.one_rollout_per_pour`` an open-loop pour is one call over all its physics steps
+instead (``CpuStepper.pour``; deterministic for any thread count too).
 """
 
 from __future__ import annotations
@@ -16,6 +18,10 @@ from envs import particles
 
 if TYPE_CHECKING:
     from envs.pouring import PouringEnv
+
+
+#: the most memory ``CpuStepper.pour`` lets one ``rollout`` call's state trajectories take
+POUR_CHUNK_BYTES = 256 * 2**20
 
 
 class CpuStepper:
@@ -59,6 +65,39 @@ class CpuStepper:
         else:
             out, _ = rollout.rollout(self.models, self.datas, state, ctrl, **kw)
         return out[:, -1].copy()
+
+    def pour(
+        self, state: np.ndarray, ctrl: np.ndarray, record_at: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """state (B, nstate), ctrl (B, N, 7): N physics steps in one ``rollout`` call per
+        chunk of the batch (warm start zero at the start only) -> the final states (B, nstate)
+        and, for the step indices ``record_at`` (R,), qpos (B, R, nq) after those steps."""
+        from mujoco import rollout
+
+        n, nstep = ctrl.shape[:2]
+        # rollout returns every step's state: chunks of the batch keep that within a bound
+        per_env = nstep * self.nstate * 8
+        chunk = max(self.nthread, POUR_CHUNK_BYTES // per_env)
+        final = np.empty((n, self.nstate))
+        rec = None if record_at is None else np.empty((n, len(record_at), self.env.nq))
+        for b0 in range(0, n, chunk):
+            sl = slice(b0, min(b0 + chunk, n))
+            m = sl.stop - sl.start
+            kw = dict(
+                nstep=nstep,
+                state=np.empty((m, nstep, self.nstate)),
+                initial_warmstart=np.zeros((m, self.env.model.nv)),
+                skip_checks=False,
+            )
+            args = (self.models[sl], self.datas, state[sl], ctrl[sl])
+            if self._roll is not None:
+                out, _ = self._roll.rollout(*args, **kw)
+            else:
+                out, _ = rollout.rollout(*args, **kw)
+            final[sl] = out[:, -1]
+            if rec is not None:
+                rec[sl] = out[:, record_at, 1 : 1 + self.env.nq]
+        return final, rec
 
     def qpos(self, state: np.ndarray) -> np.ndarray:
         """(B, nq) from full-physics states (time, qpos, qvel, ...)."""
@@ -128,18 +167,41 @@ def rollout(
     record_every: int | None,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """MuJoCo C pours of prepared inputs (``PouringEnv.prepare``): counts (B, 3) and the
-    recorded qpos (B, R, nq) or None."""
+    recorded qpos (B, R, nq) or None (qpos0, then every ``record_every`` control steps)."""
     stepper = CpuStepper(env, h, n_active)
     state = initial_state(env, qpos0, q_init, h)
     rec = [qpos0.copy()] if record_every else None
-    q_prev = q_init
     try:
-        for t in range(env.n_steps):
-            state = stepper.step(state, ctrl_schedule(env, q_prev, targets[:, t]))
-            q_prev = targets[:, t]
-            if record_every and (t + 1) % record_every == 0:
-                rec.append(stepper.qpos(state))
+        if env.physics.one_rollout_per_pour:
+            state, recorded = stepper.pour(
+                state, *pour_schedule(env, q_init, targets, record_every)
+            )
+            if rec is not None:
+                rec.extend(np.moveaxis(recorded, 1, 0))
+        else:
+            q_prev = q_init
+            for t in range(env.n_steps):
+                state = stepper.step(state, ctrl_schedule(env, q_prev, targets[:, t]))
+                q_prev = targets[:, t]
+                if record_every and (t + 1) % record_every == 0:
+                    rec.append(stepper.qpos(state))
     finally:
         stepper.close()
     final = counts(env, stepper.qpos(state), h, n_active)
     return final, (np.stack(rec, axis=1) if rec is not None else None)
+
+
+def pour_schedule(
+    env: PouringEnv, q_init: np.ndarray, targets: np.ndarray, record_every: int | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The servo schedule of a whole pour, (B, n_steps * n_sub, 7) (every control period's
+    ``ctrl_schedule``, concatenated), and the physics steps (R,) after which the per-period
+    loop records qpos (the ends of every ``record_every``-th control period), or None."""
+    prev = np.concatenate([q_init[:, None], targets[:, :-1]], axis=1)
+    ctrl = np.concatenate(
+        [ctrl_schedule(env, prev[:, t], targets[:, t]) for t in range(env.n_steps)], axis=1
+    )
+    if not record_every:
+        return ctrl, None
+    ends = np.arange(record_every, env.n_steps + 1, record_every)  # control periods done
+    return ctrl, ends * env.n_substeps - 1

@@ -93,6 +93,15 @@ class PhysicsConfig:
             at their parking places exactly and cost no contacts (each parked ball otherwise
             rests on the floor with a frictional contact of 4 rows). A model per particle
             count; MJX and MuJoCo Warp, one model for the whole batch, ignore it.
+        one_rollout_per_pour: MuJoCo C only: an open-loop pour is stepped by one
+            ``mujoco.rollout`` call over all its physics steps (its servo schedule is known in
+            advance) instead of one call per control period. The solver's warm start then
+            carries over from one control period to the next, and MuJoCo's sleeping (the
+            ``sleep`` flag), which needs an ``MjData`` to step one environment without a
+            break, can engage -- but then a pour's counts depend on the pours stepped before
+            it on the same thread (the ``MjData`` carries its sleep state from one into the
+            next; envs/SCENE.md), so the two do not belong together. The demonstrator's closed
+            loop always steps per period.
     """
 
     solver: str = "Newton"
@@ -113,6 +122,7 @@ class PhysicsConfig:
     support_condim: int = 3
     mujoco_flags: tuple[tuple[str, str], ...] = ()
     freeze_parked: bool = False
+    one_rollout_per_pour: bool = False
 
     def __post_init__(self):
         if self.support_condim not in (1, 3):

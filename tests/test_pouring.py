@@ -601,6 +601,44 @@ def test_bench_sim_tiny_cpu_report_follows_the_time_step(tmp_path):
         bench_sim._args(["--flag", "sleep"])
 
 
+@pytest.mark.parametrize("nthread", [1, 2])
+def test_one_rollout_per_pour_is_mujocos_own_step_loop_over_the_whole_pour(monkeypatch, nthread):
+    """PhysicsConfig.one_rollout_per_pour: each pour equals MuJoCo C's plain mj_step loop over
+    the same servo schedule from the same rest state (warm start zero at the start only), with
+    the batch split into chunks smaller than itself; the recording is that loop's qpos at the
+    ends of every record_every-th control period, at the per-period engine's record_times."""
+    monkeypatch.setattr(mujoco_c, "POUR_CHUNK_BYTES", 1)  # chunks of nthread pours
+    kw = dict(n_particles=20, duration=1.0, physics="faster", nthread=nthread)
+    env = PouringEnv("1d", "cpu", one_rollout_per_pour=True, **kw)
+    contexts = np.array([[0.3], [0.9], [0.6]])
+    trajectories = np.stack([_ramp(env, deg, 0.8) for deg in (90, 110, 130)])[:, :, None]
+    res = env.rollout(contexts, trajectories, record_every=10)
+    per_period = PouringEnv("1d", "cpu", **kw).rollout(contexts, trajectories, record_every=10)
+    np.testing.assert_array_equal(res.record_times, per_period.record_times)
+
+    _, n_active, h, q_init, targets, qpos0 = env.prepare(contexts, trajectories)
+    stepper = mujoco_c.CpuStepper(env, h, n_active)
+    schedule, _ = mujoco_c.pour_schedule(env, q_init, targets, None)
+    final_states, _ = stepper.pour(mujoco_c.initial_state(env, qpos0, q_init, h), schedule)
+    stepper.close()
+    for b in range(len(contexts)):
+        m = env.model_for(h[b], n_active[b])
+        d = mujoco.MjData(m)
+        d.qpos[:], d.ctrl[:] = qpos0[b], q_init[b]
+        recorded, q_prev = [qpos0[b].copy()], q_init[b : b + 1]
+        for t in range(env.n_steps):
+            for ctrl in mujoco_c.ctrl_schedule(env, q_prev, targets[b : b + 1, t])[0]:
+                d.ctrl[:] = ctrl
+                mujoco.mj_step(m, d)
+            q_prev = targets[b : b + 1, t]
+            if (t + 1) % 10 == 0:
+                recorded.append(d.qpos.copy())
+        np.testing.assert_array_equal(res.qpos[b], np.stack(recorded))
+        np.testing.assert_array_equal(stepper.qpos(final_states)[b], d.qpos)
+        final = mujoco_c.counts(env, d.qpos[None].copy(), h[b : b + 1], n_active[b : b + 1])
+        assert [res.in_mug[b], res.in_pitcher[b], res.spilled[b]] == final[0].tolist()
+
+
 def test_bench_sim_freeze_parked_times_the_frozen_model(monkeypatch):
     """--freeze-parked: the MuJoCo C baseline steps the model whose parked particles collide
     with nothing (a 0.5 fill of 6 particles parks 3); refused beside MJX or the hybrid."""
