@@ -144,6 +144,19 @@ def parse_args(argv=None) -> argparse.Namespace:
         "contacts, gravity compensated; ~1.2x cheaper with faster, envs/SCENE.md); recorded "
         "with the physics",
     )
+    ap.add_argument(
+        "--one-rollout-per-pour",
+        action="store_true",
+        help="MuJoCo C evaluation pours: each pour in one mujoco.rollout call instead of one "
+        "per control period (~1.05x; PhysicsConfig.one_rollout_per_pour); recorded with the "
+        "physics",
+    )
+    ap.add_argument(
+        "--sleep",
+        action="store_true",
+        help="with --one-rollout-per-pour: MuJoCo's sleeping, bodies at rest skipped (~1.3x "
+        "with faster, envs/SCENE.md); recorded with the physics",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--precision", choices=("float32", "float64"), default="float64")
     ap.add_argument("--out", default=None, help="output folder (default outputs/al_<task>)")
@@ -228,9 +241,17 @@ def check_args(a: argparse.Namespace) -> None:
         raise SystemExit("error: --density-weight must be a finite number >= 0")
     if a.batch < 1:
         raise SystemExit(f"error: --batch must be >= 1, got {a.batch}")
-    if a.freeze_parked and a.backend == "mjx":
+    for flag, on in (
+        ("--freeze-parked", a.freeze_parked),
+        ("--one-rollout-per-pour", a.one_rollout_per_pour),
+        ("--sleep", a.sleep),
+    ):
+        if on and a.backend == "mjx":
+            raise SystemExit(f"error: {flag} acts on MuJoCo C pours only; --backend mjx has none")
+    if a.sleep and not a.one_rollout_per_pour:
         raise SystemExit(
-            "error: --freeze-parked acts on MuJoCo C pours only; --backend mjx has none"
+            "error: --sleep needs --one-rollout-per-pour (with one mujoco.rollout call per "
+            "control period no body stays asleep; envs/SCENE.md)"
         )
     if a.stall_timeout is not None and not (
         math.isfinite(a.stall_timeout) and a.stall_timeout >= 0
@@ -347,13 +368,25 @@ def demonstrator_reference(a: argparse.Namespace, env, demo_env, contexts: np.nd
     return ref
 
 
-def physics_record(a: argparse.Namespace) -> dict:
-    """The evaluation physics as recorded in a run's configuration (a resume must match it);
-    ``freeze_parked`` only where set, so runs without it keep their records."""
-    record = {"preset": a.physics, **PHYSICS_PRESETS[a.physics]}
+def physics_options(a: argparse.Namespace) -> dict:
+    """The ``PouringEnv`` physics settings beyond the preset that the evaluation pours use:
+    only those set, so that runs without them keep their records."""
+    options = {}
     if a.freeze_parked:
-        record["freeze_parked"] = True
-    return record
+        options["freeze_parked"] = True
+    if a.one_rollout_per_pour:
+        options["one_rollout_per_pour"] = True
+    if a.sleep:
+        options["mujoco_flags"] = (("sleep", "enable"),)
+    return options
+
+
+def physics_record(a: argparse.Namespace) -> dict:
+    """The evaluation physics as recorded in a run's configuration (a resume must match it):
+    the preset's settings and ``physics_options``."""
+    options = {k: [list(f) for f in v] if k == "mujoco_flags" else v
+               for k, v in physics_options(a).items()}  # fmt: skip
+    return {"preset": a.physics, **PHYSICS_PRESETS[a.physics], **options}
 
 
 def build_task(a: argparse.Namespace):
@@ -366,14 +399,13 @@ def build_task(a: argparse.Namespace):
     from envs import datasets
     from envs.pouring import PouringEnv
 
-    env = PouringEnv(
-        a.task, a.backend, cpu_share=a.cpu_share, physics=a.physics, freeze_parked=a.freeze_parked
-    )
+    options = physics_options(a)
+    env = PouringEnv(a.task, a.backend, cpu_share=a.cpu_share, physics=a.physics, **options)
     test_contexts = test_contexts_for(a, env)
     cpu_reps = cpu_repetitions(a.backend, a.repetitions, a.cpu_share)
     basis = promp.rbf_basis(env.n_steps, N_BASIS, env.control_dim, dtype=np.float64)
     n_weights = N_BASIS * env.control_dim
-    same = a.backend == "cpu" and a.physics == "default" and not a.freeze_parked
+    same = a.backend == "cpu" and a.physics == "default" and not options
     demo_env = env if same else PouringEnv(a.task, "cpu")  # demos: MuJoCo C, default physics
     reference = demonstrator_reference(a, env, demo_env, test_contexts)
 

@@ -20,10 +20,6 @@ if TYPE_CHECKING:
     from envs.pouring import PouringEnv
 
 
-#: the most memory ``CpuStepper.pour`` lets one ``rollout`` call's state trajectories take
-POUR_CHUNK_BYTES = 256 * 2**20
-
-
 class CpuStepper:
     """Advances B MuJoCo C full-physics states by one control period with ``mujoco.rollout``
     (threads over the batch). Shared by ``PouringEnv`` and the demonstrator, so that a
@@ -69,34 +65,41 @@ class CpuStepper:
     def pour(
         self, state: np.ndarray, ctrl: np.ndarray, record_at: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """state (B, nstate), ctrl (B, N, 7): N physics steps in one ``rollout`` call per
-        chunk of the batch (warm start zero at the start only) -> the final states (B, nstate)
-        and, for the step indices ``record_at`` (R,), qpos (B, R, nq) after those steps."""
+        """state (B, nstate), ctrl (B, N, 7): each environment's N physics steps in one
+        ``rollout`` call (warm start zero at the start only) -> the final states (B, nstate)
+        and, for the step indices ``record_at`` (R,), qpos (B, R, nq) after those steps.
+
+        Thread ``w`` of ``nthread`` steps environments ``w, w + nthread, ...`` one after another
+        on its own ``MjData``, reset before each: a pour never inherits another's sleep state
+        (``rollout``'s own thread pool would carry it from one environment into the next)."""
+        from concurrent.futures import ThreadPoolExecutor
+
         from mujoco import rollout
 
         n, nstep = ctrl.shape[:2]
-        # rollout returns every step's state: chunks of the batch keep that within a bound
-        per_env = nstep * self.nstate * 8
-        chunk = max(self.nthread, POUR_CHUNK_BYTES // per_env)
         final = np.empty((n, self.nstate))
         rec = None if record_at is None else np.empty((n, len(record_at), self.env.nq))
-        for b0 in range(0, n, chunk):
-            sl = slice(b0, min(b0 + chunk, n))
-            m = sl.stop - sl.start
-            kw = dict(
-                nstep=nstep,
-                state=np.empty((m, nstep, self.nstate)),
-                initial_warmstart=np.zeros((m, self.env.model.nv)),
-                skip_checks=False,
-            )
-            args = (self.models[sl], self.datas, state[sl], ctrl[sl])
-            if self._roll is not None:
-                out, _ = self._roll.rollout(*args, **kw)
-            else:
-                out, _ = rollout.rollout(*args, **kw)
-            final[sl] = out[:, -1]
-            if rec is not None:
-                rec[sl] = out[:, record_at, 1 : 1 + self.env.nq]
+
+        def worker(w: int) -> None:
+            d = self.datas[w]
+            for b in range(w, n, self.nthread):
+                m = self.models[b]
+                mujoco.mj_resetData(m, d)
+                out, _ = rollout.rollout(  # releases the GIL while it steps
+                    m,
+                    d,
+                    state[b : b + 1],
+                    ctrl[b : b + 1],
+                    nstep=nstep,
+                    initial_warmstart=np.zeros((1, m.nv)),
+                    skip_checks=False,
+                )
+                final[b] = out[0, -1]
+                if rec is not None:
+                    rec[b] = out[0, record_at, 1 : 1 + self.env.nq]
+
+        with ThreadPoolExecutor(self.nthread) as pool:
+            list(pool.map(worker, range(self.nthread)))  # re-raises a worker's error
         return final, rec
 
     def qpos(self, state: np.ndarray) -> np.ndarray:

@@ -98,10 +98,9 @@ class PhysicsConfig:
             advance) instead of one call per control period. The solver's warm start then
             carries over from one control period to the next, and MuJoCo's sleeping (the
             ``sleep`` flag), which needs an ``MjData`` to step one environment without a
-            break, can engage -- but then a pour's counts depend on the pours stepped before
-            it on the same thread (the ``MjData`` carries its sleep state from one into the
-            next; envs/SCENE.md), so the two do not belong together. The demonstrator's closed
-            loop always steps per period.
+            break, can engage (each pour on an ``MjData`` reset before it, so that it never
+            inherits another pour's sleeping trees). The demonstrator's closed loop always
+            steps per period.
     """
 
     solver: str = "Newton"

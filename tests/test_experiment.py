@@ -373,6 +373,11 @@ def cli(*args):
         (["--density-weight", "inf"], "--density-weight must be a finite number >= 0"),
         (["--batch", "0"], "--batch must be >= 1"),
         (["--backend", "mjx", "--freeze-parked"], "--freeze-parked acts on MuJoCo C pours only"),
+        (
+            ["--backend", "mjx", "--one-rollout-per-pour"],
+            "--one-rollout-per-pour acts on MuJoCo C pours only",
+        ),
+        (["--sleep"], "--sleep needs --one-rollout-per-pour"),
         (["--stall-timeout", "-5"], "--stall-timeout must be >= 0"),
         (["--stall-timeout", "nan"], "--stall-timeout must be >= 0"),
     ],
@@ -585,6 +590,36 @@ def test_freeze_parked_is_recorded_with_the_physics_only_where_set():
                      "timestep": 0.004}  # fmt: skip
     frozen = active_learning.parse_args(["--physics", "faster", "--freeze-parked"])
     assert active_learning.physics_record(frozen) == {**plain, "freeze_parked": True}
+    args = ["--physics", "faster", "--one-rollout-per-pour", "--sleep"]
+    asleep = active_learning.physics_record(active_learning.parse_args(args))
+    expected = {**plain, "one_rollout_per_pour": True, "mujoco_flags": [["sleep", "enable"]]}
+    assert asleep == expected == json.loads(json.dumps(asleep))  # as config.json holds it
+
+
+def test_the_runner_pours_with_the_physics_options_it_records(monkeypatch):
+    """build_task's evaluation environment gets the preset and every physics option given."""
+    import envs.pouring
+    from benchmarks import active_learning
+
+    class Built(Exception):
+        pass
+
+    built = []
+
+    class Recording(envs.pouring.PouringEnv):
+        def __init__(self, *args, **kw):
+            super().__init__(*args, **kw)
+            built.append(self.physics)
+            raise Built  # the evaluation environment is the first one build_task makes
+
+    monkeypatch.setattr(envs.pouring, "PouringEnv", Recording)
+    flags = ["--freeze-parked", "--one-rollout-per-pour", "--sleep"]
+    with pytest.raises(Built):
+        active_learning.build_task(active_learning.parse_args(["--physics", "faster", *flags]))
+    (physics,) = built
+    assert (physics.solver, physics.timestep) == ("CG", 0.004)
+    assert physics.freeze_parked and physics.one_rollout_per_pour
+    assert physics.mujoco_flags == (("sleep", "enable"),)
 
 
 def test_a_reference_poured_with_other_physics_is_refused(tmp_path):

@@ -601,17 +601,21 @@ def test_bench_sim_tiny_cpu_report_follows_the_time_step(tmp_path):
         bench_sim._args(["--flag", "sleep"])
 
 
-@pytest.mark.parametrize("nthread", [1, 2])
-def test_one_rollout_per_pour_is_mujocos_own_step_loop_over_the_whole_pour(monkeypatch, nthread):
-    """PhysicsConfig.one_rollout_per_pour: each pour equals MuJoCo C's plain mj_step loop over
-    the same servo schedule from the same rest state (warm start zero at the start only), with
-    the batch split into chunks smaller than itself; the recording is that loop's qpos at the
+@pytest.mark.parametrize("nthread, sleep", [(1, False), (1, True), (2, True)])
+def test_one_rollout_per_pour_is_mujocos_own_step_loop_over_the_whole_pour(nthread, sleep):
+    """PhysicsConfig.one_rollout_per_pour: each pour of a batch equals MuJoCo C's plain mj_step
+    loop over the same servo schedule from the same rest state on a fresh MjData (warm start
+    zero at the start only), also with sleeping on, where a pour stepped after another on the
+    same thread must not inherit its sleeping trees; the recording is that loop's qpos at the
     ends of every record_every-th control period, at the per-period engine's record_times."""
-    monkeypatch.setattr(mujoco_c, "POUR_CHUNK_BYTES", 1)  # chunks of nthread pours
-    kw = dict(n_particles=20, duration=1.0, physics="faster", nthread=nthread)
+    flags = (("sleep", "enable"),) if sleep else ()
+    kw = dict(physics="faster", nthread=nthread, mujoco_flags=flags)
     env = PouringEnv("1d", "cpu", one_rollout_per_pour=True, **kw)
-    contexts = np.array([[0.3], [0.9], [0.6]])
-    trajectories = np.stack([_ramp(env, deg, 0.8) for deg in (90, 110, 130)])[:, :, None]
+    # three database pours (fills 0.62, 0.81, 1.0): on one thread, the second and the third
+    # inherit their predecessor's sleeping trees unless the MjData is reset between pours
+    data = datasets.load_file(datasets.path_for("1d"))
+    _, contexts, trajectories = datasets.evenly_spaced_entries(data, 6)
+    contexts, trajectories = contexts[3:], trajectories[3:]
     res = env.rollout(contexts, trajectories, record_every=10)
     per_period = PouringEnv("1d", "cpu", **kw).rollout(contexts, trajectories, record_every=10)
     np.testing.assert_array_equal(res.record_times, per_period.record_times)
@@ -633,6 +637,8 @@ def test_one_rollout_per_pour_is_mujocos_own_step_loop_over_the_whole_pour(monke
             q_prev = targets[b : b + 1, t]
             if (t + 1) % 10 == 0:
                 recorded.append(d.qpos.copy())
+        if b == 0:  # with sleeping on, the parked particles fall asleep
+            assert (d.ntree_awake < m.ntree) == sleep
         np.testing.assert_array_equal(res.qpos[b], np.stack(recorded))
         np.testing.assert_array_equal(stepper.qpos(final_states)[b], d.qpos)
         final = mujoco_c.counts(env, d.qpos[None].copy(), h[b : b + 1], n_active[b : b + 1])
