@@ -63,6 +63,16 @@ VARIANTS = {
         "one_rollout_per_pour": True,
         "mujoco_flags": (("sleep", "enable"),),
     },
+    # ... with a looser sleep tolerance (MuJoCo's default 1e-3): more bodies asleep, sooner
+    **{
+        f"faster-one-rollout-sleep-tol{t:.0e}".replace("e-0", "e-"): {
+            **PHYSICS_PRESETS["faster"],
+            "one_rollout_per_pour": True,
+            "mujoco_flags": (("sleep", "enable"),),
+            "sleep_tolerance": t,
+        }
+        for t in (1e-2, 5e-2)
+    },
     "faster-one-rollout-frozen-parked-sleep": {
         **PHYSICS_PRESETS["faster"],
         "one_rollout_per_pour": True,

@@ -101,6 +101,8 @@ class PhysicsConfig:
             break, can engage (each pour on an ``MjData`` reset before it, so that it never
             inherits another pour's sleeping trees). The demonstrator's closed loop always
             steps per period.
+        sleep_tolerance: MuJoCo's ``<option sleep_tolerance>`` with the ``sleep`` flag on (the
+            velocity below which a tree may fall asleep); None: MuJoCo's default (1e-3).
     """
 
     solver: str = "Newton"
@@ -122,6 +124,7 @@ class PhysicsConfig:
     mujoco_flags: tuple[tuple[str, str], ...] = ()
     freeze_parked: bool = False
     one_rollout_per_pour: bool = False
+    sleep_tolerance: float | None = None
 
     def __post_init__(self):
         if self.support_condim not in (1, 3):
@@ -134,6 +137,8 @@ class PhysicsConfig:
                 f"mujoco_flags must be distinct (name, 'enable' | 'disable') pairs with names "
                 f"from {MUJOCO_FLAGS}; bad or repeated: {bad or [k for k, _ in flags]}"
             )
+        if self.sleep_tolerance is not None and not self.sleep_tolerance > 0:
+            raise ValueError(f"sleep_tolerance must be > 0 or None, got {self.sleep_tolerance}")
         if self.solver not in ("Newton", "CG"):
             raise ValueError(f"solver must be 'Newton' or 'CG', got {self.solver!r}")
         for name in ("iterations", "ls_iterations", "warp_contacts_per_world"):
@@ -167,6 +172,7 @@ class PhysicsConfig:
             "particle_damping": float(self.particle_damping),
             "flags": dict(self.mujoco_flags),
             "support_condim": int(self.support_condim),
+            "sleep_tolerance": self.sleep_tolerance,
         }
         if mjx_caps:
             out["max_geom_pairs"] = self.mjx_geom_pairs

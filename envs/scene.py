@@ -307,6 +307,7 @@ def build_scene_xml(
     particle_damping: float = 0.0,
     flags: dict[str, str] | None = None,
     support_condim: int = 3,
+    sleep_tolerance: float | None = None,
 ) -> str:
     """MJCF string of the pouring scene.
 
@@ -322,6 +323,8 @@ def build_scene_xml(
       particle_damping: viscous damping (N s/m) on the particles' slide joints, a crude
         drag that slows the outflow; 0 by default.
       flags: ``<option><flag>`` attributes, e.g. ``{"island": "disable"}``.
+      sleep_tolerance: ``<option sleep_tolerance>`` (the velocity below which a tree may fall
+        asleep, with the ``sleep`` flag on); None leaves MuJoCo's default.
       support_condim: contact dimensionality of the table and the floor: 3 (with friction) or
         1 (frictionless, like the containers: where a spilled ball comes to rest on the table
         does not change a count).
@@ -355,6 +358,9 @@ def build_scene_xml(
     # a <flag> child only where flags are set: the default scene's MJCF (and so its hash, which
     # the shipped databases record) stays as it was
     flag = f">\n    <flag{flag}/>\n  </option>" if flag else "/>"
+    # the attribute only where set, for the same reason
+    sleep = "" if sleep_tolerance is None else f' sleep_tolerance="{float(sleep_tolerance):.6g}"'
+    flag = sleep + flag
 
     tx, ty = TABLE_CENTER
     hx, hy, hz = TABLE_HALF_SIZE

@@ -427,6 +427,13 @@ def test_physics_config_presets_fields_and_errors():
         physics.PhysicsConfig(mujoco_flags=[("islnd", "disable")])
     with pytest.raises(ValueError, match=r"mujoco_flags.*\['island'\]"):
         physics.PhysicsConfig(mujoco_flags=[("island", "off")])
+    # the sleep tolerance reaches the model; the default scene's MJCF has no such attribute
+    env = PouringEnv("1d", "cpu", n_particles=2, duration=0.1, sleep_tolerance=0.02)
+    assert env.model.opt.sleep_tolerance == pytest.approx(0.02)
+    assert "sleep_tolerance" not in PouringEnv("1d", "cpu", n_particles=2, duration=0.1).xml
+    for bad in (0.0, -1e-3, float("nan")):
+        with pytest.raises(ValueError, match="sleep_tolerance must be > 0 or None"):
+            physics.PhysicsConfig(sleep_tolerance=bad)
     # the table and the floor: condim 3 by default, 1 on request, nothing else
     env = PouringEnv("1d", "cpu", n_particles=2, duration=0.1, support_condim=1)
     table, floor = (
