@@ -148,8 +148,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--one-rollout-per-pour",
         action="store_true",
         help="MuJoCo C evaluation pours: each pour in one mujoco.rollout call instead of one "
-        "per control period (~1.05x; PhysicsConfig.one_rollout_per_pour); recorded with the "
-        "physics",
+        "per control period (~1.05x alone, ~1.3x with --sleep, which needs it; "
+        "PhysicsConfig.one_rollout_per_pour); recorded with the physics",
     )
     ap.add_argument(
         "--sleep",

@@ -51,13 +51,12 @@ VARIANTS = {
     "faster-no-island": {**PHYSICS_PRESETS["faster"], "mujoco_flags": (("island", "disable"),)},
     # frictionless table and floor: their contacts join MJX's capped condim-1 group
     "faster-condim1-support": {**PHYSICS_PRESETS["faster"], "support_condim": 1},
-    # bodies at rest are put to sleep and skipped (MuJoCo's default sleep tolerance)
-    "faster-sleep": {**PHYSICS_PRESETS["faster"], "mujoco_flags": (("sleep", "enable"),)},
     # the parked particles taken out of the simulation (no contacts, gravity compensated)
     "faster-frozen-parked": {**PHYSICS_PRESETS["faster"], "freeze_parked": True},
     # a whole pour in one mujoco.rollout call (warm start carried across control periods)
     "faster-one-rollout": {**PHYSICS_PRESETS["faster"], "one_rollout_per_pour": True},
-    # ... where MuJoCo's sleeping can engage (bodies at rest skipped)
+    # ... where MuJoCo's sleeping can engage (bodies at rest skipped; per-period stepping
+    # refuses it, envs/SCENE.md)
     "faster-one-rollout-sleep": {
         **PHYSICS_PRESETS["faster"],
         "one_rollout_per_pour": True,
@@ -76,12 +75,6 @@ VARIANTS = {
     "faster-one-rollout-frozen-parked-sleep": {
         **PHYSICS_PRESETS["faster"],
         "one_rollout_per_pour": True,
-        "freeze_parked": True,
-        "mujoco_flags": (("sleep", "enable"),),
-    },
-    # ... and put to sleep: untouched and at rest, they drop out of the step altogether
-    "faster-frozen-parked-sleep": {
-        **PHYSICS_PRESETS["faster"],
         "freeze_parked": True,
         "mujoco_flags": (("sleep", "enable"),),
     },

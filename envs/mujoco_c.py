@@ -29,7 +29,6 @@ class CpuStepper:
         self, env: PouringEnv, grasp_height: np.ndarray, n_active: np.ndarray | None = None
     ) -> None:
         """``grasp_height`` (B,) and, for ``physics.freeze_parked``, ``n_active`` (B,)."""
-        from mujoco import rollout
 
         self.env = env
         h = np.asarray(grasp_height, dtype=float).reshape(-1)
@@ -40,16 +39,35 @@ class CpuStepper:
         n = len(self.models)
         self.nthread = max(1, min(env.nthread, n))
         self.datas = [mujoco.MjData(self.models[0]) for _ in range(self.nthread)]
-        self._roll = rollout.Rollout(nthread=self.nthread) if self.nthread > 1 else None
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self.nstate = mujoco.mj_stateSize(env.model, spec)
-        self._buf = np.empty((n, env.n_substeps, self.nstate))
-        self._warm = np.zeros((n, env.model.nv))
+        self._roll = None  # the per-period stepping's thread pool and buffers, made by step
+        self._buf = self._warm = None
+        self._closed = False
 
     def step(self, state: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
-        """state (B, nstate), ctrl (B, n_sub, 7) -> state after n_sub physics steps."""
+        """state (B, nstate), ctrl (B, n_sub, 7) -> state after n_sub physics steps.
+
+        Raises ValueError for a model with MuJoCo's sleeping on: stepped this way a tree
+        stays asleep only where an ``MjData`` keeps one environment from call to call (a batch
+        no larger than ``nthread``), so a pour's counts would depend on the batch size and the
+        thread count; ``PhysicsConfig.one_rollout_per_pour`` (``pour``) is the way to sleep."""
         from mujoco import rollout
 
+        if self._closed:
+            raise RuntimeError("the stepper is closed")
+        if self._buf is None:
+            if self.models[0].opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP:
+                raise ValueError(
+                    "MuJoCo's sleeping (the sleep flag) needs PhysicsConfig.one_rollout_per_pour"
+                    ": stepped one control period per mujoco.rollout call, a pour's counts "
+                    "would depend on the batch size and the thread count (envs/SCENE.md)"
+                )
+            n = len(self.models)
+            self._buf = np.empty((n, self.env.n_substeps, self.nstate))
+            self._warm = np.zeros((n, self.env.model.nv))
+            if self.nthread > 1:
+                self._roll = rollout.Rollout(nthread=self.nthread)
         kw = dict(
             nstep=self.env.n_substeps,
             state=self._buf,
@@ -113,6 +131,7 @@ class CpuStepper:
 
     def close(self) -> None:
         """Stop the rollout threads (the stepper cannot step afterwards)."""
+        self._closed = True
         if self._roll is not None:
             self._roll.close()
             self._roll = None

@@ -555,6 +555,25 @@ def test_the_summary_records_the_users_command_also_inside_the_watchdogs_child(
     assert status == 0 and seen.read_text() == typed
 
 
+def test_the_watchdog_hands_its_child_the_typed_command(monkeypatch, tmp_path):
+    """main() with a stall timeout runs the work in a child through `supervise`, whose
+    environment carries the command as typed (what the child's summary.json records)."""
+    from benchmarks import active_learning as al
+
+    seen = {}
+
+    def fake_supervise(cmd, checkpoint, stall_s, env=None, **kw):
+        seen.update(cmd=cmd, env=env)
+        return 0
+
+    monkeypatch.delenv(al.COMMAND_ENV, raising=False)
+    monkeypatch.setattr(al, "supervise", fake_supervise)
+    argv = ["--task", "1d", "--stall-timeout", "30", "--out", str(tmp_path)]
+    al.main(argv)
+    assert seen["env"][al.COMMAND_ENV] == al.command_line(argv)
+    assert seen["cmd"][-3:] == ["--stall-timeout", "0", "--resume"]  # the child's own
+
+
 def test_the_density_weight_is_recorded_only_where_it_is_set():
     """``density_weight`` is part of a run's recorded configuration (so a resume with another
     lambda is refused) and absent from the records of runs without it."""

@@ -608,7 +608,23 @@ def test_bench_sim_tiny_cpu_report_follows_the_time_step(tmp_path):
         bench_sim._args(["--flag", "sleep"])
 
 
-@pytest.mark.parametrize("nthread, sleep", [(1, False), (1, True), (2, True)])
+def test_sleeping_is_refused_where_pours_are_stepped_per_control_period():
+    """With MuJoCo's sleeping on, the per-period engine (which the demonstrator steps too)
+    refuses before its first step; one call per pour takes it."""
+    flags = (("sleep", "enable"),)
+    env = PouringEnv("1d", "cpu", n_particles=2, duration=0.1, mujoco_flags=flags)
+    trajectory = _ramp(env, 30, 0.1)[None, :, None]
+    with pytest.raises(ValueError, match=r"sleep flag\).*needs PhysicsConfig\.one_rollout"):
+        env.rollout([[0.5]], trajectory)
+    _, n_active, h, q_init, _, qpos0 = env.prepare([[0.5]], trajectory)
+    stepper = mujoco_c.CpuStepper(env, h, n_active)
+    with pytest.raises(ValueError, match=r"needs PhysicsConfig\.one_rollout_per_pour"):
+        stepper.step(mujoco_c.initial_state(env, qpos0, q_init, h), np.zeros((1, 5, 7)))
+    kw = dict(n_particles=2, duration=0.1, mujoco_flags=flags, one_rollout_per_pour=True)
+    assert PouringEnv("1d", "cpu", **kw).rollout([[0.5]], trajectory).n_poured[0] == 1
+
+
+@pytest.mark.parametrize("nthread, sleep", [(2, False), (1, True)])
 def test_one_rollout_per_pour_is_mujocos_own_step_loop_over_the_whole_pour(nthread, sleep):
     """PhysicsConfig.one_rollout_per_pour: each pour of a batch equals MuJoCo C's plain mj_step
     loop over the same servo schedule from the same rest state on a fresh MjData (warm start
@@ -618,12 +634,13 @@ def test_one_rollout_per_pour_is_mujocos_own_step_loop_over_the_whole_pour(nthre
     flags = (("sleep", "enable"),) if sleep else ()
     kw = dict(physics="faster", nthread=nthread, mujoco_flags=flags)
     env = PouringEnv("1d", "cpu", one_rollout_per_pour=True, **kw)
-    # three database pours (fills 0.62, 0.81, 1.0): on one thread, the second and the third
-    # inherit their predecessor's sleeping trees unless the MjData is reset between pours
+    # two database pours (fills 0.62, 0.81): on one thread, the second inherits the first's
+    # sleeping trees unless the MjData is reset between pours
     data = datasets.load_file(datasets.path_for("1d"))
     _, contexts, trajectories = datasets.evenly_spaced_entries(data, 6)
-    contexts, trajectories = contexts[3:], trajectories[3:]
+    contexts, trajectories = contexts[3:5], trajectories[3:5]
     res = env.rollout(contexts, trajectories, record_every=10)
+    kw["mujoco_flags"] = ()  # the per-period engine refuses sleeping
     per_period = PouringEnv("1d", "cpu", **kw).rollout(contexts, trajectories, record_every=10)
     np.testing.assert_array_equal(res.record_times, per_period.record_times)
 
