@@ -241,13 +241,15 @@ def check_args(a: argparse.Namespace) -> None:
         raise SystemExit("error: --density-weight must be a finite number >= 0")
     if a.batch < 1:
         raise SystemExit(f"error: --batch must be >= 1, got {a.batch}")
+    no_c_pours = not len(cpu_repetitions(a.backend, a.repetitions, a.cpu_share))
     for flag, on in (
         ("--freeze-parked", a.freeze_parked),
         ("--one-rollout-per-pour", a.one_rollout_per_pour),
         ("--sleep", a.sleep),
     ):
-        if on and a.backend == "mjx":
-            raise SystemExit(f"error: {flag} acts on MuJoCo C pours only; --backend mjx has none")
+        if on and no_c_pours:
+            where = f"--backend {a.backend}" + (" at this --cpu-share" * (a.backend == "hybrid"))
+            raise SystemExit(f"error: {flag} acts on MuJoCo C pours only; {where} has none")
     if a.sleep and not a.one_rollout_per_pour:
         raise SystemExit(
             "error: --sleep needs --one-rollout-per-pour (with one mujoco.rollout call per "

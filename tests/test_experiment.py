@@ -378,6 +378,10 @@ def cli(*args):
             "--one-rollout-per-pour acts on MuJoCo C pours only",
         ),
         (["--sleep"], "--sleep needs --one-rollout-per-pour"),
+        (
+            ["--backend", "hybrid", "--cpu-share", "0", "--freeze-parked"],
+            "--freeze-parked acts on MuJoCo C pours only; --backend hybrid at this --cpu-share",
+        ),
         (["--stall-timeout", "-5"], "--stall-timeout must be >= 0"),
         (["--stall-timeout", "nan"], "--stall-timeout must be >= 0"),
     ],
