@@ -442,6 +442,8 @@ def test_cli_tiny_pouring_run_writes_results_and_figures(tmp_path):
     versions = run["versions"]
     assert versions["mujoco"] == mujoco.__version__ and versions["jax"] == jax.__version__
     assert run["host_cpu"]["model"]  # the CPU, which chaotic pours depend on (envs/SCENE.md)
+    typed = " ".join(["python benchmarks/active_learning.py", *base, "--out", str(out)])
+    assert run["command"].startswith(typed)  # then cli's own --no-progress --stall-timeout 0
     with pytest.raises(SystemExit, match="--resume"):
         cli(*base, "--test-contexts", "1", "--out", str(out))
 
