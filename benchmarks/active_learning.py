@@ -148,13 +148,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--one-rollout-per-pour",
         action="store_true",
         help="MuJoCo C evaluation pours: each pour in one mujoco.rollout call instead of one "
-        "per control period (~1.05x alone, ~1.3x with --sleep, which needs it; "
+        "per control period (~1.05x alone, 1.2-1.3x with --sleep, which needs it; "
         "PhysicsConfig.one_rollout_per_pour); recorded with the physics",
     )
     ap.add_argument(
         "--sleep",
         action="store_true",
-        help="with --one-rollout-per-pour: MuJoCo's sleeping, bodies at rest skipped (~1.3x "
+        help="with --one-rollout-per-pour: MuJoCo's sleeping, bodies at rest skipped (1.2-1.3x "
         "with faster, envs/SCENE.md); recorded with the physics",
     )
     ap.add_argument("--seed", type=int, default=0)
