@@ -253,7 +253,8 @@ def check_args(a: argparse.Namespace) -> None:
     if a.sleep and not a.one_rollout_per_pour:
         raise SystemExit(
             "error: --sleep needs --one-rollout-per-pour (with one mujoco.rollout call per "
-            "control period no body stays asleep; envs/SCENE.md)"
+            "control period a pour's counts would depend on the batch size and the thread "
+            "count; envs/SCENE.md)"
         )
     if a.stall_timeout is not None and not (
         math.isfinite(a.stall_timeout) and a.stall_timeout >= 0

@@ -157,11 +157,7 @@ def bench_cpu(a) -> dict:
     nthread = os.cpu_count() or 1
     _, n_active, h, q_init, targets, qpos0 = _inputs(env, a, 1)
     # controls for cpu_steps physics steps (the episode's schedule, repeated if shorter)
-    per = [
-        mujoco_c.ctrl_schedule(env, targets[:, t - 1] if t else q_init, targets[:, t])[0]
-        for t in range(env.n_steps)
-    ]
-    ctrl = np.concatenate(per)
+    ctrl = mujoco_c.pour_schedule(env, q_init, targets, None)[0][0]
     ctrl = np.resize(ctrl, (a.cpu_steps, ctrl.shape[1]))
     m = env.model_for(float(h[0]), int(n_active[0]))  # env.model unless freeze_parked
     d = mujoco.MjData(m)

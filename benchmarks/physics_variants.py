@@ -34,6 +34,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from envs.pouring import PHYSICS_PRESETS
 
+_ONE_ROLLOUT = {**PHYSICS_PRESETS["faster"], "one_rollout_per_pour": True}
+_ONE_ROLLOUT_SLEEP = {**_ONE_ROLLOUT, "mujoco_flags": (("sleep", "enable"),)}
+
 # name -> PouringEnv scene keyword arguments (envs.scene.build_scene_xml); the presets of
 # benchmarks/active_learning.py --physics, and the other points of the study
 VARIANTS = {
@@ -54,30 +57,19 @@ VARIANTS = {
     # the parked particles taken out of the simulation (no contacts, gravity compensated)
     "faster-frozen-parked": {**PHYSICS_PRESETS["faster"], "freeze_parked": True},
     # a whole pour in one mujoco.rollout call (warm start carried across control periods)
-    "faster-one-rollout": {**PHYSICS_PRESETS["faster"], "one_rollout_per_pour": True},
+    "faster-one-rollout": _ONE_ROLLOUT,
     # ... where MuJoCo's sleeping can engage (bodies at rest skipped; per-period stepping
     # refuses it, envs/SCENE.md)
-    "faster-one-rollout-sleep": {
-        **PHYSICS_PRESETS["faster"],
-        "one_rollout_per_pour": True,
-        "mujoco_flags": (("sleep", "enable"),),
-    },
+    "faster-one-rollout-sleep": _ONE_ROLLOUT_SLEEP,
     # ... with a looser sleep tolerance (MuJoCo's default 1e-3): more bodies asleep, sooner
     **{
         f"faster-one-rollout-sleep-tol{t:.0e}".replace("e-0", "e-"): {
-            **PHYSICS_PRESETS["faster"],
-            "one_rollout_per_pour": True,
-            "mujoco_flags": (("sleep", "enable"),),
+            **_ONE_ROLLOUT_SLEEP,
             "sleep_tolerance": t,
         }
         for t in (1e-2, 5e-2)
     },
-    "faster-one-rollout-frozen-parked-sleep": {
-        **PHYSICS_PRESETS["faster"],
-        "one_rollout_per_pour": True,
-        "freeze_parked": True,
-        "mujoco_flags": (("sleep", "enable"),),
-    },
+    "faster-one-rollout-frozen-parked-sleep": {**_ONE_ROLLOUT_SLEEP, "freeze_parked": True},
 }
 
 

@@ -452,13 +452,9 @@ class BayesianProMP(BaseEstimator):
                 if np.all(ex):
                     raise ValueError("every grid point is excluded")
                 ex = jnp.asarray(ex)
-            if lam:
-                scores = acquisition.information_density(self.model_, g, lam, float(self.alpha))
-                context = g[acquisition.argmax_grid(scores, ex)]
-            else:
-                _, context, _ = acquisition.select_from_grid(
-                    self.model_, g, ex, alpha=float(self.alpha)
-                )
+            # lambda = 0: H_lower alone, the paper's acquisition (select_from_grid's score)
+            scores = acquisition.information_density(self.model_, g, lam, float(self.alpha))
+            context = g[acquisition.argmax_grid(scores, ex)]
             return np.asarray(context, dtype=float)
         b = self._bounds(self.n_context_) if bounds is None else check_box(bounds, self.n_context_)
         if b is None:
