@@ -178,6 +178,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         f"{STALL_S_PER_POUR:g} s per pour of an evaluation, at least {STALL_MIN_S:g} s; "
         "0: in-process",
     )
+    # the watchdog hands its child the command the user typed, which summary.json records
+    ap.add_argument("--recorded-command", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.quick:
         for k, v in QUICK.items():
@@ -666,16 +668,10 @@ def stall_seconds(a: argparse.Namespace) -> float:
     return max(STALL_MIN_S, STALL_S_PER_POUR * pours_per_evaluation(a))
 
 
-#: the environment variable through which the watchdog hands its child the command the user
-#: typed, so that summary.json records that rather than the child's own arguments
-COMMAND_ENV = "BPROMP_RUN_COMMAND"
-
-
 def command_line(argv: list[str] | None = None) -> str:
-    """The command summary.json records: the user's, also inside the watchdog's child."""
+    """The command as typed (``argv``, default this process's), quoted for a shell."""
     args = sys.argv[1:] if argv is None else list(argv)
-    typed = shlex.join(["python", "benchmarks/active_learning.py", *args])
-    return os.environ.get(COMMAND_ENV) or typed
+    return shlex.join(["python", "benchmarks/active_learning.py", *args])
 
 
 def supervise(
@@ -721,9 +717,10 @@ def main(argv=None) -> dict:
     stall_s = stall_seconds(a)
     if stall_s > 0:  # the work runs in a child process, restarted if it hangs
         args = list(sys.argv[1:] if argv is None else argv)
-        cmd = [sys.executable, str(Path(__file__).resolve()), *args, "--stall-timeout", "0"]
-        env = {**os.environ, COMMAND_ENV: command_line(argv)}
-        status = supervise([*cmd, "--resume"], Path(a.out) / "checkpoint.npz", stall_s, env=env)
+        child = [*args, "--stall-timeout", "0", "--resume"]
+        child += ["--recorded-command", command_line(argv)]
+        cmd = [sys.executable, str(Path(__file__).resolve()), *child]
+        status = supervise(cmd, Path(a.out) / "checkpoint.npz", stall_s)
         summary_path = Path(a.out) / "summary.json"
         if status != 0:
             raise SystemExit(status)
@@ -775,7 +772,7 @@ def main(argv=None) -> dict:
         "wall_s_model": round(float(np.nansum(state.seconds[:, 0])), 1),
         "wall_s_simulator": round(float(np.nansum(state.seconds[:, 1])), 1),
         "devices": [str(d) for d in jax.devices()],
-        "command": command_line(argv),
+        "command": a.recorded_command or command_line(argv),
         "host_cpu": provenance.cpu(),
         "cpu_count": os.cpu_count(),
         "versions": provenance.versions(),

@@ -446,6 +446,9 @@ def test_cli_tiny_pouring_run_writes_results_and_figures(tmp_path):
     assert run["command"].startswith(typed)  # then cli's own --no-progress --stall-timeout 0
     with pytest.raises(SystemExit, match="--resume"):
         cli(*base, "--test-contexts", "1", "--out", str(out))
+    # as the watchdog's child: the command handed down is recorded, not the child's arguments
+    cli(*base, "--out", str(out), "--resume", "--recorded-command", "python typed")
+    assert json.loads((out / "summary.json").read_text())["_run"]["command"] == "python typed"
 
 
 def test_hybrid_backend_pours_whole_repetitions_with_mujoco_c(monkeypatch, x64):
@@ -538,32 +541,10 @@ def test_supervisor_restarts_a_hung_run_from_its_checkpoint(tmp_path):
     )
 
 
-def test_the_summary_records_the_users_command_also_inside_the_watchdogs_child(
-    tmp_path, monkeypatch
-):
-    """summary.json's command is the one typed (quoted for a shell), not the watchdog child's
-    arguments (`--stall-timeout 0 --resume` appended); the child gets it through the
-    environment that `supervise` passes on."""
-    from benchmarks import active_learning as al
-
-    monkeypatch.delenv(al.COMMAND_ENV, raising=False)
-    typed = al.command_line(["--task", "2d", "--out", "my runs/x"])
-    assert typed == "python benchmarks/active_learning.py --task 2d --out 'my runs/x'"
-    seen = tmp_path / "seen.txt"
-    code = (
-        "import os, pathlib\n"
-        "from benchmarks.active_learning import command_line\n"
-        "child = command_line(['--stall-timeout', '0', '--resume'])\n"
-        f"pathlib.Path({str(seen)!r}).write_text(child)\n"
-    )
-    env = {**os.environ, al.COMMAND_ENV: typed, "PYTHONPATH": str(Path(al.__file__).parents[1])}
-    status = al.supervise([sys.executable, "-c", code], seen, stall_s=60, poll_s=0.1, env=env)
-    assert status == 0 and seen.read_text() == typed
-
-
 def test_the_watchdog_hands_its_child_the_typed_command(monkeypatch, tmp_path):
-    """main() with a stall timeout runs the work in a child through `supervise`, whose
-    environment carries the command as typed (what the child's summary.json records)."""
+    """main() with a stall timeout runs the work in a child through `supervise`; the child's
+    arguments carry the command as typed (what its summary.json records), quoted for a shell,
+    and nothing in the environment replaces it."""
     from benchmarks import active_learning as al
 
     seen = {}
@@ -572,12 +553,20 @@ def test_the_watchdog_hands_its_child_the_typed_command(monkeypatch, tmp_path):
         seen.update(cmd=cmd, env=env)
         return 0
 
-    monkeypatch.delenv(al.COMMAND_ENV, raising=False)
+    monkeypatch.setenv("BPROMP_RUN_COMMAND", "python a stale command")
     monkeypatch.setattr(al, "supervise", fake_supervise)
-    argv = ["--task", "1d", "--stall-timeout", "30", "--out", str(tmp_path)]
+    argv = ["--task", "1d", "--stall-timeout", "30", "--out", str(tmp_path / "my runs")]
     al.main(argv)
-    assert seen["env"][al.COMMAND_ENV] == al.command_line(argv)
-    assert seen["cmd"][-3:] == ["--stall-timeout", "0", "--resume"]  # the child's own
+    typed = al.command_line(argv)
+    assert typed == (
+        "python benchmarks/active_learning.py --task 1d --stall-timeout 30 "
+        f"--out '{tmp_path / 'my runs'}'"
+    )
+    child = seen["cmd"][2:]  # after the interpreter and the script
+    assert child[-5:] == ["--stall-timeout", "0", "--resume", "--recorded-command", typed]
+    parsed = al.parse_args(child)
+    assert parsed.recorded_command == typed and parsed.stall_timeout == 0 and parsed.resume
+    assert al.parse_args(argv).recorded_command is None
 
 
 def test_the_density_weight_is_recorded_only_where_it_is_set():
