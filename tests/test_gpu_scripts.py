@@ -19,19 +19,43 @@ ARGS = ["1d", "--strategies", "random", "--repetitions", "1", "--iterations", "1
 ARGS += ["--test-contexts", "1"]
 
 
-def slice_(tmp_path, slice_s: int):
-    env = dict(
+def device_tree(tmp_path) -> Path:
+    """A working tree for the device scripts: the code (linked), none of the folders a
+    device call carries (.whl, .warpA, ...) that this checkout may hold."""
+    tree = tmp_path / "tree"
+    if not tree.exists():  # one tree per test, also for a test's later calls
+        tree.mkdir()
+        for name in ("benchmarks", "bpromp_jax", "envs", "pyproject.toml"):
+            (tree / name).symlink_to(ROOT / name)
+    return tree
+
+
+def device_env(tmp_path, **extra) -> dict[str, str]:
+    """This environment with the scripts' machine-wide folders (/tmp/site, /tmp/warp,
+    /tmp/site_warp) moved under ``tmp_path``, the repository importable."""
+    return dict(
         os.environ,
+        MUJOCO_SITE=str(tmp_path / "site"),
+        WARP_STAGE=str(tmp_path / "warp_stage"),
+        WARP_SITE=str(tmp_path / "warp_site"),
+        PYTHONPATH=str(ROOT),
+        PYTHON=sys.executable,
+        **extra,
+    )
+
+
+def slice_(tmp_path, slice_s: int):
+    env = device_env(
+        tmp_path,
         BACKEND="cpu",
         RUN_DIR=str(tmp_path / "run"),
         OUT=str(tmp_path / "out"),
-        PYTHON=sys.executable,
         SLICE_S=str(slice_s),
         JAX_PLATFORMS="cpu",
     )
     return subprocess.run(
         ["bash", "benchmarks/gpu/reproduce.sh", *ARGS],
-        cwd=ROOT,
+        cwd=device_tree(tmp_path),
         env=env,
         capture_output=True,
         text=True,
@@ -62,11 +86,10 @@ def test_slices_run_to_completion_and_pack_one_file(tmp_path):
 
 
 def test_a_failing_run_is_reported_as_a_failure(tmp_path):
-    env = dict(os.environ, RUN_DIR=str(tmp_path / "run"), OUT=str(tmp_path / "out"))
-    env["PYTHON"] = sys.executable
+    env = device_env(tmp_path, RUN_DIR=str(tmp_path / "run"), OUT=str(tmp_path / "out"))
     proc = subprocess.run(
         ["bash", "benchmarks/gpu/reproduce.sh", "1d", "--strategies", "bogus"],
-        cwd=ROOT,
+        cwd=device_tree(tmp_path),
         env=env,
         capture_output=True,
         text=True,
@@ -202,19 +225,18 @@ def test_measure_records_every_part_when_one_times_out_and_one_is_skipped(tmp_pa
     fake = tmp_path / "nowarp" / "warp"
     fake.mkdir(parents=True)
     (fake / "__init__.py").write_text("raise ImportError('no warp-lang here')\n")
-    env = dict(
-        os.environ,
+    env = device_env(
+        tmp_path,
         TINY="1",
         LIMIT_S="1",
         PARTS="mjx_jax,mjx_warp,warp_sleep,support1",
         OUT=str(tmp_path / "out"),
-        PYTHON=sys.executable,
         JAX_PLATFORMS="cpu",
-        PYTHONPATH=f"{tmp_path / 'nowarp'}{os.pathsep}{ROOT}",
     )
+    env["PYTHONPATH"] = f"{tmp_path / 'nowarp'}{os.pathsep}{ROOT}"
     proc = subprocess.run(
         ["bash", "benchmarks/gpu/measure.sh"],
-        cwd=ROOT,
+        cwd=device_tree(tmp_path),
         env=env,
         capture_output=True,
         text=True,

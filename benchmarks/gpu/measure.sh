@@ -23,7 +23,7 @@
 # DEMO_BATCH=400, DEMO_COMPARE=32, LIMIT_S: every part's limit, TINY=1: the CPU smoke configuration; PYTHON
 # names the interpreter, OUT the folder)
 source benchmarks/gpu/setup.sh
-if compgen -G ".warp[A-Z]" > /dev/null || [ -f /tmp/warp/site_ok ]; then
+if compgen -G ".warp[A-Z]" > /dev/null || [ -f "${WARP_STAGE:-/tmp/warp}/site_ok" ]; then
   source benchmarks/gpu/setup_warp.sh
 fi
 py=${PYTHON:-python}

@@ -3,11 +3,13 @@
 # mujoco-mjx and their pure-Python needs glfw, PyOpenGL, trimesh, fetched with `pip download
 # --no-deps --only-binary=:all:` for the GPU host's Python) into /tmp/site on a GPU host that has
 # JAX, once per machine, and puts them and the repository on PYTHONPATH.
-# Usage: source benchmarks/gpu/setup.sh   (a failed install warns and leaves the shell as it was)
-if [ ! -d /tmp/site/mujoco ] && [ -d .whl ]; then
-  python -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl \
+# Usage: source benchmarks/gpu/setup.sh   (a failed install warns and leaves the shell as it was;
+# MUJOCO_SITE overrides /tmp/site)
+mujoco_site=${MUJOCO_SITE:-/tmp/site}
+if [ ! -d "$mujoco_site/mujoco" ] && [ -d .whl ]; then
+  python -m pip install -q --no-index --no-deps --target "$mujoco_site" .whl/*.whl \
     || echo "setup.sh: could not install .whl/*.whl; using the installed packages" >&2
 fi
-if [ -d /tmp/site/mujoco ]; then
-  export PYTHONPATH=/tmp/site:$PWD${PYTHONPATH:+:$PYTHONPATH}
+if [ -d "$mujoco_site/mujoco" ]; then
+  export PYTHONPATH=$mujoco_site:$PWD${PYTHONPATH:+:$PYTHONPATH}
 fi
