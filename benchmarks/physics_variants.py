@@ -36,6 +36,7 @@ from envs.pouring import PHYSICS_PRESETS
 
 _ONE_ROLLOUT = {**PHYSICS_PRESETS["faster"], "one_rollout_per_pour": True}
 _ONE_ROLLOUT_SLEEP = {**_ONE_ROLLOUT, "mujoco_flags": (("sleep", "enable"),)}
+_MIDPHASE = (("midphase", "enable"),)
 
 # name -> PouringEnv scene keyword arguments (envs.scene.build_scene_xml); the presets of
 # benchmarks/active_learning.py --physics, and the other points of the study
@@ -70,6 +71,13 @@ VARIANTS = {
         for t in (1e-2, 5e-2)
     },
     "faster-one-rollout-frozen-parked-sleep": {**_ONE_ROLLOUT_SLEEP, "freeze_parked": True},
+    # MuJoCo's midphase on (PouringEnv turns it off): its bounding-volume trees between the
+    # broad and the narrow phase (the containers are bodies of 17-20 boxes)
+    "faster-midphase": {**PHYSICS_PRESETS["faster"], "mujoco_flags": _MIDPHASE},
+    "faster-one-rollout-sleep-midphase": {
+        **_ONE_ROLLOUT,
+        "mujoco_flags": (("sleep", "enable"), *_MIDPHASE),
+    },
 }
 
 

@@ -59,6 +59,11 @@ def _args(argv=None) -> argparse.Namespace:
     ap.add_argument(
         "--control-steps", type=int, default=None, help="replay only this many control steps"
     )
+    ap.add_argument(
+        "--midphase",
+        action="store_true",
+        help="step with MuJoCo's midphase on (PouringEnv turns it off; envs/SCENE.md)",
+    )
     ap.add_argument("--data-dir", default=None)
     ap.add_argument("--out", default=None, help="JSON file (default: stdout only)")
     a = ap.parse_args(argv)
@@ -159,10 +164,12 @@ def main(argv=None) -> dict:
         "control_steps": a.control_steps,
         "host_cpu": provenance.cpu(),
         "versions": provenance.versions(),
+        "midphase": a.midphase,
         "physics": {},
     }
+    flags = (("midphase", "enable"),) if a.midphase else ()
     for name in a.physics:
-        env = PouringEnv(a.task, "cpu", nthread=1, physics=name)
+        env = PouringEnv(a.task, "cpu", nthread=1, physics=name, mujoco_flags=flags)
         row = profile(env, contexts, trajectories, a.control_steps)
         if a.control_steps is None:  # whole pours: how far the plain loop is from the database
             d_mug = np.abs(np.asarray(row["in_mug"]) - data["in_mug"][idx])

@@ -87,7 +87,9 @@ class PhysicsConfig:
             1: frictionless, which puts their contacts in MJX's capped condim-1 group).
         mujoco_flags: MuJoCo ``<flag>`` settings as ``(name, "enable" | "disable")`` pairs,
             e.g. ``(("island", "disable"),)``; names from ``MUJOCO_FLAGS``. MuJoCo C applies
-            them all; MJX and MuJoCo Warp read the ones they implement.
+            them all; MJX and MuJoCo Warp read the ones they implement. ``PouringEnv`` turns
+            MuJoCo's midphase off unless a ``("midphase", ...)`` pair is given (the same
+            pours, cheaper on this scene: envs/SCENE.md, "Midphase off").
         freeze_parked: MuJoCo C only: the particles a pour leaves parked (beyond its
             ``n_active``) collide with nothing and have their gravity compensated, so they stay
             at their parking places exactly and cost no contacts (each parked ball otherwise

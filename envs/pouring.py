@@ -225,9 +225,7 @@ class PouringEnv:
         self.impl = impl
         self.cpu_share = float(cpu_share)
         self.ik_iterations = int(ik_iterations)
-        self._models: dict[tuple[float, int | None], mujoco.MjModel] = {
-            (DEFAULT_GRASP_HEIGHT, None): self.model
-        }
+        self._models: dict[tuple[float, int | None], mujoco.MjModel] = {}
         #: body ids of particle0, particle1, ... (particle i is active when i < n_active)
         self._particle_bodies = np.array(
             [
@@ -364,7 +362,11 @@ class PouringEnv:
         """MuJoCo C model with the pitcher held at ``grasp_height`` (cached). With
         ``physics.freeze_parked`` and ``n_active`` given, the particles from ``n_active`` on
         collide with nothing and float where they are parked (gravity compensated); the
-        model's sizes, and so its states, are those of ``self.model`` either way."""
+        model's sizes, and so its states, are those of ``self.model`` either way. MuJoCo's
+        midphase is off unless ``physics.mujoco_flags`` sets it: on this scene its
+        bounding-volume trees cost more than they save, and the pours are the same
+        (envs/SCENE.md, "Midphase off"). ``self.model``, which MJX is given, keeps the MJCF's
+        options (MJX has no midphase; MuJoCo Warp refuses the flag)."""
         frozen = (
             int(n_active)
             if self.physics.freeze_parked and n_active is not None and n_active < self.n_particles
@@ -373,7 +375,10 @@ class PouringEnv:
         key = (float(grasp_height), frozen)
         if key not in self._models:
             m = copy.deepcopy(self.model)
-            m.body_pos[scene.PITCHER_BODY_ID] = kinematics.pitcher_body_pos(key[0])
+            if key != (DEFAULT_GRASP_HEIGHT, None):  # that one as compiled, to the last bit
+                m.body_pos[scene.PITCHER_BODY_ID] = kinematics.pitcher_body_pos(key[0])
+            if "midphase" not in dict(self.physics.mujoco_flags):
+                m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
             if frozen is not None:
                 if self.model.ngravcomp == 0:  # MuJoCo skips gravcomp in such a model
                     raise ValueError("freeze_parked needs a scene with gravity compensation")

@@ -76,6 +76,26 @@ def test_profile_pours_reports_stage_shares_and_contact_peaks(tmp_path):
         profile_pours.main(["--physics", "fastest"])
 
 
+def test_profile_pours_steps_the_midphase_it_is_told(monkeypatch):
+    """--midphase: the profiled steps run with MuJoCo's midphase on; without it with it off,
+    as PouringEnv steps the scene."""
+    import mujoco
+
+    from benchmarks import profile_pours
+
+    seen = []
+    real_step = mujoco.mj_step
+    bit = mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+    monkeypatch.setattr(
+        mujoco, "mj_step", lambda m, d: (seen.append(m.opt.disableflags & bit), real_step(m, d))
+    )
+    argv = ["--task", "1d", "--pours", "1", "--control-steps", "2", "--physics", "faster"]
+    for on in (False, True):
+        seen.clear()
+        report = profile_pours.main([*argv, *(["--midphase"] * on)])
+        assert report["midphase"] is on and seen and set(seen) == {0 if on else bit}
+
+
 def test_score_scales_of_the_shipped_density_run():
     """benchmarks/score_scales.py on the committed 1-D information-density run (two
     repetitions, N = 6): H_lower moves over the box by tens of nats, log p(c) by about one, the

@@ -669,6 +669,27 @@ def test_one_rollout_per_pour_is_mujocos_own_step_loop_over_the_whole_pour(nthre
         assert [res.in_mug[b], res.in_pitcher[b], res.spilled[b]] == final[0].tolist()
 
 
+@pytest.mark.parametrize("physics", ["faster", "default"])
+def test_midphase_off_pours_exactly_as_with_it(physics):
+    """MuJoCo's midphase (the bounding-volume trees between broad and narrow phase) only skips
+    geom pairs that cannot touch: with it off (PouringEnv's MuJoCo C models, unless
+    ``mujoco_flags`` sets it) two database pours that tilt the pitcher's walls through the pile
+    (fills 0.62, 0.81) follow MuJoCo's stepping with it on, state for state."""
+    data = datasets.load_file(datasets.path_for("1d"))
+    _, contexts, trajectories = datasets.evenly_spaced_entries(data, 6)
+    contexts, trajectories = contexts[3:5], trajectories[3:5]
+    envs = [
+        PouringEnv("1d", "cpu", physics=physics, nthread=1, mujoco_flags=flags)
+        for flags in ((), (("midphase", "enable"),))
+    ]
+    midphase = mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+    stepped = [e.model_for(0.5, None).opt.disableflags & midphase for e in envs]
+    assert stepped == [midphase, 0] and not envs[0].model.opt.disableflags & midphase  # MJX's
+    without, with_midphase = (e.rollout(contexts, trajectories, record_every=5) for e in envs)
+    assert np.all(with_midphase.in_mug > 0)  # the pours do pour
+    np.testing.assert_array_equal(without.qpos, with_midphase.qpos)
+
+
 def test_bench_sim_freeze_parked_times_the_frozen_model(monkeypatch):
     """--freeze-parked: the MuJoCo C baseline steps the model whose parked particles collide
     with nothing (a 0.5 fill of 6 particles parks 3); refused beside MJX or the hybrid."""
