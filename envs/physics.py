@@ -88,8 +88,9 @@ class PhysicsConfig:
         mujoco_flags: MuJoCo ``<flag>`` settings as ``(name, "enable" | "disable")`` pairs,
             e.g. ``(("island", "disable"),)``; names from ``MUJOCO_FLAGS``. MuJoCo C applies
             them all; MJX and MuJoCo Warp read the ones they implement. ``PouringEnv`` turns
-            MuJoCo's midphase off unless a ``("midphase", ...)`` pair is given (the same
-            pours, cheaper on this scene: envs/SCENE.md, "Midphase off").
+            MuJoCo's midphase off in the MuJoCo C models it steps unless a
+            ``("midphase", ...)`` pair is given (the same pours, cheaper on this scene:
+            envs/SCENE.md, "Midphase off").
         freeze_parked: MuJoCo C only: the particles a pour leaves parked (beyond its
             ``n_active``) collide with nothing and have their gravity compensated, so they stay
             at their parking places exactly and cost no contacts (each parked ball otherwise
