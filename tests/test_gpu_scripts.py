@@ -216,6 +216,31 @@ def test_warp_parts_assemble_over_consecutive_calls_and_are_checked(tmp_path):
     assert str(site2) not in damaged.stdout
 
 
+def test_fetch_wheels_asks_for_the_pinned_mujoco_and_mjx(tmp_path):
+    """benchmarks/gpu/fetch_wheels.sh (dry run): the MuJoCo, MuJoCo core and MJX wheels at the
+    versions installed here from pyproject.toml's pins, for CPython 3.12 on x86-64 Linux,
+    into DEST."""
+    from importlib.metadata import version
+
+    env = dict(os.environ, DRY_RUN="1", DEST=str(tmp_path / "w"))
+    proc = subprocess.run(
+        ["bash", "benchmarks/gpu/fetch_wheels.sh"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    words = proc.stdout.split()
+    assert words[:4] == ["python3", "-m", "pip", "download"] and "--no-deps" in words
+    assert words[words.index("--python-version") + 1] == "3.12"
+    assert words[words.index("-d") + 1] == str(tmp_path / "w")
+    mujoco, mjx = version("mujoco"), version("mujoco-mjx")
+    wanted = {f"mujoco=={mujoco}", f"mujoco-core=={mujoco}", f"mujoco-mjx=={mjx}"}
+    assert wanted <= set(words) and not any("studio" in w for w in words)
+
+
 def test_measure_records_every_part_when_one_times_out_and_one_is_skipped(tmp_path):
     """benchmarks/gpu/measure.sh: a part past its limit is recorded with its status and log,
     the Warp part without warp-lang as skipped with the way to carry it, and the device is

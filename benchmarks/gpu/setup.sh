@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Installs the carried MuJoCo/MJX wheels (.whl/: the pinned mujoco, mujoco-core, mujoco-studio,
-# mujoco-mjx and their pure-Python needs glfw, PyOpenGL, trimesh, fetched with `pip download
-# --no-deps --only-binary=:all:` for the GPU host's Python) into /tmp/site on a GPU host that has
-# JAX, once per machine, and puts them and the repository on PYTHONPATH.
+# Installs the carried MuJoCo/MJX wheels (.whl/: the pinned mujoco, mujoco-core and mujoco-mjx
+# and their pure-Python needs glfw, PyOpenGL, trimesh, fetched by benchmarks/gpu/fetch_wheels.sh
+# for the GPU host's Python) into /tmp/site on a GPU host that has JAX, once per machine, and
+# puts them and the repository on PYTHONPATH.
 # Usage: source benchmarks/gpu/setup.sh   (a failed install warns and leaves the shell as it was;
 # MUJOCO_SITE overrides /tmp/site)
 mujoco_site=${MUJOCO_SITE:-/tmp/site}
