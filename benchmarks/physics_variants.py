@@ -73,6 +73,7 @@ VARIANTS = {
     "faster-one-rollout-frozen-parked-sleep": {**_ONE_ROLLOUT_SLEEP, "freeze_parked": True},
     # MuJoCo's midphase on (PouringEnv turns it off): its bounding-volume trees between the
     # broad and the narrow phase (the containers are bodies of 17-20 boxes)
+    "default-midphase": {"mujoco_flags": _MIDPHASE},
     "faster-midphase": {**PHYSICS_PRESETS["faster"], "mujoco_flags": _MIDPHASE},
     "faster-one-rollout-sleep-midphase": {
         **_ONE_ROLLOUT,
