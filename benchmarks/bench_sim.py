@@ -159,7 +159,7 @@ def bench_cpu(a) -> dict:
     # controls for cpu_steps physics steps (the episode's schedule, repeated if shorter)
     ctrl = mujoco_c.pour_schedule(env, q_init, targets, None)[0][0]
     ctrl = np.resize(ctrl, (a.cpu_steps, ctrl.shape[1]))
-    m = env.model_for(float(h[0]), int(n_active[0]))  # env.model unless freeze_parked
+    m = env.model_for(float(h[0]), int(n_active[0]))  # the model MuJoCo C steps
     d = mujoco.MjData(m)
     d.qpos[:] = qpos0[0]
     d.ctrl[:] = q_init[0]

@@ -28,6 +28,7 @@ import sys
 import time
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -110,8 +111,8 @@ def _args(argv=None):
 
 
 def replay(task, backend, contexts, trajectories, kwargs, nthread=None):
-    """A function that pours every trajectory once: () -> (counts, wall s); and the physics
-    steps summed over the batch, and the time step.
+    """A function that pours every trajectory once: () -> (counts, wall s); the physics
+    steps summed over the batch; the time step; and whether MuJoCo C steps with its midphase.
 
     ``kwargs``: PouringEnv scene keywords, plus ``perturb`` (rad): Gaussian noise of that
     size added to the commands."""
@@ -134,7 +135,11 @@ def replay(task, backend, contexts, trajectories, kwargs, nthread=None):
         return counts, wall
 
     steps = len(contexts) * env.n_steps * env.n_substeps
-    return pour, steps, float(env.model.opt.timestep)
+    midphase = None  # MJX has none
+    if backend == "cpu":
+        stepped = env.model_for(float(env.prepare(contexts[:1], trajectories[:1])[2][0]))
+        midphase = not stepped.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+    return pour, steps, float(env.model.opt.timestep), midphase
 
 
 def main(argv=None) -> dict:
@@ -154,7 +159,7 @@ def main(argv=None) -> dict:
     walls = {name: [] for name in a.variants}
     results, identical = {}, dict.fromkeys(a.variants, True)
     for _ in range(a.repeats):  # interleaved rounds: a slow spell of the host hits every variant
-        for name, (pour, _, _) in pours.items():
+        for name, (pour, *_) in pours.items():
             counts, wall = pour()
             if name in results:
                 same = all(np.array_equal(counts[k], results[name][k]) for k in counts)
@@ -163,7 +168,7 @@ def main(argv=None) -> dict:
             walls[name].append(wall)
     rows, ref = [], results["default"]
     for name in a.variants:
-        counts, (_, steps, dt), wall = results[name], pours[name], min(walls[name])
+        counts, (_, steps, dt, midphase), wall = results[name], pours[name], min(walls[name])
         d_mug = np.abs(counts["in_mug"] - ref["in_mug"])
         d_spill = np.abs(counts["spilled"] - ref["spilled"])
         total = counts["in_mug"] + counts["in_pitcher"] + counts["spilled"]
@@ -171,6 +176,7 @@ def main(argv=None) -> dict:
             "variant": name,
             "settings": VARIANTS[name],
             "timestep": dt,
+            "midphase": midphase,  # MuJoCo C's midphase on (PouringEnv turns it off); MJX: None
             "steps_per_pour": steps // len(idx),
             "wall_s": wall,
             "wall_s_all": walls[name],

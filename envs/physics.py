@@ -87,10 +87,10 @@ class PhysicsConfig:
             1: frictionless, which puts their contacts in MJX's capped condim-1 group).
         mujoco_flags: MuJoCo ``<flag>`` settings as ``(name, "enable" | "disable")`` pairs,
             e.g. ``(("island", "disable"),)``; names from ``MUJOCO_FLAGS``. MuJoCo C applies
-            them all; MJX and MuJoCo Warp read the ones they implement. ``PouringEnv`` turns
-            MuJoCo's midphase off in the MuJoCo C models it steps unless a
-            ``("midphase", ...)`` pair is given (the same pours, cheaper on this scene:
-            envs/SCENE.md, "Midphase off").
+            them all; MJX and MuJoCo Warp read the ones they implement. The midphase is the
+            exception: it reaches only the MuJoCo C models ``PouringEnv`` steps, where it is
+            off unless ``("midphase", "enable")`` is given (the same pours, cheaper with
+            ``faster``: envs/SCENE.md, "Midphase off").
         freeze_parked: MuJoCo C only: the particles a pour leaves parked (beyond its
             ``n_active``) collide with nothing and have their gravity compensated, so they stay
             at their parking places exactly and cost no contacts (each parked ball otherwise
@@ -173,7 +173,9 @@ class PhysicsConfig:
             "timestep": float(self.timestep),
             "tolerance": float(self.tolerance),
             "particle_damping": float(self.particle_damping),
-            "flags": dict(self.mujoco_flags),
+            # the midphase only on the MuJoCo C models (PouringEnv.model_for): MuJoCo Warp
+            # refuses the flag, MJX has no midphase, and the MJCF stays the databases'
+            "flags": {k: v for k, v in self.mujoco_flags if k != "midphase"},
             "support_condim": int(self.support_condim),
             "sleep_tolerance": self.sleep_tolerance,
         }

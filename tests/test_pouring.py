@@ -572,6 +572,7 @@ def test_physics_presets_replay_database_pours_near_the_default(tmp_path):
     assert rows["default"]["steps_per_pour"] == 3000 and rows["faster"]["steps_per_pour"] == 1500
     assert rows["faster"]["max_abs_d_in_mug"] <= 8
     assert all(r["balls_conserved"] for r in rows.values())
+    assert [r["midphase"] for r in rows.values()] == [False, False]  # PouringEnv's MuJoCo C
     for r in rows.values():  # two interleaved replays: the same counts, the faster one reported
         assert r["replays_identical"] and r["wall_s"] == min(r["wall_s_all"])
         assert len(r["wall_s_all"]) == 2
@@ -684,7 +685,12 @@ def test_midphase_off_pours_exactly_as_with_it(physics):
     ]
     midphase = mujoco.mjtDisableBit.mjDSBL_MIDPHASE
     stepped = [e.model_for(0.5, None).opt.disableflags & midphase for e in envs]
-    assert stepped == [midphase, 0] and not envs[0].model.opt.disableflags & midphase  # MJX's
+    assert stepped == [midphase, 0]
+    # MJX's model (MuJoCo Warp refuses the flag) has MuJoCo's default, also when told "disable"
+    told = PouringEnv("1d", "cpu", n_particles=2, mujoco_flags=(("midphase", "disable"),))
+    assert told.model_for(0.5, None).opt.disableflags & midphase
+    assert not (envs[0].model.opt.disableflags | told.model.opt.disableflags) & midphase
+    assert "midphase" not in told.xml
     without, with_midphase = (e.rollout(contexts, trajectories, record_every=5) for e in envs)
     assert np.all(with_midphase.in_mug > 0)  # the pours do pour
     np.testing.assert_array_equal(without.qpos, with_midphase.qpos)
