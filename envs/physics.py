@@ -89,8 +89,8 @@ class PhysicsConfig:
             e.g. ``(("island", "disable"),)``; names from ``MUJOCO_FLAGS``. MuJoCo C applies
             them all; MJX and MuJoCo Warp read the ones they implement. The midphase is the
             exception: it reaches only the MuJoCo C models ``PouringEnv`` steps, where it is
-            off unless ``("midphase", "enable")`` is given (the same pours, cheaper with
-            ``faster``: envs/SCENE.md, "Midphase off").
+            off unless ``("midphase", "enable")`` is given (the same pours, cheaper:
+            envs/SCENE.md, "Midphase off").
         freeze_parked: MuJoCo C only: the particles a pour leaves parked (beyond its
             ``n_active``) collide with nothing and have their gravity compensated, so they stay
             at their parking places exactly and cost no contacts (each parked ball otherwise

@@ -363,10 +363,10 @@ class PouringEnv:
         ``physics.freeze_parked`` and ``n_active`` given, the particles from ``n_active`` on
         collide with nothing and float where they are parked (gravity compensated); the
         model's sizes, and so its states, are those of ``self.model`` either way. MuJoCo's
-        midphase is off unless ``physics.mujoco_flags`` has ``("midphase", "enable")``: with
-        `faster` physics its bounding-volume trees cost more than they save, and the pours are
-        the same (envs/SCENE.md, "Midphase off"). ``self.model``, which MJX is given, has it
-        as MuJoCo's default (MJX has no midphase; MuJoCo Warp refuses the flag)."""
+        midphase is off unless ``physics.mujoco_flags`` has ``("midphase", "enable")``: on
+        this scene its bounding-volume trees cost more than they save, and the pours are the
+        same (envs/SCENE.md, "Midphase off"). ``self.model``, which MJX is given, has it as
+        MuJoCo's default (MJX has no midphase; MuJoCo Warp refuses the flag)."""
         frozen = (
             int(n_active)
             if self.physics.freeze_parked and n_active is not None and n_active < self.n_particles
