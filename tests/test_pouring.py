@@ -670,21 +670,37 @@ def test_one_rollout_per_pour_is_mujocos_own_step_loop_over_the_whole_pour(nthre
         assert [res.in_mug[b], res.in_pitcher[b], res.spilled[b]] == final[0].tolist()
 
 
-@pytest.mark.parametrize("physics", ["faster", "default"])
-def test_midphase_off_pours_exactly_as_with_it(physics):
+_SLEEP = (("sleep", "enable"),)
+
+
+@pytest.mark.parametrize(
+    "physics, options",
+    [
+        ("faster", {}),
+        ("default", {}),
+        ("faster", {"freeze_parked": True}),
+        ("faster", {"one_rollout_per_pour": True, "mujoco_flags": _SLEEP}),
+    ],
+    ids=["faster", "default", "frozen-parked", "one-rollout-sleep"],
+)
+def test_midphase_off_pours_exactly_as_with_it(physics, options):
     """MuJoCo's midphase (the bounding-volume trees between broad and narrow phase) only skips
     geom pairs that cannot touch: with it off (PouringEnv's MuJoCo C models, unless
     ``mujoco_flags`` sets it) two database pours that tilt the pitcher's walls through the pile
-    (fills 0.62, 0.81) follow MuJoCo's stepping with it on, state for state."""
+    (fills 0.62, 0.81) follow MuJoCo's stepping with it on, state for state, also with the
+    parked particles frozen and with whole pours stepped by one call with sleeping on."""
     data = datasets.load_file(datasets.path_for("1d"))
     _, contexts, trajectories = datasets.evenly_spaced_entries(data, 6)
     contexts, trajectories = contexts[3:5], trajectories[3:5]
+    flags = options.get("mujoco_flags", ())
+    kw = {k: v for k, v in options.items() if k != "mujoco_flags"}
     envs = [
-        PouringEnv("1d", "cpu", physics=physics, nthread=1, mujoco_flags=flags)
-        for flags in ((), (("midphase", "enable"),))
+        PouringEnv("1d", "cpu", physics=physics, nthread=1, mujoco_flags=f, **kw)
+        for f in (flags, (*flags, ("midphase", "enable")))
     ]
     midphase = mujoco.mjtDisableBit.mjDSBL_MIDPHASE
-    stepped = [e.model_for(0.5, None).opt.disableflags & midphase for e in envs]
+    n_active = 62 if options.get("freeze_parked") else None  # a frozen model, too
+    stepped = [e.model_for(0.5, n_active).opt.disableflags & midphase for e in envs]
     assert stepped == [midphase, 0]
     # MJX's model (MuJoCo Warp refuses the flag) has MuJoCo's default, also when told "disable"
     told = PouringEnv("1d", "cpu", n_particles=2, mujoco_flags=(("midphase", "disable"),))
