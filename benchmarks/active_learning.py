@@ -680,16 +680,14 @@ def supervise(
     stall_s: float,
     max_restarts: int = 5,
     poll_s: float = 2.0,
-    env: dict[str, str] | None = None,
 ) -> int:
-    """Run ``cmd`` (in ``env``, default this process's environment); when ``checkpoint`` has
-    not changed for ``stall_s`` seconds, kill it and run it again (the command resumes from
-    the checkpoint, so the results are those of an uninterrupted run). Returns the command's
-    exit status (1 after ``max_restarts``)."""
+    """Run ``cmd``; when ``checkpoint`` has not changed for ``stall_s`` seconds, kill it and
+    run it again (the command resumes from the checkpoint, so the results are those of an
+    uninterrupted run). Returns the command's exit status (1 after ``max_restarts``)."""
     import subprocess
 
     for attempt in range(max_restarts + 1):
-        proc = subprocess.Popen(cmd, env=env)
+        proc = subprocess.Popen(cmd)
         stamp, last = _mtime(checkpoint), time.monotonic()
         while proc.poll() is None:
             time.sleep(poll_s)

@@ -28,7 +28,6 @@ import sys
 import time
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -77,8 +76,8 @@ VARIANTS = {
     "default-midphase": {"mujoco_flags": _MIDPHASE},
     "faster-midphase": {**PHYSICS_PRESETS["faster"], "mujoco_flags": _MIDPHASE},
     "faster-one-rollout-sleep-midphase": {
-        **_ONE_ROLLOUT,
-        "mujoco_flags": (("sleep", "enable"), *_MIDPHASE),
+        **_ONE_ROLLOUT_SLEEP,
+        "mujoco_flags": (*_ONE_ROLLOUT_SLEEP["mujoco_flags"], *_MIDPHASE),
     },
 }
 
@@ -135,10 +134,7 @@ def replay(task, backend, contexts, trajectories, kwargs, nthread=None):
         return counts, wall
 
     steps = len(contexts) * env.n_steps * env.n_substeps
-    midphase = None  # MJX has none
-    if backend == "cpu":
-        stepped = env.model_for(float(env.prepare(contexts[:1], trajectories[:1])[2][0]))
-        midphase = not stepped.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+    midphase = env.physics.midphase if backend == "cpu" else None  # MJX has none
     return pour, steps, float(env.model.opt.timestep), midphase
 
 

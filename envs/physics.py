@@ -160,6 +160,12 @@ class PhysicsConfig:
         if not (self.timestep > 0 and self.tolerance >= 0 and self.particle_damping >= 0):
             raise ValueError("timestep must be > 0, tolerance and particle_damping >= 0")
 
+    @property
+    def midphase(self) -> bool:
+        """Whether MuJoCo C steps with its midphase: only where ``mujoco_flags`` has
+        ``("midphase", "enable")`` (envs/SCENE.md, "Midphase off")."""
+        return dict(self.mujoco_flags).get("midphase") == "enable"
+
     def replace(self, **changes) -> PhysicsConfig:
         """A copy with ``changes`` (field names; unknown ones raise TypeError)."""
         return dataclasses.replace(self, **changes)

@@ -377,7 +377,7 @@ class PouringEnv:
             m = copy.deepcopy(self.model)
             if key != (DEFAULT_GRASP_HEIGHT, None):  # that one as compiled, to the last bit
                 m.body_pos[scene.PITCHER_BODY_ID] = kinematics.pitcher_body_pos(key[0])
-            if dict(self.physics.mujoco_flags).get("midphase", "disable") == "disable":
+            if not self.physics.midphase:
                 m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
             if frozen is not None:
                 if self.model.ngravcomp == 0:  # MuJoCo skips gravcomp in such a model

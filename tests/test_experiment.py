@@ -543,17 +543,16 @@ def test_supervisor_restarts_a_hung_run_from_its_checkpoint(tmp_path):
 
 def test_the_watchdog_hands_its_child_the_typed_command(monkeypatch, tmp_path):
     """main() with a stall timeout runs the work in a child through `supervise`; the child's
-    arguments carry the command as typed (what its summary.json records), quoted for a shell,
-    and nothing in the environment replaces it."""
+    arguments carry the command as typed (what its summary.json records), quoted for a
+    shell."""
     from benchmarks import active_learning as al
 
     seen = {}
 
-    def fake_supervise(cmd, checkpoint, stall_s, env=None, **kw):
-        seen.update(cmd=cmd, env=env)
+    def fake_supervise(cmd, checkpoint, stall_s, **kw):
+        seen.update(cmd=cmd)
         return 0
 
-    monkeypatch.setenv("BPROMP_RUN_COMMAND", "python a stale command")
     monkeypatch.setattr(al, "supervise", fake_supervise)
     argv = ["--task", "1d", "--stall-timeout", "30", "--out", str(tmp_path / "my runs")]
     al.main(argv)
