@@ -43,7 +43,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bpromp_jax.acquisition import box_grid
-from envs.pouring import PHYSICS_PRESETS
+from envs.pouring import COMMAND_LIMITS, PHYSICS_PRESETS
 
 #: the paper's strategies, run by default (``--strategies`` also takes "ours_density")
 STRATEGIES = ("ours", "random", "gp", "conkey19")
@@ -54,22 +54,31 @@ HELDOUT_COUNT = {"1d": 10, "2d": 16, "3d": 27}
 HELDOUT_MARGIN = 0.1
 #: evenly spaced grid values per axis (--test-set grid)
 GRID_COUNT = {"1d": 5, "2d": 3, "3d": 2}
+TEST_SETS = ("heldout", "heldout-shared", "grid")
 QUICK = dict(task="1d", repetitions=2, iterations=4, test_contexts=4, physics="faster")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", choices=("1d", "2d", "3d"), default="1d")
-    ap.add_argument("--strategies", default=",".join(STRATEGIES), help="comma-separated")
+    ap.add_argument(
+        "--strategies",
+        default=",".join(STRATEGIES),
+        help="comma-separated arms name[@beta_0][/rule], e.g. ours,ours@0.01/top_component,"
+        "random@auto/top_component (a BGMM strategy's own prior, a number or auto, and the one "
+        "rule it is poured with; default: the run's prior and every --prediction rule)",
+    )
     ap.add_argument("--repetitions", type=int, default=20)
     ap.add_argument("--initial", type=int, default=2, help="random initial demonstrations")
     ap.add_argument("--iterations", type=int, default=20, help="requested demonstrations")
     ap.add_argument(
         "--test-set",
-        choices=("heldout", "grid"),
+        choices=TEST_SETS,
         default="heldout",
         help="heldout: scrambled Halton contexts in the interior of the box, off the database "
-        "grid; grid: evenly spaced values per axis, corners included",
+        "grid, drawn afresh for every repetition (seeded by --test-seed, --seed and the "
+        "repetition; shared by its strategies); heldout-shared: one such set for every "
+        "repetition; grid: evenly spaced values per axis, corners included",
     )
     ap.add_argument(
         "--test-contexts",
@@ -79,7 +88,21 @@ def parse_args(argv=None) -> argparse.Namespace:
         "(default 5 / 3 / 2)",
     )
     ap.add_argument(
-        "--test-seed", type=int, default=0, help="seed of the held-out set and its demonstrations"
+        "--test-seed", type=int, default=0, help="seed of the held-out sets and their demos"
+    )
+    ap.add_argument(
+        "--reference-demos",
+        type=int,
+        default=3,
+        help="demonstrations of the scripted demonstrator at each test context: its floor is "
+        "the mean cost of their pours, the offline metrics the mean distance to them",
+    )
+    ap.add_argument(
+        "--blocks",
+        type=int,
+        default=1,
+        help="run the repetitions this many times with distinct seeds (--seed + b), block b in "
+        "--out/block<b>; benchmarks/claims.py reports each block's verdict and the pooled one",
     )
     ap.add_argument(
         "--prediction",
@@ -96,9 +119,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     ap.add_argument(
         "--mean-precision-prior",
-        type=float,
+        type=_prior,
         default=None,
-        help="beta_0 of every BGMM (default: scikit-learn's 1, the paper's setting)",
+        help="beta_0 of the run's BGMMs, a number > 0 or auto (chosen per fit from a fixed grid "
+        "by the variational lower bound, docs/method.md Sec. 13); arms may set their own "
+        "(--strategies); default: scikit-learn's 1, the paper's setting",
     )
     ap.add_argument(
         "--batch",
@@ -192,6 +217,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     return a
 
 
+def _prior(text: str) -> float | str:
+    """--mean-precision-prior: "auto" or a number (checked in check_args)."""
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0 or auto, got {text!r}") from None
+
+
 def _names(text: str) -> tuple[str, ...]:
     return tuple(s.strip() for s in text.split(",") if s.strip())
 
@@ -211,15 +246,30 @@ def _eval_at(a: argparse.Namespace) -> tuple[int, ...] | None:
 
 def check_args(a: argparse.Namespace) -> None:
     """Every configuration error, before any work."""
-    from bpromp_jax.strategies import STRATEGIES as KNOWN
+    from bpromp_jax.experiment import parse_strategy
 
-    unknown = [s for s in a.strategies if s not in KNOWN]
-    if unknown or not a.strategies:
-        raise SystemExit(
-            f"error: unknown strategy {unknown or a.strategies}; choose from {tuple(KNOWN)}"
-        )
+    if not a.strategies:
+        raise SystemExit("error: --strategies is empty")
+    for spec in a.strategies:
+        try:
+            parsed = parse_strategy(spec)
+        except ValueError as e:
+            raise SystemExit(f"error: --strategies: {e}") from None
+        if parsed.rule is not None and parsed.rule not in a.prediction:
+            raise SystemExit(
+                f"error: --strategies {spec}: rule {parsed.rule} is not among --prediction "
+                f"{','.join(a.prediction)}"
+            )
     if len(set(a.strategies)) != len(a.strategies):
         raise SystemExit(f"error: --strategies repeats a strategy: {','.join(a.strategies)}")
+    fitted = [parse_strategy(spec)[:2] for spec in a.strategies]
+    if len(set(fitted)) != len(fitted):
+        raise SystemExit(
+            f"error: --strategies fits one strategy at one prior twice: {','.join(a.strategies)}"
+        )
+    for name in ("blocks", "reference_demos"):
+        if getattr(a, name) < 1:
+            raise SystemExit(f"error: --{name.replace('_', '-')} must be >= 1")
     if a.stop_after is not None and a.stop_after < 1:
         raise SystemExit(f"error: --stop-after must be >= 1, got {a.stop_after}")
     unknown = [s for s in a.prediction if s not in PREDICTIONS]
@@ -237,8 +287,9 @@ def check_args(a: argparse.Namespace) -> None:
             check_eval_at(stages, a.initial, a.initial + a.iterations)
         except ValueError as e:
             raise SystemExit(f"error: --eval-at: {e}") from None
-    if a.mean_precision_prior is not None and not a.mean_precision_prior > 0:
-        raise SystemExit("error: --mean-precision-prior must be > 0")
+    prior = a.mean_precision_prior
+    if prior is not None and prior != "auto" and not (math.isfinite(prior) and prior > 0):
+        raise SystemExit("error: --mean-precision-prior must be a number > 0 or auto")
     if a.density_weight is not None and not 0 <= a.density_weight < math.inf:
         raise SystemExit("error: --density-weight must be a finite number >= 0")
     if a.batch < 1:
@@ -320,7 +371,8 @@ def cpu_repetitions(backend: str, n_repetitions: int, cpu_share: float) -> np.nd
 
 def test_contexts_for(a: argparse.Namespace, env) -> np.ndarray:
     """The test contexts of ``a.test_set``: held-out interior contexts (off the database grid
-    of the 1-D / 2-D tasks) or the evenly spaced grid."""
+    of the 1-D / 2-D tasks), a set per repetition (R, M, D_c) seeded by (--test-seed, --seed,
+    repetition) or one shared set (M, D_c) seeded by --test-seed; or the evenly spaced grid."""
     if a.test_set == "grid":
         return box_grid(env.context_bounds, a.test_contexts)
     from bpromp_jax.experiment import heldout_contexts
@@ -331,22 +383,35 @@ def test_contexts_for(a: argparse.Namespace, env) -> np.ndarray:
 
         db = datasets.database_contexts(a.task)
         grid_axes = [np.unique(db[:, j]) for j in range(db.shape[1])]
-    return heldout_contexts(
-        env.context_bounds,
-        a.test_contexts,
-        seed=a.test_seed,
-        margin=HELDOUT_MARGIN,
-        grid_axes=grid_axes,
-    )
+
+    def draw(seed):
+        return heldout_contexts(
+            env.context_bounds, a.test_contexts, seed=seed, margin=HELDOUT_MARGIN,
+            grid_axes=grid_axes,
+        )  # fmt: skip
+
+    if a.test_set == "heldout-shared":
+        return draw(a.test_seed)
+    return np.stack([draw([a.test_seed, a.seed, r]) for r in range(a.repetitions)])
 
 
 REFERENCE = "reference.npz"
 
 
+def reference_seed(a: argparse.Namespace) -> int:
+    """The demonstrator's seed at the test contexts: apart from the databases' seeds, and from
+    another block's (--seed) or test set's (--test-seed)."""
+    if a.test_set == "heldout-shared" or a.test_set == "grid":
+        return 1_000_003 * a.test_seed + 7
+    return int(np.random.SeedSequence([a.test_seed, a.seed, 1_000_003]).generate_state(1)[0])
+
+
 def demonstrator_reference(a: argparse.Namespace, env, demo_env, contexts: np.ndarray) -> dict:
-    """The demonstrator at the test contexts, once per run: its trajectories (M, T, D) and the
-    cost (M,) of pouring them with the evaluation physics. Kept in ``--out``/reference.npz, so
-    that a resumed run compares with the same demonstrations."""
+    """The demonstrator at the test contexts (M, D_c) or (R, M, D_c), once per run:
+    ``--reference-demos`` K demonstrations at each (one batch, each with its own draw of the
+    demonstrator's variability), their trajectories (K, ..., T, D) and the costs (K, ...) of
+    pouring them with the evaluation physics. Kept in ``--out``/reference.npz, so that a resumed
+    run compares with the same demonstrations."""
     import jax
 
     from bpromp_jax import io
@@ -354,6 +419,7 @@ def demonstrator_reference(a: argparse.Namespace, env, demo_env, contexts: np.nd
 
     path = Path(a.out) / REFERENCE
     physics = json.dumps(physics_record(a), sort_keys=True)
+    k = a.reference_demos
     if path.exists():
         ref = io.load_npz(path)
         if "physics_json" in ref and str(ref["physics_json"]) != physics:
@@ -361,16 +427,59 @@ def demonstrator_reference(a: argparse.Namespace, env, demo_env, contexts: np.nd
                 f"error: {path} was poured with the physics {ref['physics_json']}, this run "
                 f"pours with {physics}; use another --out"
             )
+        if ref["cost"].shape != (k, *contexts.shape[:-1]):
+            raise SystemExit(
+                f"error: {path} holds {ref['cost'].shape} demonstrator pours, this run needs "
+                f"{k} per test context {contexts.shape[:-1]}; use another --out"
+            )
         if ref["contexts"].shape == contexts.shape and np.array_equal(ref["contexts"], contexts):
             return ref
         raise SystemExit(f"error: {path} holds other test contexts; use another --out")
+    flat = contexts.reshape(-1, contexts.shape[-1])
+    batch = np.tile(flat, (k, 1))  # (K * B, D_c): demonstration k of every context
     with jax.enable_x64(False):  # the environment's IK and MJX run in float32
-        seed = 1_000_003 * a.test_seed + 7  # apart from the databases' seeds
-        trajectories = demonstrate(demo_env, contexts, seed=seed).trajectories
-        cost = env.rollout(contexts, trajectories).cost
-    ref = {"contexts": contexts, "trajectories": np.asarray(trajectories, float), "cost": cost}
+        trajectories = demonstrate(demo_env, batch, seed=reference_seed(a)).trajectories
+        cost = env.rollout(batch, trajectories).cost
+    shape = (k, *contexts.shape[:-1])
+    trajectories = np.asarray(trajectories, float)
+    ref = {
+        "contexts": contexts,
+        "trajectories": trajectories.reshape(*shape, *trajectories.shape[1:]),
+        "cost": np.asarray(cost, float).reshape(shape),
+    }
     io.save_npz(path, {**ref, "physics_json": physics})  # the cost's physics, checked on reuse
     return ref
+
+
+def tilt_angles(trajectories: np.ndarray, task: str) -> np.ndarray:
+    """The pitcher's tilt (rad) at every step of trajectories (B, T, D); (B, T). 1-D / 2-D:
+    the command itself; 3-D: the rotation angle of the commanded TCP orientation from home
+    (the command's Euler angles, ``envs.kinematics.tcp_from_pose6``)."""
+    x = np.asarray(trajectories, float)
+    if task != "3d":
+        return x[..., 0]
+    import jax.numpy as jnp
+
+    from envs.kinematics import euler_to_mat
+
+    rot = np.asarray(euler_to_mat(jnp.asarray(x[..., 3:])), float)  # (B, T, 3, 3) from home
+    cos = (np.trace(rot, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+#: the pouring task's offline metrics beside the RMS trajectory error (docs/method.md Sec. 10)
+TASK_METRICS = ("peak_tilt_error", "peak_time_error")
+
+
+def peak_errors(executed: np.ndarray, demonstrated: np.ndarray, task: str, dt: float):
+    """|peak tilt| and |time of the peak| errors of executed trajectories (B, T, D) against
+    the mean peak and peak time of K demonstrations each (K, B, T, D); (B, 2), rad and s."""
+    tilt = tilt_angles(executed, task)
+    demo = tilt_angles(demonstrated.reshape(-1, *demonstrated.shape[-2:]), task)
+    demo = demo.reshape(*demonstrated.shape[:2], -1)  # (K, B, T)
+    peak = np.abs(tilt.max(-1) - demo.max(-1).mean(0))
+    when = np.abs(tilt.argmax(-1) - demo.argmax(-1).mean(0)) * dt  # step t ends at (t + 1) dt
+    return np.stack([peak, when], axis=-1)
 
 
 def physics_options(a: argparse.Namespace) -> dict:
@@ -417,22 +526,47 @@ def build_task(a: argparse.Namespace):
     def to_weights(trajectories):
         return np.asarray(promp.fit_weights(basis, np.asarray(trajectories, float)), float)
 
+    limits = np.asarray(COMMAND_LIMITS["3d" if a.task == "3d" else "tilt"], float)
+
     def evaluate(contexts, weights):
         trajectories = np.asarray(promp.reconstruct(basis, weights), float)
+        beyond = np.any(np.abs(trajectories) > limits, axis=(1, 2))
+        if beyond.any():  # a robot's limits saturate such commands; say how many
+            print(
+                f"{int(beyond.sum())} of {len(beyond)} predicted trajectories command beyond "
+                "the scene's limits: saturated at them",
+                file=sys.stderr,
+            )
+            trajectories = np.clip(trajectories, -limits, limits)
         kw = {}
         if a.backend == "hybrid":  # batch order (arm, repetition, test context)
-            rep = np.arange(len(contexts)) // len(test_contexts) % a.repetitions
+            m = test_contexts.shape[-2]
+            rep = np.arange(len(contexts)) // m % a.repetitions
             kw["on_cpu"] = np.isin(rep, cpu_reps)
         with jax.enable_x64(False):  # the environment's IK and MJX run in float32
             return env.rollout(contexts, trajectories, **kw).cost
 
-    def trajectory_error(test_index, weights):
-        """RMS over steps and dimensions of executed minus demonstrated commands; (B,)."""
-        executed = np.asarray(promp.reconstruct(basis, weights), float)
-        diff = executed - reference["trajectories"][test_index]
-        return np.sqrt(np.mean(diff**2, axis=(1, 2)))
+    per_rep = reference["contexts"].ndim == 3  # (K, R, M, T, D) or (K, M, T, D)
 
-    unavoidable = np.maximum(env.desired(test_contexts) - env.n_active(test_contexts), 0)
+    def demonstrations(rep, test_index):
+        """(K, B, T, D) the demonstrator's trajectories at the pours' test contexts."""
+        trajectories = reference["trajectories"]
+        return trajectories[:, rep, test_index] if per_rep else trajectories[:, test_index]
+
+    def trajectory_error(rep, test_index, weights):
+        """Mean over the K demonstrations of the RMS (over steps and dimensions) of executed
+        minus demonstrated commands; (B,)."""
+        executed = np.asarray(promp.reconstruct(basis, weights), float)
+        diff = executed[None] - demonstrations(rep, test_index)
+        return np.mean(np.sqrt(np.mean(diff**2, axis=(2, 3))), axis=0)
+
+    def task_metrics(rep, test_index, weights):
+        executed = np.asarray(promp.reconstruct(basis, weights), float)
+        return peak_errors(executed, demonstrations(rep, test_index), a.task, env.control_dt)
+
+    flat_tests = test_contexts.reshape(-1, env.context_dim)
+    unavoidable = np.maximum(env.desired(flat_tests) - env.n_active(flat_tests), 0)
+    unavoidable = unavoidable.reshape(test_contexts.shape[:-1])
     meta = {
         "task": a.task,
         "backend": a.backend,
@@ -444,7 +578,8 @@ def build_task(a: argparse.Namespace):
         "test_set": a.test_set,
         "test_contexts": a.test_contexts,
         "test_seed": a.test_seed,
-        "heldout_margin": HELDOUT_MARGIN if a.test_set == "heldout" else None,
+        "heldout_margin": HELDOUT_MARGIN if a.test_set != "grid" else None,
+        "reference_demos": a.reference_demos,
         "scene_sha256": datasets.scene_hash(env),
     }
     kw = dict(
@@ -452,9 +587,11 @@ def build_task(a: argparse.Namespace):
         covariance_prior=paper_covariance_prior(env.context_dim, n_weights),
         test_contexts=test_contexts,
         evaluate=evaluate,
-        reference_cost=np.asarray(reference["cost"], float),
+        reference_cost=np.mean(reference["cost"], axis=0),
         unavoidable_cost=unavoidable.astype(float),
         trajectory_error=trajectory_error,
+        task_metrics=task_metrics,
+        task_metric_names=TASK_METRICS,
         metadata=meta,
     )
     if a.task == "3d":
@@ -534,21 +671,29 @@ def make_figures(results: dict, out: Path, n_panels: int = 3) -> list[Path]:
     return paths
 
 
-def arms(results: dict) -> list[tuple[str, int, int]]:
-    """(label, strategy index, rule index) of every evaluated (strategy, prediction) pair: one
-    per rule for the BGMM strategies ("ours/top_component"), one for the others ("gp")."""
-    from bpromp_jax.experiment import uses_predictions
+def arm_labels(spec: str, rules: list[str]) -> list[tuple[str, int]]:
+    """(label, rule index) of a strategy spec's arms among the run's ``rules``: one per rule
+    it is poured with for the BGMM strategies ("ours/top_component", "ours@0.01/top_component"),
+    one for the others ("gp", rule index 0)."""
+    from bpromp_jax.experiment import parse_strategy, uses_predictions
     from bpromp_jax.strategies import make_strategy
 
+    parsed = parse_strategy(spec)
+    if not uses_predictions(make_strategy(parsed.name, 1)):
+        return [(spec, 0)]
+    if parsed.rule is not None:
+        return [(spec, rules.index(parsed.rule))]
+    return [(f"{spec}/{rule}", p) for p, rule in enumerate(rules)]
+
+
+def arms(results: dict) -> list[tuple[str, int, int]]:
+    """(label, strategy index, rule index) of every evaluated (strategy, prediction) pair."""
     rules = [str(p) for p in results["predictions"]]
-    dc = results["test_contexts"].shape[1]
-    out = []
-    for s, name in enumerate(str(n) for n in results["strategies"]):
-        if uses_predictions(make_strategy(name, dc)):
-            out += [(f"{name}/{rule}", s, p) for p, rule in enumerate(rules)]
-        else:
-            out.append((name, s, 0))
-    return out
+    return [
+        (label, s, p)
+        for s, spec in enumerate(str(n) for n in results["strategies"])
+        for label, p in arm_labels(spec, rules)
+    ]
 
 
 def _curve(values: np.ndarray, digits: int = 3) -> list:
@@ -559,19 +704,30 @@ def _curve(values: np.ndarray, digits: int = 3) -> list:
     return [None if not np.isfinite(v) else round(float(v), digits) for v in mean]
 
 
+def feasible_mean(values: np.ndarray, feasible: np.ndarray) -> np.ndarray:
+    """Mean over the last axis (test contexts, M) of ``values`` (R, ..., M) where ``feasible``
+    (R, M) holds (each repetition its own set); NaN for a repetition without any."""
+    mask = np.asarray(feasible, bool).reshape(len(feasible), *[1] * (values.ndim - 2), -1)
+    count = mask.sum(-1)
+    total = np.where(mask, values, 0.0).sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
 def summary(results: dict) -> dict:
     """Per (strategy, prediction rule) and n_demos, means over repetitions of: the entropy, the
     task cost (over all test contexts; minus the demonstrator's; over the feasible and the
-    infeasible ones apart), its standard deviation, and the trajectory error."""
-    m = results["cost"].shape[-1]
-    ref = results.get("reference_cost")
-    unavoidable = results.get("unavoidable_cost", np.zeros(m))
-    feasible = unavoidable == 0
+    infeasible ones apart), its standard deviation, the trajectory error and the task metrics."""
+    ref = results.get("reference_cost")  # (R, M)
+    unavoidable = results.get("unavoidable_cost", np.zeros(results["cost"].shape[1::3]))
+    feasible = unavoidable == 0  # (R, M)
+    tests = np.asarray(results["test_contexts"])
     out = {
         "n_demos": results["n_demos"].tolist(),
         "eval_at": np.asarray(results["eval_at"]).tolist(),
-        "test_contexts": np.asarray(results["test_contexts"]).round(4).tolist(),
+        "test_contexts": tests.round(4).tolist(),
         "feasible": feasible.tolist(),
+        "feasible_share": round(float(np.mean(feasible)), 3),
     }
     if ref is not None:
         out["demonstrator_cost"] = {
@@ -579,6 +735,7 @@ def summary(results: dict) -> dict:
             "feasible": round(float(np.mean(ref[feasible])), 3) if feasible.any() else None,
             "infeasible": round(float(np.mean(ref[~feasible])), 3) if (~feasible).any() else None,
         }
+    names = [str(n) for n in results.get("task_metric_names", [])]
     for label, s, p in arms(results):
         cost = results["cost"][s, :, :, p]  # (R, I, M)
         per_rep = np.mean(cost, axis=-1)  # NaN at stages without pours
@@ -588,11 +745,13 @@ def summary(results: dict) -> dict:
             "cost_std": [None if v is None else round(float(v), 3) for v in _curve_std(per_rep)],
             "trajectory_error": _curve(np.mean(results["trajectory_error"][s, :, :, p], -1), 5),
         }
+        for q, name in enumerate(names):
+            entry[name] = _curve(np.mean(results["task_metrics"][s, :, :, p, :, q], -1), 4)
         if ref is not None:
-            entry["cost_minus_demonstrator"] = _curve(np.mean(cost - ref, axis=-1))
+            entry["cost_minus_demonstrator"] = _curve(np.mean(cost - ref[:, None], axis=-1))
         if feasible.any() and not feasible.all():
-            entry["cost_feasible"] = _curve(np.mean(cost[..., feasible], axis=-1))
-            entry["cost_infeasible"] = _curve(np.mean(cost[..., ~feasible], axis=-1))
+            entry["cost_feasible"] = _curve(feasible_mean(cost, feasible))
+            entry["cost_infeasible"] = _curve(feasible_mean(cost, ~feasible))
         out[label] = entry
     return out
 
@@ -648,17 +807,10 @@ DEMO_POURS = 10
 def pours_per_evaluation(a: argparse.Namespace) -> int:
     """Pours of one poured evaluation: arms x repetitions x test contexts, plus the 3-D
     task's requested demonstrations."""
-    from bpromp_jax.experiment import uses_predictions
-    from bpromp_jax.strategies import make_strategy
-
-    dc = int(a.task[0])
-    arms = sum(
-        len(a.prediction) if uses_predictions(make_strategy(name, dc)) else 1
-        for name in a.strategies
-    )
-    n_test = a.test_contexts if a.test_set == "heldout" else a.test_contexts**dc
+    n_arms = sum(len(arm_labels(spec, list(a.prediction))) for spec in a.strategies)
+    n_test = a.test_contexts if a.test_set != "grid" else a.test_contexts ** int(a.task[0])
     demos = DEMO_POURS * len(a.strategies) * a.repetitions if a.task == "3d" else 0
-    return arms * a.repetitions * n_test + demos
+    return n_arms * a.repetitions * n_test + demos
 
 
 def stall_seconds(a: argparse.Namespace) -> float:
@@ -708,15 +860,60 @@ def supervise(
     return 1
 
 
+BLOCKS = "blocks.json"
+
+
+def block_argv(args: list[str], a: argparse.Namespace, b: int) -> list[str]:
+    """The command line of block ``b``: the typed one with seed ``--seed + b`` and output
+    folder ``--out``/block<b> (argparse keeps the last occurrence of an option)."""
+    return [*args, "--blocks", "1", "--seed", str(a.seed + b), "--out", f"{a.out}/block{b}"]
+
+
+def run_blocks(a: argparse.Namespace, args: list[str]) -> dict:
+    """``--blocks`` B > 1: every block's configuration checked first, then the blocks one
+    after the other (a complete block is kept on ``--resume``); ``--out``/blocks.json lists
+    them. Returns {block folder: summary} of the complete blocks."""
+    from bpromp_jax import io
+
+    typed = a.recorded_command or command_line(args)
+    plans = []
+    for b in range(a.blocks):
+        argv_b = block_argv(args, a, b)
+        a_b = parse_args(argv_b)
+        done = (Path(a_b.out) / "summary.json").exists()
+        if not (done and a.resume):
+            check_args(a_b)
+        plans.append((argv_b, a_b, done))
+    record = {
+        "command": typed,
+        "blocks": [{"out": a_b.out, "seed": a_b.seed} for _, a_b, _ in plans],
+    }
+    io.save_json(Path(a.out) / BLOCKS, record)
+    summaries = {}
+    for argv_b, a_b, done in plans:
+        summary_path = Path(a_b.out) / "summary.json"
+        if not (done and a.resume):
+            print(f"block {a_b.out} (seed {a_b.seed})", file=sys.stderr)
+            main([*argv_b, "--recorded-command", typed])
+        if not summary_path.exists():  # stopped early (--stop-after)
+            print(f"stopped in {a_b.out}; continue with the same command and --resume")
+            break
+        summaries[a_b.out] = json.loads(summary_path.read_text())
+    return summaries
+
+
 def main(argv=None) -> dict:
-    """Run (or resume) the experiment and write results and figures; returns the summary."""
+    """Run (or resume) the experiment and write results and figures; returns the summary
+    (``--blocks`` > 1: {block folder: summary})."""
     a = parse_args(argv)
     check_args(a)
+    if a.blocks > 1:
+        return run_blocks(a, list(sys.argv[1:] if argv is None else argv))
     stall_s = stall_seconds(a)
     if stall_s > 0:  # the work runs in a child process, restarted if it hangs
         args = list(sys.argv[1:] if argv is None else argv)
         child = [*args, "--stall-timeout", "0", "--resume"]
-        child += ["--recorded-command", command_line(argv)]
+        child += ["--recorded-command", a.recorded_command or command_line(argv)]
         cmd = [sys.executable, str(Path(__file__).resolve()), *child]
         status = supervise(cmd, Path(a.out) / "checkpoint.npz", stall_s)
         summary_path = Path(a.out) / "summary.json"

@@ -20,6 +20,13 @@ The state (:class:`RunState`, NumPy) is checkpointed atomically after every eval
 as an uninterrupted run (every random draw derives from the seed and the evaluation index).
 The library knows nothing about the simulator: ``task.evaluate`` and ``task.demonstrate``
 are callbacks (``benchmarks/active_learning.py`` wires in ``envs.pouring``).
+
+An *arm* is a strategy spec ``name[@beta_0][/rule]`` (:func:`parse_strategy`): the strategy, the
+mean-precision prior of its BGMM (a number or ``auto``; default the run's) and the one prediction
+rule it is poured with (default every rule of the run), so that one run compares configurations
+on the same initial demonstrations and test contexts. Test contexts may be shared by every
+repetition (M, D_c) or drawn per repetition (R, M, D_c); a repetition's strategies always share
+them, so comparisons stay paired.
 """
 
 from __future__ import annotations
@@ -50,6 +57,65 @@ RESULTS = "results.npz"
 CONFIG = "config.json"
 #: RunState fields that hold wall times (they differ between otherwise identical runs)
 TIMING_FIELDS = ("elapsed", "seconds")
+#: "at the border": a coordinate in the outer tenth of its axis (docs/method.md, Sec. 10); the
+#: held-out test contexts lie in the complement, the interior
+BORDER_FRACTION = 0.1
+
+
+class StrategySpec(NamedTuple):
+    """A parsed arm ``name[@beta_0][/rule]`` (:func:`parse_strategy`).
+
+    Attributes:
+        name: a key of :data:`bpromp_jax.strategies.STRATEGIES`.
+        mean_precision_prior: the BGMM's beta_0 (a float or ``"auto"``), or None for the run's.
+        rule: the one prediction rule the arm is poured with, or None for every rule of the run.
+    """
+
+    name: str
+    mean_precision_prior: float | str | None = None
+    rule: str | None = None
+
+
+def parse_strategy(spec: str) -> StrategySpec:
+    """``"ours"``, ``"ours@0.01"``, ``"random@auto/top_component"`` -> :class:`StrategySpec`.
+
+    ValueError for an unknown strategy or rule, a prior that is not a number > 0 or ``auto``,
+    and a prior or rule on a strategy without a BGMM (GP, Conkey19).
+    """
+    from bpromp_jax.strategies import STRATEGIES
+
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(f"a strategy spec must be a non-empty string, got {spec!r}")
+    head, _, rule = spec.partition("/")
+    name, at, prior_text = head.partition("@")
+    if name not in STRATEGIES:
+        raise ValueError(f"unknown strategy {name!r} in {spec!r}; choose from {sorted(STRATEGIES)}")
+    prior: float | str | None = None
+    if at:
+        if prior_text == "auto":
+            prior = "auto"
+        else:
+            try:
+                prior = float(prior_text)
+            except ValueError:
+                prior = None
+            if prior is None or not (np.isfinite(prior) and prior > 0):
+                raise ValueError(
+                    f"the prior in {spec!r} must be a number > 0 or 'auto', got {prior_text!r}"
+                )
+    if rule:
+        predictive.check_prediction(rule)
+    if (at or rule) and not uses_predictions(make_strategy(name, 1)):
+        raise ValueError(f"{spec!r}: strategy {name!r} has no BGMM, so no prior or rule to set")
+    return StrategySpec(name, prior, rule or None)
+
+
+def at_border(contexts: ArrayLike, bounds: ArrayLike, fraction: float = BORDER_FRACTION):
+    """Whether each context (..., D_c) has a coordinate in the outer ``fraction`` of its axis
+    of the box ``bounds`` (D_c, 2): the project's one definition of "at the border"; (...,)."""
+    b = np.asarray(bounds, float)
+    u = (np.asarray(contexts, float) - b[:, 0]) / (b[:, 1] - b[:, 0])
+    return np.any((u < fraction) | (u > 1.0 - fraction), axis=-1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,7 +123,9 @@ class ExperimentConfig:
     """What to run (hashable; stored with the results and checked on resume).
 
     Attributes:
-        strategies: names understood by :func:`bpromp_jax.strategies.make_strategy`.
+        strategies: arms, ``name[@beta_0][/rule]`` (:func:`parse_strategy`; a name of
+            :func:`bpromp_jax.strategies.make_strategy` alone is the strategy at the run's
+            prior, poured with every rule).
         n_repetitions: R independent repetitions (different initial demonstrations).
         n_initial: demonstrations at random contexts before the first request (paper: 2).
         n_iterations: requested demonstrations (paper: 20).
@@ -70,7 +138,9 @@ class ExperimentConfig:
         eval_at: the numbers of demonstrations at which the test contexts are poured (sorted,
             distinct, in [n_initial, n_initial + n_iterations]); None: at every one. The
             entropy and the trajectory error are measured at every number regardless.
-        mean_precision_prior: beta_0 of every BGMM of the run (None: scikit-learn's 1).
+        mean_precision_prior: beta_0 of the run's BGMMs (None: scikit-learn's 1; ``"auto"``:
+            chosen per fit, docs/method.md Sec. 13): of the entropy measurement and of every
+            arm that does not set its own.
         density_weight: lambda of the information-density strategy ``"ours_density"``
             (None: its default; docs/method.md, Sec. 11).
         batch: q, requests per round (beyond the paper): every q-th
@@ -88,7 +158,7 @@ class ExperimentConfig:
     max_components: int = 5
     predictions: tuple[str, ...] = ("mixture_mean",)
     eval_at: tuple[int, ...] | None = None
-    mean_precision_prior: float | None = None
+    mean_precision_prior: float | str | None = None
     density_weight: float | None = None
     batch: int = 1
 
@@ -101,6 +171,13 @@ class ExperimentConfig:
             raise ValueError("at least one strategy is needed")
         if len(set(self.strategies)) != len(self.strategies):
             raise ValueError(f"strategies repeat: {self.strategies}")
+        specs = [parse_strategy(spec) for spec in self.strategies]
+        fitted = [(p.name, p.mean_precision_prior) for p in specs]
+        if len(set(fitted)) != len(fitted):
+            raise ValueError(
+                f"strategies {self.strategies} fit one strategy at one prior twice: give it no "
+                "rule to pour it with every rule of the run"
+            )
         if self.n_repetitions < 1:
             raise ValueError(f"n_repetitions must be >= 1, got {self.n_repetitions}")
         if self.n_initial < 2:
@@ -120,8 +197,22 @@ class ExperimentConfig:
             raise ValueError(f"predictions repeat: {self.predictions}")
         if self.eval_at is not None:
             check_eval_at(self.eval_at, self.n_initial, self.n_max)
-        # AcquisitionConfig checks the prior
-        acquisition.AcquisitionConfig(1, mean_precision_prior=self.mean_precision_prior)
+        for spec in specs:
+            if spec.rule is not None and spec.rule not in self.predictions:
+                raise ValueError(
+                    f"strategy {spec.name!r} is poured with {spec.rule!r}, which is not among "
+                    f"the run's predictions {self.predictions}"
+                )
+        # AcquisitionConfig checks the priors
+        for prior in (self.mean_precision_prior, *(p.mean_precision_prior for p in specs)):
+            acquisition.AcquisitionConfig(1, mean_precision_prior=prior)
+
+    def rules_of(self, s: int) -> tuple[int, ...]:
+        """Indices into ``predictions`` of the rules arm ``s`` is poured with."""
+        rule = parse_strategy(self.strategies[s]).rule
+        if rule is None:
+            return tuple(range(len(self.predictions)))
+        return (self.predictions.index(rule),)
 
     @property
     def n_max(self) -> int:
@@ -168,17 +259,22 @@ class Task:
         bounds: (D_c, 2) the context box.
         covariance_prior: (d, d) the BGMM's covariance prior over [c, w], d = D_c + D_w.
         entropy_grid: (E, D_c) contexts over which the mean epistemic entropy is taken.
-        test_contexts: (M, D_c) contexts at which the task cost is measured.
+        test_contexts: (M, D_c) contexts at which the task cost is measured, shared by every
+            repetition, or (R, M, D_c) a set per repetition (shared by its strategies).
         evaluate: ``(contexts (B, D_c), weights (B, D_w)) -> costs (B,)``, the simulator.
         candidates, candidate_weights: (G, D_c), (G, D_w): a database (one demonstration per
             context), or None for a continuous box.
         demonstrate: ``(contexts (B, D_c), seed) -> weights (B, D_w)`` for a box task.
-        reference_cost: (M,) the demonstrator's own cost at the test contexts (the floor), or
-            None.
-        unavoidable_cost: (M,) the cost no trajectory can avoid (0 where the context is
-            feasible), or None.
-        trajectory_error: ``(test indices (B,), weights (B, D_w)) -> (B,)``, the offline metric
-            (e.g. the RMS difference to the demonstrator's trajectory), or None.
+        reference_cost: (M,) or (R, M), as ``test_contexts``: the demonstrator's own cost at
+            the test contexts (the floor), or None.
+        unavoidable_cost: (M,) or (R, M): the cost no trajectory can avoid (0 where the
+            context is feasible), or None.
+        trajectory_error: ``(repetitions (B,), test indices (B,), weights (B, D_w)) -> (B,)``,
+            the offline metric (e.g. the RMS difference to the demonstrator's trajectory) at
+            test context ``test_contexts[repetition, index]``, or None.
+        task_metrics: ``(repetitions (B,), test indices (B,), weights (B, D_w)) -> (B, Q)``,
+            further offline metrics (e.g. the pouring task's peak-tilt errors), or None.
+        task_metric_names: the Q names of ``task_metrics``' columns.
         metadata: anything JSON-serialisable to store with the results.
     """
 
@@ -192,8 +288,23 @@ class Task:
     demonstrate: Callable[[np.ndarray, int], np.ndarray] | None = None
     reference_cost: np.ndarray | None = None
     unavoidable_cost: np.ndarray | None = None
-    trajectory_error: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+    trajectory_error: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None
+    task_metrics: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None
+    task_metric_names: tuple[str, ...] = ()
     metadata: dict = dataclasses.field(default_factory=dict)
+
+    def per_repetition(self, n_repetitions: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The test contexts (R, M, D_c) and the reference and unavoidable costs (R, M) of
+        every repetition (a shared set repeated)."""
+        c = np.asarray(self.test_contexts, float)
+        if c.ndim == 2:
+            c = np.broadcast_to(c, (n_repetitions, *c.shape))
+        costs = {}
+        for name in ("reference_cost", "unavoidable_cost"):
+            a = getattr(self, name)
+            if a is not None:
+                costs[name] = np.broadcast_to(np.asarray(a, float), c.shape[:2])
+        return c, costs
 
     @property
     def n_context(self) -> int:
@@ -216,17 +327,29 @@ class Task:
         dc, d = self.n_context, self.joint_dim
         if self.covariance_prior.shape != (d, d) or d <= dc:
             raise ValueError(f"covariance_prior must be (d, d) with d > D_c = {dc}")
-        for name in ("entropy_grid", "test_contexts"):
-            a = np.asarray(getattr(self, name))
-            if a.ndim != 2 or a.shape[1] != dc or len(a) == 0:
-                raise ValueError(f"{name} must be (n > 0, {dc}), got {a.shape}")
+        grid = np.asarray(self.entropy_grid)
+        if grid.ndim != 2 or grid.shape[1] != dc or len(grid) == 0:
+            raise ValueError(f"entropy_grid must be (n > 0, {dc}), got {grid.shape}")
+        tests = np.asarray(self.test_contexts)
+        r = config.n_repetitions
+        if tests.ndim not in (2, 3) or tests.shape[-1] != dc or tests.shape[-2] == 0:
+            raise ValueError(
+                f"test_contexts must be (M > 0, {dc}) or (R, M, {dc}), got {tests.shape}"
+            )
+        if tests.ndim == 3 and len(tests) != r:
+            raise ValueError(
+                f"test_contexts holds sets for {len(tests)} repetitions, the run has {r}"
+            )
+        for name, a in (("entropy_grid", grid), ("test_contexts", tests)):
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"{name} contains NaN or inf")
-        m = len(self.test_contexts)
+        shape = tests.shape[:-1]
         for name in ("reference_cost", "unavoidable_cost"):
             a = getattr(self, name)
-            if a is not None and (np.shape(a) != (m,) or not np.all(np.isfinite(a))):
-                raise ValueError(f"{name} must be finite of shape ({m},), got {np.shape(a)}")
+            if a is not None and (np.shape(a) != shape or not np.all(np.isfinite(a))):
+                raise ValueError(f"{name} must be finite of shape {shape}, got {np.shape(a)}")
+        if self.task_metrics is not None and not self.task_metric_names:
+            raise ValueError("task_metrics needs task_metric_names (one name per column)")
         if self.uses_database:
             c, w = np.asarray(self.candidates), np.asarray(self.candidate_weights)
             if c.ndim != 2 or c.shape[1] != dc or w.shape != (len(c), d - dc):
@@ -249,16 +372,17 @@ def heldout_contexts(
     bounds: ArrayLike,
     n: int,
     *,
-    seed: int = 0,
-    margin: float = 0.1,
+    seed: int | Sequence[int] = 0,
+    margin: float = BORDER_FRACTION,
     grid_axes: Sequence[ArrayLike] | None = None,
 ) -> np.ndarray:
     """``n`` held-out test contexts in the interior of the box ``bounds`` (D_c, 2); (n, D_c).
 
-    A scrambled Halton sequence (``scipy.stats.qmc``, seeded: the same ``seed`` gives the same
-    set) scaled into the box shrunk by ``margin`` of each axis' range on both sides, so that no
-    test context lies on or near the border. With ``grid_axes`` (one sorted array of values per
-    axis: a tensor-grid database) every coordinate moves to the nearest midpoint between two
+    A scrambled Halton sequence (``scipy.stats.qmc``, seeded: the same ``seed``, an int or a
+    sequence of ints as ``numpy.random.default_rng`` takes, gives the same set) scaled into
+    the box shrunk by ``margin`` of each axis' range on both sides, so that no test context lies
+    on or near the border. With ``grid_axes`` (one sorted array of values per axis: a
+    tensor-grid database) every coordinate moves to the nearest midpoint between two
     consecutive grid values inside the shrunk box, so that every test context is half a grid
     step from each database context along every axis: no strategy can replay a demonstration
     there. Raises ValueError for bad sizes or when two contexts would coincide.
@@ -353,7 +477,7 @@ def model_step(
             A box task (no database) passes ``exclude`` of shape (S, R, 0): each strategy then
             searches ``bounds`` continuously (``select_in_box``).
         candidates: (G, D_c) (ignored by box tasks). bounds: (D_c, 2).
-        test_contexts: (M, D_c). entropy_grid: (E, D_c).
+        test_contexts: (R, M, D_c), each repetition's. entropy_grid: (E, D_c).
         strategies: static tuple of strategy objects. acq: the BGMM/entropy settings of the
             entropy measurement. predictions: static tuple of prediction rules.
         batch: static q; q > 1 also plans a round of q requests (``batch_contexts``, and
@@ -366,19 +490,19 @@ def model_step(
     for s, strategy in enumerate(strategies):
         key_s = jax.random.fold_in(key, s)
 
-        def one(rep, x, excl, strategy=strategy, key_s=key_s):
+        def one(rep, x, excl, tests, strategy=strategy, key_s=key_s):
             key_round = jax.random.fold_in(key_s, rep)
             k_fit, k_select = jax.random.split(key_round)
             model = strategy.fit(k_fit, x, n_demos, covariance_prior)
             if uses_predictions(strategy):  # every rule from the same fit
                 predicted = jnp.stack(
                     [
-                        dataclasses.replace(strategy, prediction=rule).predict(model, test_contexts)
+                        dataclasses.replace(strategy, prediction=rule).predict(model, tests)
                         for rule in predictions
                     ]
                 )
             else:
-                own = strategy.predict(model, test_contexts)
+                own = strategy.predict(model, tests)
                 predicted = jnp.broadcast_to(own, (len(predictions), *own.shape))
             planned = planned_contexts = None
             if batch > 1 and box:  # the round's requests, planned from these demonstrations;
@@ -422,7 +546,7 @@ def model_step(
                 batch_contexts=planned_contexts,
             )
 
-        outs.append(jax.vmap(one)(repetition_ids, X[s], exclude[s]))
+        outs.append(jax.vmap(one)(repetition_ids, X[s], exclude[s], test_contexts))
     return jax.tree.map(lambda *a: jnp.stack(a), *outs)
 
 
@@ -433,7 +557,8 @@ class RunState:
     ``completed`` evaluations are recorded; arrays have a leading (S, R) and an evaluation
     axis of length ``n_iterations + 1`` (NaN / -1 where not yet done), then for ``cost`` and
     ``trajectory_error`` a prediction-rule axis P (``config.predictions``) and the M test
-    contexts; ``cost`` is NaN at evaluations outside ``config.eval_at``. ``*_map`` and
+    contexts (``task_metrics``: then its Q metrics); ``cost`` is NaN at evaluations outside
+    ``config.eval_at`` and under the rules an arm is not poured with. ``*_map`` and
     ``marginal_*`` are kept for repetition 0 only (the Fig. 7 panels). ``seconds[e]`` is the
     wall time of evaluation e's model step (fits, entropy, selection) and of its simulator
     work (the evaluation pours, and for a box task the requested demonstrations).
@@ -445,6 +570,7 @@ class RunState:
     mean_entropy: np.ndarray  # (S, R, I + 1)
     cost: np.ndarray  # (S, R, I + 1, P, M)
     trajectory_error: np.ndarray  # (S, R, I + 1, P, M)
+    task_metrics: np.ndarray  # (S, R, I + 1, P, M, Q)
     next_context: np.ndarray  # (S, R, I + 1, D_c)
     next_index: np.ndarray  # (S, R, I + 1) int
     entropy_map: np.ndarray  # (S, I + 1, E) repetition 0
@@ -468,6 +594,8 @@ class RunState:
             arrays["cost"] = arrays["cost"][:, :, :, None]
         if "trajectory_error" not in arrays:
             arrays["trajectory_error"] = np.full(arrays["cost"].shape, np.nan)
+        if "task_metrics" not in arrays:  # a release without further offline metrics
+            arrays["task_metrics"] = np.zeros((*arrays["cost"].shape, 0))
         kw = {f.name: arrays[f.name] for f in dataclasses.fields(cls)}
         kw["completed"] = int(kw["completed"])
         kw["elapsed"] = float(kw["elapsed"])
@@ -495,8 +623,8 @@ def initial_state(config: ExperimentConfig, task: Task) -> RunState:
         w = np.asarray(task.demonstrate(c, config.seed * 1000 + 999))
         rows = np.concatenate([c, w], axis=1).reshape(n_r, config.n_initial, d)
         X[:, :, : config.n_initial] = rows[None]
-    m, e = len(task.test_contexts), len(task.entropy_grid)
-    n_p = len(config.predictions)
+    m, e = np.shape(task.test_contexts)[-2], len(task.entropy_grid)
+    n_p, n_q = len(config.predictions), len(task.task_metric_names)
     nan = np.nan
     return RunState(
         completed=0,
@@ -505,6 +633,7 @@ def initial_state(config: ExperimentConfig, task: Task) -> RunState:
         mean_entropy=np.full((n_s, n_r, n_i + 1), nan),
         cost=np.full((n_s, n_r, n_i + 1, n_p, m), nan),
         trajectory_error=np.full((n_s, n_r, n_i + 1, n_p, m), nan),
+        task_metrics=np.full((n_s, n_r, n_i + 1, n_p, m, n_q), nan),
         next_context=np.full((n_s, n_r, n_i + 1, dc), nan),
         next_index=np.full((n_s, n_r, n_i + 1), -1, dtype=np.int64),
         entropy_map=np.full((n_s, n_i + 1, e), nan),
@@ -557,19 +686,20 @@ def evaluate_once(
         X=jnp.asarray(state.X, dtype),
         exclude=jnp.asarray(state.exclude),
         repetition_ids=jnp.arange(config.n_repetitions),
+        test_contexts=jnp.asarray(task.per_repetition(config.n_repetitions)[0], dtype),
     )
     shard = _sharding(config.n_repetitions, devices)
     if shard is not None:
         args["X"] = jax.device_put(args["X"], shard["srep"])
         args["exclude"] = jax.device_put(args["exclude"], shard["srep"])
         args["repetition_ids"] = jax.device_put(args["repetition_ids"], shard["rep"])
+        args["test_contexts"] = jax.device_put(args["test_contexts"], shard["rep"])
     out = model_step(
         jax.random.key(config.seed),
         jnp.asarray(state.completed),
         n_demos=jnp.asarray(n),
         candidates=jnp.asarray(cands, dtype),
         bounds=jnp.asarray(task.bounds, dtype),
-        test_contexts=jnp.asarray(task.test_contexts, dtype),
         entropy_grid=jnp.asarray(task.entropy_grid, dtype),
         covariance_prior=jnp.asarray(task.covariance_prior, dtype),
         strategies=strategies,
@@ -595,30 +725,38 @@ def advance(
     t0 = time.perf_counter()
     out = evaluate_once(config, task, state, strategies, devices)
     t1 = time.perf_counter()
-    n_s, n_r, m = len(strategies), config.n_repetitions, len(task.test_contexts)
+    tests = task.per_repetition(config.n_repetitions)[0]  # (R, M, D_c)
+    n_s, n_r, m = len(strategies), config.n_repetitions, tests.shape[1]
     predicted = np.asarray(out.predicted, dtype=float)  # (S, R, P, M, D_w)
     if not np.all(np.isfinite(predicted)):
         raise FloatingPointError(f"non-finite predicted weights at evaluation {e}")
-    # one (strategy, rule) arm per rule for the BGMM strategies, one for the others: their
-    # prediction does not depend on the rule, so it is poured once and shared
-    arms = [(s, p) for s, st in enumerate(strategies) for p in range(len(config.predictions))]
-    arms = [(s, p) for s, p in arms if p == 0 or uses_predictions(strategies[s])]
+    # one (strategy, rule) arm per rule an arm is poured with for the BGMM strategies, one for
+    # the others: their prediction does not depend on the rule, so it is poured once and shared
+    arms = [
+        (s, p)
+        for s, st in enumerate(strategies)
+        for p in (config.rules_of(s) if uses_predictions(st) else (0,))
+    ]
     weights = np.stack([predicted[s, :, p] for s, p in arms])  # (A, R, M, D_w)
     flat = weights.reshape(-1, weights.shape[-1])  # batch order (arm, repetition, test context)
+    test_rep = np.tile(np.repeat(np.arange(n_r), m), len(arms))
     test_index = np.tile(np.arange(m), len(arms) * n_r)
 
     def scatter(target, values):
-        values = values.reshape(len(arms), n_r, m)
+        values = values.reshape(len(arms), n_r, m, *values.shape[1:])
         for a, (s, p) in enumerate(arms):
             rules = [p] if uses_predictions(strategies[s]) else range(len(config.predictions))
             for q in rules:
                 target[s, :, e, q] = values[a]
 
     if task.trajectory_error is not None:
-        scatter(state.trajectory_error, np.asarray(task.trajectory_error(test_index, flat)))
+        scatter(
+            state.trajectory_error, np.asarray(task.trajectory_error(test_rep, test_index, flat))
+        )
+    if task.task_metrics is not None:
+        scatter(state.task_metrics, np.asarray(task.task_metrics(test_rep, test_index, flat)))
     if config.n_initial + e in config.stages:
-        contexts = task.test_contexts[test_index]
-        scatter(state.cost, np.asarray(task.evaluate(contexts, flat)))
+        scatter(state.cost, np.asarray(task.evaluate(tests[test_rep, test_index], flat)))
     state.mean_entropy[:, :, e] = out.mean_entropy
     if _plans_a_round(config, e):
         q = min(config.batch, config.n_iterations - e)
@@ -649,6 +787,25 @@ def advance(
     state.seconds[e] = t1 - t0, time.perf_counter() - t1
     state.completed = e + 1
     return state
+
+
+def build_strategies(
+    config: ExperimentConfig, n_context: int, strategy_options: dict | None = None
+) -> tuple:
+    """The strategy objects of the run's arms: ``make_strategy`` with ``strategy_options``
+    (keyed by strategy name), the arm's prior (else the run's) and the run's density weight."""
+    opts = strategy_options or {}
+    strategies = []
+    for text in config.strategies:
+        spec = parse_strategy(text)
+        strategy = make_strategy(spec.name, n_context, **opts.get(spec.name, {}))
+        prior = spec.mean_precision_prior or config.mean_precision_prior
+        if uses_predictions(strategy) and prior is not None:
+            strategy = dataclasses.replace(strategy, mean_precision_prior=prior)
+        if hasattr(strategy, "density_weight") and config.density_weight is not None:
+            strategy = dataclasses.replace(strategy, density_weight=config.density_weight)
+        strategies.append(strategy)
+    return tuple(strategies)
 
 
 def _config_record(config: ExperimentConfig, task: Task) -> dict:
@@ -682,18 +839,7 @@ def run(
     from tqdm.auto import tqdm
 
     task.validate(config)
-    opts = strategy_options or {}
-    strategies = []
-    for name in config.strategies:
-        strategy = make_strategy(name, task.n_context, **opts.get(name, {}))
-        if uses_predictions(strategy) and config.mean_precision_prior is not None:
-            strategy = dataclasses.replace(
-                strategy, mean_precision_prior=config.mean_precision_prior
-            )
-        if hasattr(strategy, "density_weight") and config.density_weight is not None:
-            strategy = dataclasses.replace(strategy, density_weight=config.density_weight)
-        strategies.append(strategy)
-    strategies = tuple(strategies)
+    strategies = build_strategies(config, task.n_context, strategy_options)
     out = Path(out_dir)
     record = _config_record(config, task)
     ckpt = out / CHECKPOINT
@@ -730,10 +876,13 @@ def run(
         io.save_npz(ckpt, {**state.arrays(), "config_json": json.dumps(record)})
         done_here += 1
         bar.update(1)
-        last = state.cost[:, :, state.completed - 1, 0]  # (S, R, M), the first rule
-        if np.isfinite(last).any():
+        last = state.cost[:, :, state.completed - 1]  # (S, R, P, M)
+        if np.isfinite(last).any():  # each arm's first rule it is poured with
             bar.set_postfix(
-                {s: f"{np.nanmean(last[i]):.2f}" for i, s in enumerate(config.strategies)}
+                {
+                    s: f"{np.mean(last[i, :, config.rules_of(i)[0]]):.2f}"
+                    for i, s in enumerate(config.strategies)
+                }
             )
     bar.close()
     if state.completed == total:
@@ -742,19 +891,18 @@ def run(
 
 
 def results_arrays(config: ExperimentConfig, task: Task, state: RunState) -> dict:
-    """The results file's arrays (the run's arrays, the axes' values and the config)."""
+    """The results file's arrays (the run's arrays, the axes' values and the config); test
+    contexts (R, M, D_c) and reference and unavoidable costs (R, M) per repetition."""
+    tests, costs = task.per_repetition(config.n_repetitions)
     return {
         **state.arrays(),
         "strategies": np.array(config.strategies),
         "predictions": np.array(config.predictions),
         "eval_at": np.array(config.stages),
         "n_demos": config.n_initial + np.arange(config.n_iterations + 1),
-        "test_contexts": task.test_contexts,
-        **{
-            name: np.asarray(getattr(task, name))
-            for name in ("reference_cost", "unavoidable_cost")
-            if getattr(task, name) is not None
-        },
+        "test_contexts": tests,
+        **costs,
+        "task_metric_names": np.array(task.task_metric_names, dtype=str),
         "entropy_grid": task.entropy_grid,
         "bounds": task.bounds,
         "config_json": json.dumps(_config_record(config, task)),
@@ -766,7 +914,10 @@ def load_results(path: str | Path) -> dict:
 
     Files of runs with one prediction rule and no trajectory metric get the rule axis
     (``cost`` (S, R, I + 1, 1, M), ``predictions`` ["mixture_mean"]) and a NaN
-    ``trajectory_error``, so that every results file reads the same way.
+    ``trajectory_error``; files of runs with one shared test set get it per repetition
+    (``test_contexts`` (R, M, D_c), ``reference_cost`` and ``unavoidable_cost`` (R, M)), and
+    files without further offline metrics an empty ``task_metrics`` (..., 0): every results
+    file reads the same way.
     """
     arrays = io.load_npz(path)
     arrays["config"] = json.loads(str(arrays.pop("config_json")))
@@ -777,4 +928,14 @@ def load_results(path: str | Path) -> dict:
         arrays["trajectory_error"] = np.full(arrays["cost"].shape, np.nan)
     if "eval_at" not in arrays and "n_demos" in arrays:
         arrays["eval_at"] = arrays["n_demos"]
+    if "task_metrics" not in arrays:
+        arrays["task_metrics"] = np.zeros((*arrays["cost"].shape, 0))
+    arrays.setdefault("task_metric_names", np.array([], dtype=str))
+    # one set of test contexts shared by every repetition (older runs): one per repetition
+    n_r, tests = arrays["cost"].shape[1], arrays.get("test_contexts")
+    if tests is not None and tests.ndim == 2:
+        arrays["test_contexts"] = np.broadcast_to(tests, (n_r, *tests.shape))
+        for name in ("reference_cost", "unavoidable_cost"):
+            if name in arrays:
+                arrays[name] = np.broadcast_to(arrays[name], (n_r, tests.shape[0]))
     return arrays

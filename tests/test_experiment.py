@@ -9,6 +9,7 @@ task with the smallest sizes.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -48,8 +49,10 @@ def synthetic_task(n_candidates: int = 25) -> experiment.Task:
         calls.append(len(c))
         return np.linalg.norm(w - truth(c), axis=1)
 
-    def trajectory_error(index, w):
-        return np.sqrt(np.mean((w - truth(TEST_CONTEXTS[index])) ** 2, axis=1))
+    def trajectory_error(rep, index, w):
+        tests = np.asarray(task.test_contexts)
+        c = tests[rep, index] if tests.ndim == 3 else tests[index]
+        return np.sqrt(np.mean((w - truth(c)) ** 2, axis=1))
 
     task = experiment.Task(
         bounds=np.array([[0.0, 1.0]]),
@@ -92,7 +95,8 @@ def test_run_completes_and_writes_well_formed_results(reference):
     assert np.all(np.isfinite(res["trajectory_error"]))
     assert list(res["predictions"]) == ["mixture_mean", "top_component"]
     np.testing.assert_array_equal(res["eval_at"], [2, 3, 4, 5])
-    np.testing.assert_array_equal(res["unavoidable_cost"], [0, 0, 1])
+    np.testing.assert_array_equal(res["unavoidable_cost"], [[0, 0, 1]] * n_r)  # per repetition
+    np.testing.assert_array_equal(res["test_contexts"], [TEST_CONTEXTS] * n_r)
     np.testing.assert_array_equal(res["n_demos"], [2, 3, 4, 5])
     # every strategy requested new, distinct database contexts; X holds them
     idx = res["next_index"][:, :, :-1]
@@ -308,8 +312,8 @@ def test_bad_configurations_raise():
 
 def test_unknown_strategy_stops_before_any_work(tmp_path):
     task = synthetic_task()
-    config = experiment.ExperimentConfig(strategies=("ours", "bogus"))
     with pytest.raises(ValueError, match="bogus"):
+        config = experiment.ExperimentConfig(strategies=("ours", "bogus"))
         experiment.run(config, task, tmp_path / "x", progress=False)
     assert not (tmp_path / "x").exists() and task.calls == []
 
@@ -365,7 +369,16 @@ def cli(*args):
         (["--eval-at", "2,23"], r"--eval-at: eval_at stages \[23\] lie outside \[2, 22\]"),
         (["--eval-at", "5,3"], "strictly increasing"),
         (["--eval-at", "3,3"], "strictly increasing"),
-        (["--mean-precision-prior", "-1"], "--mean-precision-prior must be > 0"),
+        (["--mean-precision-prior", "-1"], "--mean-precision-prior must be a number > 0 or auto"),
+        (["--strategies", "gp@0.1"], "no BGMM"),
+        (["--strategies", "ours@0"], "number > 0"),
+        (
+            ["--strategies", "ours@0.1/top_component", "--prediction", "mixture_mean"],
+            "rule top_component is not among --prediction mixture_mean",
+        ),
+        (["--strategies", "ours,ours/top_component"], "fits one strategy at one prior twice"),
+        (["--blocks", "0"], "--blocks must be >= 1"),
+        (["--reference-demos", "0"], "--reference-demos must be >= 1"),
         (["--strategies", "ours,ours"], "--strategies repeats a strategy: ours,ours"),
         (["--initial", "200"], "database holds 100 contexts, fewer than --initial"),
         (["--stop-after", "-1"], "--stop-after must be >= 1"),
@@ -432,7 +445,7 @@ def test_cli_tiny_pouring_run_writes_results_and_figures(tmp_path):
     assert res["cost"].shape == (2, 1, 3, 2, 1)
     poured = res["cost"][:, :, [0, 2]]
     assert np.all(poured >= 45) and np.all(poured <= 50) and np.isnan(res["cost"][:, :, 1]).all()
-    assert np.all(res["reference_cost"] >= 45) and res["unavoidable_cost"].tolist() == [45.0]
+    assert np.all(res["reference_cost"] >= 45) and res["unavoidable_cost"].tolist() == [[45.0]]
     assert np.all(np.isfinite(res["trajectory_error"])) and np.all(res["trajectory_error"] > 0)
     assert set(info) >= {"ours/mixture_mean", "ours/top_component", "gp"}
     assert info["ours/mixture_mean"]["cost_mean"][1] is None  # not poured at 3
@@ -470,7 +483,9 @@ def test_hybrid_backend_pours_whole_repetitions_with_mujoco_c(monkeypatch, x64):
 
     monkeypatch.setattr(pouring.PouringEnv, "rollout", fake_rollout)
     monkeypatch.setattr(
-        al, "demonstrator_reference", lambda a, env, demo_env, c: {"cost": np.zeros(len(c))}
+        al,
+        "demonstrator_reference",
+        lambda a, env, demo_env, c: {"contexts": c, "cost": np.zeros((1, *c.shape[:-1]))},
     )
     a = al.parse_args(["--task", "2d", "--backend", "hybrid", "--repetitions", "4"])
     a.cpu_share, a.test_contexts, a.test_set = 0.25, 2, "grid"
@@ -644,7 +659,7 @@ def test_a_reference_poured_with_other_physics_is_refused(tmp_path):
     from bpromp_jax import io
 
     contexts = np.array([[0.3], [0.7]])
-    base = {"contexts": contexts, "trajectories": np.zeros((2, 3, 1)), "cost": np.zeros(2)}
+    base = {"contexts": contexts, "trajectories": np.zeros((3, 2, 3, 1)), "cost": np.zeros((3, 2))}
     args = active_learning.parse_args(["--physics", "faster", "--out", str(tmp_path)])
     path = tmp_path / active_learning.REFERENCE
     default = json.dumps(
@@ -659,8 +674,12 @@ def test_a_reference_poured_with_other_physics_is_refused(tmp_path):
     same = json.dumps(active_learning.physics_record(args), sort_keys=True)
     io.save_npz(path, {**base, "physics_json": same})
     np.testing.assert_array_equal(
-        active_learning.demonstrator_reference(args, None, None, contexts)["cost"], [0.0, 0.0]
+        active_learning.demonstrator_reference(args, None, None, contexts)["cost"], np.zeros((3, 2))
     )
+    one = active_learning.parse_args(["--physics", "faster", "--reference-demos", "1"])
+    one.out = str(tmp_path)
+    with pytest.raises(SystemExit, match="this run needs 1 per test context"):
+        active_learning.demonstrator_reference(one, None, None, contexts)
 
 
 def test_the_watchdog_allows_each_evaluation_its_pours():
@@ -758,3 +777,154 @@ def test_box_rounds_demonstrate_the_believers_contexts(tmp_path, x64):
                     k, jnp.asarray(x), n, jnp.asarray(task.covariance_prior), task.bounds, 2
                 )
                 np.testing.assert_allclose(requested[s, r, e : e + 2], picks, rtol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "spec, parsed",
+    [
+        ("ours", ("ours", None, None)),
+        ("ours@0.01", ("ours", 0.01, None)),
+        ("random@auto/top_component", ("random", "auto", "top_component")),
+        ("ours/mixture_mean", ("ours", None, "mixture_mean")),
+    ],
+)
+def test_strategy_specs_parse(spec, parsed):
+    assert tuple(experiment.parse_strategy(spec)) == parsed
+
+
+@pytest.mark.parametrize(
+    "spec, match",
+    [
+        ("bogus@0.1", "unknown strategy"),
+        ("ours@-1", "number > 0"),
+        ("ours@nan", "number > 0"),
+        ("ours@x", "number > 0"),
+        ("ours/median", "prediction"),
+        ("gp@0.01", "no BGMM"),
+        ("conkey19/top_component", "no BGMM"),
+    ],
+)
+def test_bad_strategy_specs_are_refused(spec, match):
+    with pytest.raises(ValueError, match=match):
+        experiment.parse_strategy(spec)
+
+
+def test_an_arm_fits_at_its_prior_and_pours_only_its_rule(tmp_path, x64):
+    """``ours@0.01/top_component`` beside ``ours``: the same initial demonstrations, its own
+    prior (its requests differ from Ours' at beta_0 = 1), poured under its one rule only (NaN
+    cost and metric under the other); a spec that fits one strategy at one prior twice, or
+    names a rule the run does not predict with, is refused."""
+    config = dataclasses.replace(
+        CONFIG, strategies=("ours", "ours@0.01/top_component", "gp"), n_iterations=4
+    )
+    task = synthetic_task()
+    state = experiment.run(config, task, tmp_path / "arms", progress=False)
+    np.testing.assert_array_equal(state.X[0, :, :2], state.X[1, :, :2])
+    assert not np.array_equal(state.next_index[0], state.next_index[1])
+    assert np.isnan(state.cost[1, :, :, 0]).all() and np.isfinite(state.cost[1, :, :, 1]).all()
+    assert np.isnan(state.trajectory_error[1, :, :, 0]).all()
+    assert np.isfinite(state.cost[0]).all() and np.isfinite(state.cost[2]).all()
+    # 2 arms of ours + 1 of ours@0.01 + 1 of gp, x 2 repetitions x 3 test contexts per pour
+    assert set(task.calls) == {4 * 2 * 3}
+    strategies = experiment.build_strategies(config, 1)
+    assert strategies[1].mean_precision_prior == 0.01 and strategies[0].mean_precision_prior is None
+    for bad, match in (
+        (("ours", "ours/top_component"), "twice"),
+        (("ours@0.5/top_component",), "not among"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            dataclasses.replace(CONFIG, strategies=bad, predictions=("mixture_mean",))
+
+
+def test_per_repetition_test_contexts_are_poured_where_each_repetition_has_them(tmp_path, x64):
+    """Test contexts (R, M, D_c): every pour of repetition r is at r's contexts, the offline
+    metric sees (repetition, index) pairs of them, results keep them per repetition, and a set
+    for another number of repetitions is refused before any work."""
+    task = synthetic_task()
+    per_rep = np.array([[[0.1], [0.5], [0.9]], [[0.3], [0.6], [0.7]]])
+    task.test_contexts = per_rep
+    task.unavoidable_cost = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 1.0]])
+    task.reference_cost = np.zeros((2, 3))
+    poured = []
+    evaluate = task.evaluate
+
+    def recording(c, w):
+        poured.append(np.array(c))
+        return evaluate(c, w)
+
+    task.evaluate = recording
+    state = experiment.run(CONFIG, task, tmp_path / "per_rep", progress=False)
+    # batch order (arm, repetition, test context); 6 arms
+    np.testing.assert_array_equal(poured[0][:, 0], np.tile(per_rep[:, :, 0].ravel(), 6))
+    # the synthetic cost is sqrt(3) x the RMS metric at the same contexts
+    np.testing.assert_allclose(state.cost, np.sqrt(3) * state.trajectory_error, rtol=1e-12)
+    res = experiment.load_results(tmp_path / "per_rep" / experiment.RESULTS)
+    np.testing.assert_array_equal(res["test_contexts"], per_rep)
+    np.testing.assert_array_equal(res["unavoidable_cost"], task.unavoidable_cost)
+    task.test_contexts = per_rep[:1]
+    with pytest.raises(ValueError, match="1 repetitions, the run has 2"):
+        experiment.run(CONFIG, task, tmp_path / "bad", progress=False)
+
+
+def test_at_border_is_the_outer_tenth_of_each_axis():
+    bounds = np.array([[0.0, 1.0], [0.0, 2.0]])
+    c = np.array([[0.5, 1.0], [0.05, 1.0], [0.5, 1.85], [0.11, 0.21], [0.95, 0.5]])
+    np.testing.assert_array_equal(experiment.at_border(c, bounds), [False, True, True, False, True])
+    # the held-out contexts lie in the interior, the complement
+    inside = experiment.heldout_contexts(bounds, 64, seed=[3, 1, 4])
+    assert not experiment.at_border(inside, bounds).any()
+
+
+def test_peak_errors_against_the_mean_of_the_demonstrations():
+    """The task metrics: |peak tilt - mean demonstrated peak| and |time of the peak - mean
+    demonstrated time| (step t ends at (t + 1) dt, so the step index times dt differs by a
+    constant that cancels); the 3-D task reads the tilt back from the TCP poses."""
+    from benchmarks import active_learning as al
+    from envs.pouring import PouringEnv
+
+    t = np.linspace(0.0, 1.0, 51)
+    executed = (1.5 * np.exp(-((t - 0.5) ** 2) / 0.01))[None, :, None]  # peak 1.5 at step 25
+    demos = np.stack([1.6 * np.exp(-((t - c) ** 2) / 0.01) for c in (0.3, 0.8)])[:, None, :, None]
+    errors = al.peak_errors(executed, demos, "1d", dt=0.02)
+    np.testing.assert_allclose(errors[0, 0], 0.1, atol=1e-12)
+    np.testing.assert_allclose(errors[0, 1], abs(25 - (15 + 40) / 2) * 0.02)  # peak steps
+    env = PouringEnv("3d", "cpu")
+    theta = np.linspace(0.0, 2.0, 30)[None]
+    poses = env.tilt_to_command(theta, np.array([0.4]))
+    np.testing.assert_allclose(al.tilt_angles(poses, "3d"), theta, atol=2e-3)  # float32 IK maths
+
+
+def test_cli_blocks_with_per_repetition_test_sets_and_demonstrator_pours(tmp_path):
+    """--blocks 2 on the pouring task: two runs with seeds 0 and 1, each with its own
+    held-out set per repetition (distinct between repetitions and blocks, in the interior),
+    K = 2 demonstrator pours per test context (the floor is their mean), the task metrics, and
+    blocks.json; --resume keeps complete blocks."""
+    from bpromp_jax import io
+
+    out = tmp_path / "blocks"
+    args = ["--task", "1d", "--strategies", "ours@0.01/top_component,gp", "--repetitions", "2"]
+    args += ["--iterations", "1", "--test-contexts", "2", "--reference-demos", "2"]
+    args += ["--blocks", "2", "--eval-at", "3", "--physics", "faster", "--out", str(out)]
+    info = cli(*args)
+    assert set(info) == {str(out / "block0"), str(out / "block1")}
+    record = json.loads((out / "blocks.json").read_text())
+    assert [b["seed"] for b in record["blocks"]] == [0, 1]
+    tests = []
+    for b in (0, 1):
+        res = experiment.load_results(out / f"block{b}" / "results.npz")
+        assert res["config"]["experiment"]["seed"] == b
+        assert res["test_contexts"].shape == (2, 2, 1) and res["cost"].shape == (2, 2, 2, 2, 2)
+        tests.append(res["test_contexts"])
+        ref = io.load_npz(out / f"block{b}" / "reference.npz")
+        assert ref["cost"].shape == (2, 2, 2) and ref["trajectories"].shape[:3] == (2, 2, 2)
+        np.testing.assert_allclose(res["reference_cost"], ref["cost"].mean(0))
+        assert list(res["task_metric_names"]) == ["peak_tilt_error", "peak_time_error"]
+        metrics = res["task_metrics"][1, :, :, 0]  # gp: (R, I, M, Q)
+        assert np.all(np.isfinite(metrics)) and np.all(metrics >= 0)
+        assert np.isnan(res["cost"][0, :, :, 0]).all()  # ours@0.01 is poured with top_component
+        assert np.isfinite(res["cost"][0, :, 1, 1]).all()
+    tests = np.concatenate(tests).reshape(-1)
+    assert len(np.unique(tests)) == len(tests) and np.all((tests > 0.14) & (tests < 0.91))
+    stamp = (out / "block0" / "results.npz").stat().st_mtime_ns
+    cli(*args, "--resume")
+    assert (out / "block0" / "results.npz").stat().st_mtime_ns == stamp
