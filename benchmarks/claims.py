@@ -1,27 +1,36 @@
 """The paper's claims tested on active-learning results: one verdict table per task and rule.
 
-Reads the ``results.npz`` of :mod:`benchmarks.active_learning` runs and tests each claim of the
-paper (Sec. V-B, Figs. 4-6) on the paired repetitions (they share their initial
-demonstrations) with the two-sided Wilcoxon signed-rank test (``scipy.stats.wilcoxon``), per
-prediction rule of the BGMM strategies. The statistic of a repetition is its task cost averaged
-over the test contexts (or, with ``--metric trajectory_error``, the RMS trajectory error to the
-demonstrator, averaged likewise).
+Reads the ``results.npz`` of :mod:`benchmarks.active_learning` runs -- a run folder, or a folder
+of blocks (``--blocks``: ``block0/``, ``block1/``, ... with distinct seeds and test sets) -- and
+tests each claim of the paper (Sec. V-B, Figs. 4-6) on the paired repetitions (a repetition's
+strategies share their initial demonstrations and test contexts) with the two-sided Wilcoxon
+signed-rank test (``scipy.stats.wilcoxon``), per prediction rule of the BGMM strategies and per
+subset of the test contexts (all of them; the feasible ones, where the pitcher holds what the
+mug should receive). The statistic of a repetition is its task cost averaged over the test
+contexts of the subset (or, with ``--metric trajectory_error``, the RMS trajectory error to the
+demonstrator, averaged likewise). Beside each p-value: the paired effect, the mean difference
+a - b over the repetitions, with its bootstrap 95 % interval (``scipy.stats.bootstrap``, BCa,
+9,999 resamples, seeded).
 
-Verdicts, at level ``--alpha`` (0.05):
+Verdicts, at level ``--alpha`` (0.05), on each block and on the blocks pooled (their
+repetitions together):
 
-* a claim at one stage ("Ours at 5 beats Random at 10"): **holds** if Ours' mean is lower with
+* a claim at one stage ("Ours at 5 beats Random at 10"): **holds** if a's mean is lower with
   p < alpha, **reversed** if it is higher with p < alpha, else **not shown**;
 * a claim over the run ("Ours beats GP"), tested at every poured stage from 3 demonstrations
-  on: **holds** if Ours is significantly lower at half of those stages or more and
-  significantly higher at none, **reversed** if significantly higher at half or more and lower
-  at none, **mixed** if both occur, else **not shown**;
+  on, the p-values Holm-corrected across those stages: **holds** if a is significantly lower
+  at half of them or more and significantly higher at none, **reversed** if significantly
+  higher at half or more and lower at none, **mixed** if both occur, else **not shown**;
 * the entropy claim compares the mean epistemic entropy in the same way (it does not depend on
-  the rule).
+  the rule or the subset).
+
+The verdict reported is the pooled one where no block contradicts it: pooled **holds** with a
+block **reversed** (or pooled reversed with a block holding) is **contested**.
 
 Usage::
 
-    python benchmarks/claims.py benchmarks/results/al_1d_heldout benchmarks/results/al_2d_heldout
-    python benchmarks/claims.py RUN ... --json claims.json --metric trajectory_error
+    python benchmarks/claims.py benchmarks/results/al_1d_blocks benchmarks/results/al_2d_blocks
+    python benchmarks/claims.py RUN ... --json claims.json --metric trajectory_error --tables
 """
 
 from __future__ import annotations
@@ -35,11 +44,18 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+#: the subsets of test contexts every claim is tested on
+SUBSETS = ("all", "feasible")
+#: bootstrap of the paired effect: resamples, interval, seed (fixed: the same table every time)
+BOOTSTRAP = {"n_resamples": 9999, "confidence_level": 0.95, "seed": 0}
+
 
 class Claim(NamedTuple):
-    """A claim of the paper: strategy ``a`` beats ``b`` (lower task metric, or lower entropy for
+    """A claim of the paper: arm ``a`` beats ``b`` (lower task metric, or lower entropy for
     ``kind="entropy"``), at ``a_at`` / ``b_at`` demonstrations, or at every poured stage from 3
-    demonstrations on when they are None."""
+    demonstrations on when they are None. ``a`` and ``b`` are strategies as a run names them,
+    without the rule (``ours``, ``ours@0.01``, ``random@auto``): under each rule column the arm
+    of that rule is tested."""
 
     text: str
     a: str
@@ -98,13 +114,41 @@ BEYOND_THE_PAPER = [
         kind="entropy",
     ),
 ]
+#: questions of the prior and lookahead arms (docs/method.md Secs. 13-14), asked of runs that
+#: have both arms: does the data-chosen or the small prior, or the lookahead, pour better?
+PRIOR_QUESTIONS = [
+    Claim(
+        "(prior) Ours at beta_0 = 0.01 beats Ours at the paper's beta_0 = 1", "ours@0.01", "ours"
+    ),
+    Claim(
+        "(prior) Ours at beta_0 = auto beats Ours at the paper's beta_0 = 1", "ours@auto", "ours"
+    ),
+    Claim("(prior) Random at beta_0 = auto beats Random at beta_0 = 1", "random@auto", "random"),
+    Claim("(prior) Ours at beta_0 = 0.01 beats Random at beta_0 = 1", "ours@0.01", "random"),
+    Claim("(prior) Ours beats Random, both at beta_0 = auto", "ours@auto", "random@auto"),
+    Claim(
+        "(lookahead) Lookahead beats Random, both at beta_0 = auto", "lookahead@auto", "random@auto"
+    ),
+    Claim("(lookahead) Lookahead beats Ours, both at beta_0 = auto", "lookahead@auto", "ours@auto"),
+    Claim(
+        "(prior) Ours lowers the mean epistemic entropy faster than Random, both at auto",
+        "ours@auto",
+        "random@auto",
+        kind="entropy",
+    ),
+]
+
+
+def fitted_names(results: dict) -> list[str]:
+    """Each strategy of the run as claims name it: its spec without the rule (``ours@0.01``)."""
+    return [str(s).partition("/")[0] for s in results["strategies"]]
 
 
 def claims_of(results: dict) -> list[Claim]:
     """The paper's claims of the run's task, then the questions beyond the paper whose two
-    strategies the run has."""
-    names = {str(s) for s in results["strategies"]}
-    extra = [c for c in BEYOND_THE_PAPER if {c.a, c.b} <= names]
+    arms the run has."""
+    names = set(fitted_names(results))
+    extra = [c for c in BEYOND_THE_PAPER + PRIOR_QUESTIONS if {c.a, c.b} <= names]
     return CLAIMS[results["config"]["task"]["task"]] + extra
 
 
@@ -118,12 +162,23 @@ def wilcoxon_p(a: np.ndarray, b: np.ndarray) -> float:
     return float(wilcoxon(a, b, zero_method="wilcox").pvalue)
 
 
-def per_repetition(results: dict, strategy: str, rule: int, metric: str) -> np.ndarray:
-    """(R, I) the metric of ``strategy`` under rule index ``rule``, averaged over the test
-    contexts (NaN at stages that were not poured)."""
-    names = [str(s) for s in results["strategies"]]
-    s = names.index(strategy)
-    return np.mean(results[metric][s, :, :, rule], axis=-1)
+def effect(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
+    """The paired effect: mean of a - b over the repetitions and its bootstrap 95 % interval
+    (BCa; the percentile interval where BCa is undefined, e.g. all differences equal)."""
+    from scipy.stats import bootstrap
+
+    d = np.asarray(a, float) - np.asarray(b, float)
+    mean = float(np.mean(d))
+    if len(d) < 2 or np.allclose(d, d[0]):
+        return mean, mean, mean
+    kw = dict(n_resamples=BOOTSTRAP["n_resamples"], confidence_level=BOOTSTRAP["confidence_level"])
+    for method in ("BCa", "percentile"):
+        rng = np.random.default_rng(BOOTSTRAP["seed"])
+        with np.errstate(all="ignore"):
+            ci = bootstrap((d,), np.mean, method=method, rng=rng, **kw).confidence_interval
+        if np.isfinite(ci.low) and np.isfinite(ci.high):
+            return mean, float(ci.low), float(ci.high)
+    return mean, float("nan"), float("nan")
 
 
 def compare(a: np.ndarray, b: np.ndarray, alpha: float) -> tuple[str, float]:
@@ -134,99 +189,244 @@ def compare(a: np.ndarray, b: np.ndarray, alpha: float) -> tuple[str, float]:
     return ("lower" if np.mean(a) < np.mean(b) else "higher"), p
 
 
-def judge_claim(results: dict, claim: Claim, rule: int, metric: str, alpha: float) -> dict:
-    """One claim under one rule: the comparisons made, and the verdict."""
+def holm(p_values: list[float]) -> list[float]:
+    """Holm's step-down adjusted p-values (family-wise error rate), in the input's order."""
+    p = np.asarray(p_values, float)
+    order = np.argsort(p)
+    adjusted = np.empty_like(p)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (len(p) - rank) * p[i]))
+        adjusted[i] = running
+    return adjusted.tolist()
+
+
+def arm_index(results: dict, name: str, rule: int) -> tuple[int, int] | None:
+    """(strategy index, rule index) of the arm of ``name`` (a strategy as :func:`fitted_names`
+    gives it) under rule index ``rule``, or None when the run does not pour it so."""
+    from benchmarks.active_learning import arms
+
+    rules = [str(p) for p in results["predictions"]]
+    for label, s, p in arms(results):
+        head, _, arm_rule = label.partition("/")
+        if head == name and (not arm_rule or arm_rule == rules[rule]):
+            return s, p
+    return None
+
+
+def feasible_mask(results: dict) -> np.ndarray:
+    """(R, M) whether each repetition's test context is feasible (no unavoidable cost)."""
+    cost = np.asarray(results["cost"])
+    unavoidable = results.get("unavoidable_cost")
+    if unavoidable is None:
+        return np.ones((cost.shape[1], cost.shape[-1]), bool)
+    return np.asarray(unavoidable) == 0
+
+
+def per_repetition(
+    results: dict, strategy: str, rule: int, metric: str, subset: str = "all"
+) -> np.ndarray | None:
+    """(R, I) the metric of ``strategy``'s arm under rule index ``rule``, averaged over the
+    test contexts of ``subset`` ("all" or "feasible"; NaN at stages that were not poured);
+    None when the run has no such arm."""
+    from benchmarks.active_learning import feasible_mean
+
+    found = arm_index(results, strategy, rule)
+    if found is None:
+        return None
+    s, p = found
+    values = np.asarray(results[metric])[s, :, :, p]  # (R, I, M)
+    if subset == "feasible":
+        return feasible_mean(values, feasible_mask(results))
+    return np.mean(values, axis=-1)
+
+
+def _verdict(tests: list[dict], single: bool) -> str:
+    lower = sum(t["outcome"] == "lower" for t in tests)
+    higher = sum(t["outcome"] == "higher" for t in tests)
+    if not tests:
+        return "not measured"
+    if single:
+        return {"lower": "holds", "higher": "reversed"}.get(tests[0]["outcome"], "not shown")
+    if lower and higher:
+        return "mixed"
+    if lower * 2 >= len(tests) and lower:
+        return "holds"
+    if higher * 2 >= len(tests) and higher:
+        return "reversed"
+    return "not shown"
+
+
+def judge_claim(
+    results: dict, claim: Claim, rule: int, metric: str, alpha: float, subset: str = "all"
+) -> dict:
+    """One claim under one rule on one subset of the test contexts: the comparisons made
+    (means, Holm-adjusted p-values, paired effects with bootstrap intervals), the verdict."""
     text, a, b, stage_a, stage_b, kind = claim
     n_demos = list(np.asarray(results["n_demos"]).tolist())
-    names = [str(s) for s in results["strategies"]]
+    names = fitted_names(results)
     if a not in names or b not in names:
         return {"claim": text, "verdict": "not run", "tests": []}
     if kind == "entropy":
-        ia, ib = names.index(a), names.index(b)
-        va, vb = results["mean_entropy"][ia], results["mean_entropy"][ib]
+        va, vb = (np.asarray(results["mean_entropy"])[names.index(x)] for x in (a, b))
     else:
-        va = per_repetition(results, a, rule, metric)
-        vb = per_repetition(results, b, rule, metric)
+        va = per_repetition(results, a, rule, metric, subset)
+        vb = per_repetition(results, b, rule, metric, subset)
+        if va is None or vb is None:
+            return {"claim": text, "verdict": "not run", "tests": []}
     if stage_a is not None:
         if stage_a not in n_demos or stage_b not in n_demos:
             return {"claim": text, "verdict": "not measured", "tests": []}
         ea, eb = n_demos.index(stage_a), n_demos.index(stage_b)
-        if not (np.all(np.isfinite(va[:, ea])) and np.all(np.isfinite(vb[:, eb]))):
-            return {"claim": text, "verdict": "not measured", "tests": []}
         pairs = [(stage_a, stage_b, va[:, ea], vb[:, eb])]
     else:
-        done = np.all(np.isfinite(va), axis=0) & np.all(np.isfinite(vb), axis=0)
-        pairs = [(n, n, va[:, e], vb[:, e]) for e, n in enumerate(n_demos) if n >= 3 and done[e]]
+        pairs = [(n, n, va[:, e], vb[:, e]) for e, n in enumerate(n_demos) if n >= 3]
+    # a stage is tested where both arms were measured at the same repetitions (all of them;
+    # in the feasible subset those with a feasible test context), at least 2
+    pairs = [
+        (na, nb, x[ok], y[ok])
+        for na, nb, x, y in pairs
+        for ok in [np.isfinite(x)]
+        if np.array_equal(ok, np.isfinite(y)) and ok.sum() >= 2
+    ]
+    raw = [wilcoxon_p(x, y) for _, _, x, y in pairs]
+    adjusted = holm(raw) if len(raw) > 1 else raw
     tests = []
-    for na, nb, x, y in pairs:
-        outcome, p = compare(x, y, alpha)
+    for (na, nb, x, y), p_raw, p in zip(pairs, raw, adjusted, strict=True):
+        mean, low, high = effect(x, y)
+        outcome = "equal" if p >= alpha else ("lower" if mean < 0 else "higher")
         tests.append(
             {
                 "at": [na, nb],
                 "a": float(np.mean(x)),
                 "b": float(np.mean(y)),
+                "effect": mean,
+                "ci": [low, high],
+                "p_raw": p_raw,
                 "p": p,
+                "n": len(x),
                 "outcome": outcome,
             }
         )
     lower = sum(t["outcome"] == "lower" for t in tests)
     higher = sum(t["outcome"] == "higher" for t in tests)
-    if stage_a is not None:
-        verdict = {"lower": "holds", "higher": "reversed"}.get(tests[0]["outcome"], "not shown")
-    elif lower and higher:
-        verdict = "mixed"
-    elif not tests:
-        verdict = "not measured"
-    elif lower * 2 >= len(tests) and lower:
-        verdict = "holds"
-    elif higher * 2 >= len(tests) and higher:
-        verdict = "reversed"
-    else:
-        verdict = "not shown"
-    return {"claim": text, "verdict": verdict, "lower": lower, "higher": higher, "tests": tests}
-
-
-def evaluate_run(results: dict, metric: str = "cost", alpha: float = 0.05) -> dict:
-    """Every claim of the run's task (and question beyond the paper, ``claims_of``) under
-    every prediction rule of the run."""
-    rules = [str(p) for p in results["predictions"]]
     return {
-        "task": results["config"]["task"]["task"],
+        "claim": text,
+        "verdict": _verdict(tests, stage_a is not None),
+        "lower": lower,
+        "higher": higher,
+        "tests": tests,
+    }
+
+
+#: arrays with a leading (strategy, repetition) pair of axes, and with a leading repetition
+#: axis: what pooling blocks concatenates
+_STRATEGY_REPETITION = (
+    "mean_entropy", "cost", "trajectory_error", "task_metrics", "X", "exclude", "next_context",
+    "next_index",
+)  # fmt: skip
+_REPETITION = ("test_contexts", "reference_cost", "unavoidable_cost")
+
+
+def pool(blocks: list[dict]) -> dict:
+    """The blocks' repetitions together, as one run's results (the arms, rules and stages must
+    agree; per-repetition arrays concatenated, the rest taken from the first block)."""
+    first = blocks[0]
+    for other in blocks[1:]:
+        for key in ("strategies", "predictions", "n_demos", "eval_at"):
+            if key in first and not np.array_equal(np.asarray(first[key]), np.asarray(other[key])):
+                raise ValueError(f"the blocks differ in {key}: they cannot be pooled")
+    out = dict(first)
+    for key in _STRATEGY_REPETITION:
+        if key in first:
+            out[key] = np.concatenate([np.asarray(b[key]) for b in blocks], axis=1)
+    for key in _REPETITION:
+        if key in first:
+            out[key] = np.concatenate([np.asarray(b[key]) for b in blocks], axis=0)
+    return out
+
+
+def combined_verdict(pooled: str, blocks: list[str]) -> str:
+    """The pooled verdict, unless a block contradicts it (**contested**)."""
+    opposite = {"holds": "reversed", "reversed": "holds"}.get(pooled)
+    if opposite is not None and opposite in blocks:
+        return "contested"
+    return pooled
+
+
+def evaluate_run(
+    results: dict | list[dict],
+    metric: str = "cost",
+    alpha: float = 0.05,
+    subsets: tuple[str, ...] = SUBSETS,
+) -> dict:
+    """Every claim of the run's task (and question beyond the paper, ``claims_of``) under
+    every prediction rule and subset of the test contexts: on each block (``results`` a list
+    of blocks' results; one dict is one block), pooled, and the combined verdict."""
+    blocks = results if isinstance(results, list) else [results]
+    pooled = pool(blocks)
+    rules = [str(p) for p in pooled["predictions"]]
+    columns = {}
+    for p, rule in enumerate(rules):
+        for subset in subsets:
+            rows = []
+            for claim in claims_of(pooled):
+                entry = judge_claim(pooled, claim, p, metric, alpha, subset)
+                per_block = [judge_claim(b, claim, p, metric, alpha, subset) for b in blocks]
+                entry["blocks"] = [
+                    {"verdict": b["verdict"], "tests": b["tests"]} for b in per_block
+                ]
+                entry["pooled_verdict"] = entry["verdict"]
+                entry["verdict"] = combined_verdict(
+                    entry["verdict"], [b["verdict"] for b in per_block]
+                )
+                rows.append(entry)
+            columns[f"{rule} ({subset})"] = rows
+    return {
+        "task": pooled["config"]["task"]["task"],
         "metric": metric,
         "alpha": alpha,
-        "rules": {
-            rule: [judge_claim(results, c, p, metric, alpha) for c in claims_of(results)]
-            for p, rule in enumerate(rules)
-        },
+        "n_blocks": len(blocks),
+        "n_repetitions": int(np.asarray(pooled["cost"]).shape[1]),
+        "rules": columns,
     }
+
+
+def _test_text(t: dict) -> str:
+    return (
+        f"{t['a']:.2f} vs {t['b']:.2f}, d = {t['effect']:+.2f} "
+        f"[{t['ci'][0]:+.2f}, {t['ci'][1]:+.2f}], p = {t['p']:.2g}"
+    )
 
 
 def _cell(result: dict) -> str:
     tests = result["tests"]
+    blocks = result.get("blocks", [])
+    tail = ""
+    if len(blocks) > 1:
+        tail = "; blocks: " + ", ".join(b["verdict"] for b in blocks)
     if not tests:
-        return result["verdict"]
+        return result["verdict"] + tail
     if len(tests) == 1:
-        t = tests[0]
-        return f"**{result['verdict']}**: {t['a']:.2f} vs {t['b']:.2f}, p = {t['p']:.2g}"
-    last = tests[-1]
+        return f"**{result['verdict']}**: {_test_text(tests[0])}{tail}"
     n = len(tests)
     return (
         f"**{result['verdict']}**: lower at {result['lower']}/{n} stages, higher at "
-        f"{result['higher']}/{n}; at {last['at'][0]}: {last['a']:.2f} vs {last['b']:.2f}, "
-        f"p = {last['p']:.2g}"
+        f"{result['higher']}/{n}; at {tests[-1]['at'][0]}: {_test_text(tests[-1])}{tail}"
     )
 
 
 def markdown(evaluations: list[dict]) -> str:
-    """One table: a row per (task, claim), a column per prediction rule."""
-    rules = sorted({r for ev in evaluations for r in ev["rules"]})
-    lines = ["| task | claim (paper) | " + " | ".join(rules) + " |"]
-    lines.append("| --- | --- | " + " | ".join("---" for _ in rules) + " |")
+    """One table: a row per (task, claim), a column per (prediction rule, subset)."""
+    columns = list(dict.fromkeys(c for ev in evaluations for c in ev["rules"]))
+    lines = ["| task | claim | " + " | ".join(columns) + " |"]
+    lines.append("| --- | --- | " + " | ".join("---" for _ in columns) + " |")
     for ev in evaluations:
         claims = next(iter(ev["rules"].values()))
+        label = ev["task"] + (f" ({ev['n_blocks']} blocks)" if ev.get("n_blocks", 1) > 1 else "")
         for i, c in enumerate(claims):
-            cells = [_cell(ev["rules"][r][i]) if r in ev["rules"] else "-" for r in rules]
-            lines.append(f"| {ev['task']} | {c['claim']} | " + " | ".join(cells) + " |")
+            cells = [_cell(ev["rules"][r][i]) if r in ev["rules"] else "-" for r in columns]
+            lines.append(f"| {label} | {c['claim']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -236,46 +436,134 @@ def _arms(results: dict) -> list[tuple[str, int, int]]:
     return arms(results)
 
 
+def _poured(results: dict) -> list[int]:
+    """Evaluation indices at which every arm was poured at every repetition (some rule)."""
+    cost = np.asarray(results["cost"], float)
+    return [
+        e for e in range(cost.shape[2])
+        if all(np.isfinite(cost[s, :, e, p]).all() for _, s, p in _arms(results))
+    ]  # fmt: skip
+
+
+def best_configuration(results: dict, subset: str = "all", alpha: float = 0.05) -> list[dict]:
+    """Which arm pours best: per arm, its mean task cost over the poured stages from 3
+    demonstrations on (one number per repetition) with a bootstrap 95 % interval, and its
+    paired Wilcoxon test against the arm with the lowest mean (Holm across the arms): an arm
+    is *as good as the best* where that test does not reject."""
+    n_demos = np.asarray(results["n_demos"])
+    stages = [e for e in _poured(results) if n_demos[e] >= 3]
+    per_arm = {}
+    for label, s, p in _arms(results):
+        values = np.asarray(results["cost"], float)[s, :, :, p][:, stages]  # (R, stages, M)
+        if subset == "feasible":
+            from benchmarks.active_learning import feasible_mean
+
+            per_arm[label] = np.nanmean(feasible_mean(values, feasible_mask(results)), axis=1)
+        else:
+            per_arm[label] = values.mean(axis=(1, 2))
+    keep = np.all([np.isfinite(v) for v in per_arm.values()], axis=0)
+    per_arm = {k: v[keep] for k, v in per_arm.items()}
+    best = min(per_arm, key=lambda k: per_arm[k].mean())
+    others = [k for k in per_arm if k != best]
+    p_values = dict(
+        zip(others, holm([wilcoxon_p(per_arm[k], per_arm[best]) for k in others]), strict=True)
+    )
+    rows = []
+    for label, v in per_arm.items():
+        _, low, high = effect(v, np.zeros_like(v))
+        p = p_values.get(label)
+        rows.append(
+            {
+                "arm": label,
+                "mean": float(v.mean()),
+                "ci": [low, high],
+                "vs_best_p": p,
+                "as_good_as_best": label == best or p >= alpha,
+                "best": label == best,
+            }
+        )
+    return sorted(rows, key=lambda r: r["mean"])
+
+
+def best_configuration_markdown(rows: list[dict]) -> str:
+    lines = ["| arm | mean cost (95 % CI) | vs the best (Holm p) |", "| --- | --- | --- |"]
+    for r in rows:
+        name = f"**{r['arm']}**" if r["as_good_as_best"] else r["arm"]
+        vs = "best" if r["best"] else f"{r['vs_best_p']:.2g}"
+        lines.append(f"| {name} | {r['mean']:.2f} ({r['ci'][0]:.2f}, {r['ci'][1]:.2f}) | {vs} |")
+    return "\n".join(lines)
+
+
+def metric_correlations(results: dict, subset: str = "feasible") -> dict:
+    """Spearman's rank correlation of the task cost with each offline metric (the RMS
+    trajectory error and the task's metrics) over every (arm, repetition, test context of
+    ``subset``, poured stage) sample: which offline metric tells the cost."""
+    from scipy.stats import spearmanr
+
+    cost = np.asarray(results["cost"], float)
+    mask = feasible_mask(results) if subset == "feasible" else np.ones(cost.shape[1::3], bool)
+    metrics = {"trajectory_error": np.asarray(results["trajectory_error"], float)}
+    names = [str(n) for n in results.get("task_metric_names", [])]
+    for q, name in enumerate(names):
+        metrics[name] = np.asarray(results["task_metrics"], float)[..., q]
+    out = {}
+    for name, values in metrics.items():
+        xs, ys = [], []
+        for _, s, p in _arms(results):
+            for e in _poured(results):
+                xs.append(values[s, :, e, p][mask])
+                ys.append(cost[s, :, e, p][mask])
+        x, y = np.concatenate(xs), np.concatenate(ys)
+        ok = np.isfinite(x) & np.isfinite(y)
+        rho = spearmanr(x[ok], y[ok]).statistic if ok.sum() > 2 else float("nan")
+        out[name] = {"spearman": float(rho), "samples": int(ok.sum())}
+    return out
+
+
 def metric_table(results: dict, metric: str = "cost", subset: str = "all") -> str:
     """Mean (std over repetitions) of ``metric`` per (strategy, rule) at every poured stage;
     ``subset`` "all", "feasible", "infeasible" (test contexts by their unavoidable cost) or
     "minus_demonstrator" (the cost minus the demonstrator's at the same context)."""
-    values = np.asarray(results[metric], float)
-    m = values.shape[-1]
-    unavoidable = np.asarray(results.get("unavoidable_cost", np.zeros(m)))
+    from benchmarks.active_learning import feasible_mean
+
+    values = np.asarray(results[metric], float)  # (S, R, I, P, M)
+    feasible = feasible_mask(results)  # (R, M)
     if subset == "minus_demonstrator":
-        values = values - np.asarray(results["reference_cost"])
+        per = np.mean(values - np.asarray(results["reference_cost"])[:, None, None], axis=-1)
     elif subset in ("feasible", "infeasible"):
-        keep = (unavoidable == 0) == (subset == "feasible")
+        keep = feasible if subset == "feasible" else ~feasible
         if not keep.any():
             return ""
-        values = values[..., keep]
+        per = np.moveaxis(feasible_mean(np.moveaxis(values, 1, 0), keep), 0, 1)
+    else:
+        per = np.mean(values, axis=-1)  # (S, R, I, P)
     n_demos = np.asarray(results["n_demos"]).tolist()
-    per = np.mean(values, axis=-1)  # (S, R, I, P)
-    done = [e for e in range(len(n_demos)) if np.isfinite(per[..., e, :]).all()]
+    arms = _arms(results)
+    done = [
+        e
+        for e in range(len(n_demos))
+        if all(np.isfinite(per[s, :, e, p]).any() for _, s, p in arms)
+    ]
     lines = ["| strategy | " + " | ".join(str(n_demos[e]) for e in done) + " |"]
     lines.append("| --- | " + " | ".join("---" for _ in done) + " |")
     digits = 2 if metric == "cost" else 3
-    for label, s, p in _arms(results):
+    for label, s, p in arms:
         cells = [
-            f"{per[s, :, e, p].mean():.{digits}f} ({per[s, :, e, p].std():.{digits}f})"
+            f"{np.nanmean(per[s, :, e, p]):.{digits}f} ({np.nanstd(per[s, :, e, p]):.{digits}f})"
             for e in done
         ]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def border_share(results: dict, low: float = 0.1, high: float = 0.95) -> dict:
-    """Per strategy, the share of its requests with a coordinate below ``low`` or above
-    ``high`` of the box (in box units, 0 at its lower bound and 1 at its upper one)."""
-    b = np.asarray(results["bounds"], float)
+def border_share(results: dict) -> dict:
+    """Per strategy, the share of its requests at the border of the box
+    (:func:`bpromp_jax.experiment.at_border`: a coordinate in the outer tenth of its axis)."""
+    from bpromp_jax.experiment import at_border
+
     c = np.asarray(results["next_context"][:, :, :-1], float)  # the last one is never used
-    u = (c - b[:, 0]) / (b[:, 1] - b[:, 0])
-    out = {}
-    for s, name in enumerate(str(n) for n in results["strategies"]):
-        near = np.any((u[s] < low) | (u[s] > high), axis=-1)
-        out[name] = float(np.mean(near))
-    return out
+    near = at_border(c, results["bounds"])  # (S, R, I)
+    return {str(name): float(np.mean(near[s])) for s, name in enumerate(results["strategies"])}
 
 
 def compare_runs(
@@ -364,14 +652,26 @@ def compare_runs_markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _load(run: Path) -> tuple[Path, dict]:
-    """(path, results) of a run folder or results.npz; SystemExit if it is not there."""
+def load_blocks(run: Path) -> tuple[Path, list[dict]]:
+    """(path, [results of each block]) of a run folder, a folder of blocks (block0/,
+    block1/, ... each with results.npz) or a results.npz file; SystemExit if nothing is
+    complete."""
     from bpromp_jax import experiment
 
+    blocks = sorted(run.glob("block*/" + experiment.RESULTS)) if run.is_dir() else []
+    if blocks:
+        blocks = sorted(blocks, key=lambda p: int(p.parent.name.removeprefix("block")))
+        return run, [experiment.load_results(p) for p in blocks]
     path = run / experiment.RESULTS if run.is_dir() else run
     if not path.is_file():
         raise SystemExit(f"error: {path} not found (is the run complete?)")
-    return path, experiment.load_results(path)
+    return path, [experiment.load_results(path)]
+
+
+def _load(run: Path) -> tuple[Path, dict]:
+    """(path, results) of a run (a folder of blocks: pooled)."""
+    path, blocks = load_blocks(run)
+    return path, pool(blocks)
 
 
 def main(argv=None) -> list[dict]:
@@ -418,9 +718,20 @@ def main(argv=None) -> list[dict]:
 
     evaluations = []
     for run in a.runs:
-        path, results = _load(run)
-        evaluations.append(evaluate_run(results, a.metric, a.alpha))
+        path, blocks = load_blocks(run)
+        evaluations.append(evaluate_run(blocks, a.metric, a.alpha))
+        results = pool(blocks)
         if a.tables:
+            for subset in SUBSETS:
+                rows = best_configuration(results, subset, a.alpha)
+                evaluations[-1][f"best_configuration ({subset})"] = rows
+                print(f"\n## {path}: which configuration pours best ({subset} test contexts, "
+                      "mean over the poured stages from 3 demonstrations on)\n")  # fmt: skip
+                print(best_configuration_markdown(rows))
+            correlations = metric_correlations(results)
+            evaluations[-1]["metric_correlations"] = correlations
+            text = ", ".join(f"{k} {v['spearman']:.2f}" for k, v in correlations.items())
+            print(f"\nSpearman correlation with the task cost (feasible test contexts): {text}")
             print(f"\n## {path}\n")
             for metric, subset in (
                 ("cost", "all"),

@@ -36,8 +36,8 @@ def _results(offsets: dict, n_rep=20, seed=0):
 def test_verdicts_and_p_values():
     res = _results({"ours": [2.0, -2.0], "gp": [0.0, 0.0], "conkey19": [0.0, 0.0]})
     ev = claims.evaluate_run(res)
-    mm = {c["claim"]: c for c in ev["rules"]["mixture_mean"]}
-    top = {c["claim"]: c for c in ev["rules"]["top_component"]}
+    mm = {c["claim"]: c for c in ev["rules"]["mixture_mean (all)"]}
+    top = {c["claim"]: c for c in ev["rules"]["top_component (all)"]}
     assert mm["Ours lowers the mean epistemic entropy faster than Random"]["verdict"] == "holds"
     assert mm["Ours beats Conkey19"]["verdict"] == "reversed"  # Ours is 2 balls worse
     assert top["Ours beats Conkey19"]["verdict"] == "holds"
@@ -53,7 +53,11 @@ def test_verdicts_and_p_values():
     a = res["cost"][s_ours, :, e, 1].mean(-1)
     b = res["cost"][s_c, :, e, 1].mean(-1)
     t10 = next(t for t in tests if t["at"][0] == 10)
-    assert t10["p"] == pytest.approx(wilcoxon(a, b).pvalue, rel=1e-12)
+    assert t10["p_raw"] == pytest.approx(wilcoxon(a, b).pvalue, rel=1e-12)
+    # Holm across the claim's 10 stages: the smallest raw p-value is multiplied by 10
+    smallest = min(tests, key=lambda t: t["p_raw"])
+    assert smallest["p"] == pytest.approx(min(1.0, 10 * smallest["p_raw"]), rel=1e-12)
+    assert all(t["p"] >= t["p_raw"] for t in tests)
     table = claims.markdown([ev])
     assert table.count("\n") == 1 + len(claims.CLAIMS["1d"]) and "**reversed**" in table
 
@@ -62,9 +66,9 @@ def test_single_stage_claim_and_cli(tmp_path):
     res = _results({"ours": [-3.0, 3.0]})  # ours cheaper under one rule, dearer under the other
     res["cost"][:, :, 3] = res["cost"][:, :, 2]  # pour stage 5 as well
     ev = claims.evaluate_run(res)
-    one = next(c for c in ev["rules"]["mixture_mean"] if "at 5" in c["claim"])
+    one = next(c for c in ev["rules"]["mixture_mean (all)"] if "at 5" in c["claim"])
     assert one["verdict"] == "holds" and one["tests"][0]["at"] == [5, 5]
-    other = next(c for c in ev["rules"]["top_component"] if "at 5" in c["claim"])
+    other = next(c for c in ev["rules"]["top_component (all)"] if "at 5" in c["claim"])
     assert other["verdict"] == "reversed"
     with pytest.raises(SystemExit, match="not found"):
         claims.main([str(tmp_path / "missing")])
@@ -78,13 +82,13 @@ def test_questions_beyond_the_paper_are_asked_of_runs_with_ours_density():
     res["strategies"] = np.array(["ours", "random", "gp", "ours_density"])
     assert not any("beyond" in c.text for c in claims.claims_of(_results({})))
     ev = claims.evaluate_run(res)
-    mm = {c["claim"]: c for c in ev["rules"]["mixture_mean"]}
+    mm = {c["claim"]: c for c in ev["rules"]["mixture_mean (all)"]}
     assert (
         mm["(beyond the paper) Ours-density has a lower task cost than Ours"]["verdict"] == "holds"
     )
     against_random = mm["(beyond the paper) Ours-density has a lower task cost than Random"]
     assert against_random["verdict"] == "holds"  # 1 ball better (base - 1 vs base)
-    top = {c["claim"]: c for c in ev["rules"]["top_component"]}
+    top = {c["claim"]: c for c in ev["rules"]["top_component (all)"]}
     assert top["(beyond the paper) Ours-density has a lower task cost than Random"]["verdict"] == (
         "reversed"
     )
@@ -171,3 +175,92 @@ def test_versus_compares_every_arm_with_one_strategy_of_the_other_run(capsys):
     with pytest.raises(SystemExit) as stop:  # argparse's usage error, before any file is read
         claims.main(["no_such_run", "--versus", "random"])
     assert stop.value.code == 2 and "--versus needs --against" in capsys.readouterr().err
+
+
+def test_holm_adjustment_by_hand():
+    np.testing.assert_allclose(claims.holm([0.01, 0.04, 0.03]), [0.03, 0.06, 0.06])
+    np.testing.assert_allclose(claims.holm([0.5, 0.001]), [0.5, 0.002])
+
+
+def test_the_paired_effect_and_its_bootstrap_interval():
+    """The effect is the mean paired difference; its 95 % interval covers a known offset of
+    1.0 in at least 34 of 40 draws (expected 38), and shrinks with more repetitions."""
+    rng = np.random.default_rng(5)
+    covered, widths = 0, {}
+    for n in (20, 80):
+        for _ in range(40):
+            b = rng.normal(size=n)
+            a = b + 1.0 + rng.normal(size=n)
+            mean, low, high = claims.effect(a, b)
+            assert mean == pytest.approx(np.mean(a - b)) and low < mean < high
+            covered += n == 20 and low <= 1.0 <= high
+            widths.setdefault(n, []).append(high - low)
+    assert covered >= 34
+    assert np.mean(widths[80]) < 0.7 * np.mean(widths[20])
+    assert claims.effect(np.ones(5), np.zeros(5)) == (1.0, 1.0, 1.0)
+
+
+def test_blocks_pool_and_a_reversing_block_contests_the_verdict():
+    """Three blocks: pooled verdicts on their 60 repetitions; each block judged alone; a block
+    whose Ours is worse contests a pooled "holds"."""
+    good = [_results({"ours": [-3.0, -3.0]}, seed=s) for s in (1, 2)]
+    bad = _results({"ours": [2.0, 2.0]}, seed=3)
+    ev = claims.evaluate_run([*good, bad])
+    assert ev["n_blocks"] == 3 and ev["n_repetitions"] == 60
+    row = next(c for c in ev["rules"]["mixture_mean (all)"] if "Conkey19" in c["claim"])
+    assert [b["verdict"] for b in row["blocks"]] == ["holds", "holds", "reversed"]
+    assert row["verdict"] == "contested" and row["pooled_verdict"] in (
+        "holds",
+        "mixed",
+        "not shown",
+    )
+    pooled = claims.pool([*good, bad])
+    assert pooled["cost"].shape[1] == 60
+    np.testing.assert_array_equal(pooled["cost"][:, 40:], bad["cost"])
+    ok = claims.evaluate_run(good)
+    row = next(c for c in ok["rules"]["top_component (all)"] if "Conkey19" in c["claim"])
+    assert row["verdict"] == "holds" == row["pooled_verdict"]
+    assert "blocks: holds, holds" in claims.markdown([ok])
+
+
+def test_feasible_subset_uses_each_repetitions_own_feasible_contexts():
+    """Per-repetition test sets: the feasible mean of a repetition averages its own feasible
+    contexts only; a claim tested on the feasible subset sees only those costs."""
+    res = _results({"ours": [0.0, 0.0]}, n_rep=20)
+    m = res["cost"].shape[-1]
+    rng = np.random.default_rng(0)
+    unavoidable = (rng.random((20, m)) < 0.4).astype(float)
+    unavoidable[:, 0] = 0.0  # every repetition has a feasible context
+    res["unavoidable_cost"] = unavoidable
+    # Ours is 3 balls worse at the infeasible contexts only
+    res["cost"][0] += 3.0 * (unavoidable > 0)[:, None, None, :]
+    ev = claims.evaluate_run(res)
+    conkey = "Ours beats Conkey19"
+    all_ = next(c for c in ev["rules"]["mixture_mean (all)"] if c["claim"] == conkey)
+    feasible = next(c for c in ev["rules"]["mixture_mean (feasible)"] if c["claim"] == conkey)
+    assert all_["verdict"] == "reversed" and feasible["verdict"] == "not shown"
+    got = claims.per_repetition(res, "ours", 0, "cost", "feasible")
+    e = 2
+    want = [res["cost"][0, r, e, 0][unavoidable[r] == 0].mean() for r in range(20)]
+    np.testing.assert_allclose(got[:, e], want)
+
+
+def test_best_configuration_and_metric_correlations():
+    """The best arm is the one of the lowest mean cost; an arm 3 balls worse is not as good as
+    it, one equal to it is; the correlation of a metric that is the cost plus noise is high,
+    of pure noise about zero."""
+    res = _results({"ours": [-3.0, -3.0], "gp": [0.0, 0.0], "conkey19": [-3.0, -3.0]})
+    rows = claims.best_configuration(res)
+    best = rows[0]
+    assert best["best"] and best["arm"].split("/")[0] in ("ours", "conkey19")
+    by_arm = {r["arm"]: r for r in rows}
+    assert (
+        not by_arm["gp"]["as_good_as_best"] and not by_arm["random/mixture_mean"]["as_good_as_best"]
+    )
+    assert by_arm["conkey19"]["as_good_as_best"] and by_arm["ours/mixture_mean"]["as_good_as_best"]
+    rng = np.random.default_rng(1)
+    res["trajectory_error"] = res["cost"] + 0.1 * rng.normal(size=res["cost"].shape)
+    res["task_metrics"] = rng.normal(size=(*res["cost"].shape, 1))
+    res["task_metric_names"] = np.array(["noise"])
+    corr = claims.metric_correlations(res, subset="all")
+    assert corr["trajectory_error"]["spearman"] > 0.9 and abs(corr["noise"]["spearman"]) < 0.1
