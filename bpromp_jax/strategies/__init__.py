@@ -1,6 +1,6 @@
 """The paper's acquisition strategies (Sec. V) behind one interface.
 
-Four ways of choosing the next demonstration's context, each a frozen, hashable dataclass of
+Six ways of choosing the next demonstration's context, each a frozen, hashable dataclass of
 static settings (usable as a ``jax.jit`` static argument) with the same four pure methods:
 
 * :class:`Ours` -- the paper's method: a BGMM over ``[c, w]`` (K = min(5, N - 1)) and the argmax
@@ -12,6 +12,9 @@ static settings (usable as a ``jax.jit`` static argument) with the same four pur
   querying the context of largest predictive variance.
 * :class:`OursDensity` -- beyond the paper: Ours' entropy plus lambda times the log density
   of the demonstrated contexts (information density; docs/method.md, Sec. 11).
+* :class:`Lookahead` -- beyond the paper: the same BGMM; the candidate whose believed
+  demonstration, after a refit, most lowers the integrated epistemic (trajectory) variance over
+  the interior of the box or a density of interest (docs/method.md, Sec. 14).
 * :class:`Conkey19` -- an adaptation of Conkey & Hermans (Humanoids 2019): an incrementally
   grown library of joint Gaussians over ``[c, w]``, querying the context farthest (in
   Mahalanobis distance on the context block) from every component.
@@ -29,15 +32,16 @@ Only the first ``n_demos`` rows of ``X`` are demonstrations; the rest is padding
 anything (NaN included): every strategy masks it, so one compiled function serves every
 ``n_demos`` of a run, and all four methods ``vmap`` over repetitions (key, X, n_demos). The
 returned ``scores`` are the raw acquisition values (exclusion not applied; NaN scores never
-win). ``select`` never returns an excluded candidate provided at least one is allowed. The
-methods check shapes (at trace time) but not values: call :func:`check_inputs` on concrete
-inputs first for clear errors (empty candidate sets, wrong context dimension, NaN, n_demos out
-of range).
+win), except Lookahead's: -objective where it refitted, -inf elsewhere. ``select`` never
+returns an excluded candidate provided at least one is allowed. The methods check shapes (at
+trace time) but not values: call :func:`check_inputs` on concrete inputs first for clear errors
+(empty candidate sets, wrong context dimension, NaN, n_demos out of range).
 
 Build strategies with :func:`make_strategy` (names in :data:`STRATEGIES`).
 
-One module per family: ``_base`` (the interface), ``bayesian`` (Ours, Random), ``gp``,
-``conkey19``, ``registry`` (names) and ``validation`` (checks of concrete inputs).
+One module per family: ``_base`` (the interface), ``bayesian`` (Ours, OursDensity, Random),
+``lookahead``, ``gp``, ``conkey19``, ``registry`` (names) and ``validation`` (checks of
+concrete inputs).
 """
 
 from bpromp_jax.strategies._base import Strategy, uniform_in_box
@@ -53,6 +57,7 @@ from bpromp_jax.strategies.conkey19 import (
     threshold_from_distances,
 )
 from bpromp_jax.strategies.gp import GP, GPModel, gp_fit, gp_predict, se_kernel
+from bpromp_jax.strategies.lookahead import Lookahead, LookaheadModel, epistemic_variance
 from bpromp_jax.strategies.registry import STRATEGIES, make_strategy
 from bpromp_jax.strategies.validation import (
     check_inputs,
@@ -68,6 +73,8 @@ __all__ = [
     "Conkey19",
     "Conkey19Model",
     "GPModel",
+    "Lookahead",
+    "LookaheadModel",
     "Ours",
     "OursDensity",
     "Random",
@@ -79,6 +86,7 @@ __all__ = [
     "conkey_fit",
     "conkey_predict",
     "context_mahalanobis",
+    "epistemic_variance",
     "gp_fit",
     "gp_predict",
     "mahalanobis_threshold",

@@ -8,6 +8,7 @@ from bpromp_jax.strategies._base import Strategy
 from bpromp_jax.strategies.bayesian import Ours, OursDensity, Random
 from bpromp_jax.strategies.conkey19 import Conkey19
 from bpromp_jax.strategies.gp import GP
+from bpromp_jax.strategies.lookahead import Lookahead
 
 # ----------------------------------------------------------------------------------------------
 # Registry
@@ -20,6 +21,7 @@ STRATEGIES: dict[str, type] = {
     "gp": GP,
     "conkey19": Conkey19,
     "ours_density": OursDensity,  # beyond the paper (docs/method.md, Sec. 11)
+    "lookahead": Lookahead,  # beyond the paper (docs/method.md, Sec. 14)
 }
 
 
