@@ -860,6 +860,12 @@ def supervise(
     return 1
 
 
+def strategy_options(meta: dict) -> dict:
+    """Options the task gives its strategies: the lookahead measures the epistemic variance in
+    trajectory space, through the runner's ProMP basis (n_steps, N_BASIS, control_dim)."""
+    return {"lookahead": {"basis": (meta["n_steps"], meta["n_basis"], meta["control_dim"])}}
+
+
 BLOCKS = "blocks.json"
 
 
@@ -954,6 +960,7 @@ def main(argv=None) -> dict:
             resume=a.resume,
             stop_after=a.stop_after,
             progress=not a.no_progress,
+            strategy_options=strategy_options(task.metadata),
         )
     if state.completed < config.n_iterations + 1:
         print(f"stopped after {state.completed} evaluations; continue with --resume --out {out}")

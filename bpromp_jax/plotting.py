@@ -30,8 +30,32 @@ LABELS = {
     "random": "Random",
     "gp": "GP",
     "conkey19": "Conkey19",
+    "lookahead": "Lookahead",
 }
-COLORS = {"ours": "C3", "ours_density": "C4", "random": "C0", "gp": "C2", "conkey19": "C1"}
+COLORS = {
+    "ours": "C3",
+    "ours_density": "C4",
+    "random": "C0",
+    "gp": "C2",
+    "conkey19": "C1",
+    "lookahead": "C5",
+}
+#: colours of arms at their own prior or rule ("ours@0.01/top_component"), in order of appearance
+ARM_COLORS = ("C6", "C7", "C8", "C9", "tab:olive", "tab:cyan", "navy", "maroon", "teal", "gold")
+
+
+def arm_styles(strategies: Sequence[str]) -> list[tuple[str, str]]:
+    """(label, colour) of each strategy or arm spec: a strategy's own colour, an arm at its
+    own prior or rule ("ours@0.01/top_component") the next colour of :data:`ARM_COLORS` with
+    the strategy's label and the spec's suffix ("Ours@0.01/top_component")."""
+    styles, extra = [], iter(ARM_COLORS * (1 + len(strategies) // len(ARM_COLORS)))
+    for spec in strategies:
+        name = spec.partition("/")[0].partition("@")[0]
+        if spec in COLORS:
+            styles.append((LABELS[spec], COLORS[spec]))
+        else:
+            styles.append((LABELS.get(name, name) + spec[len(name) :], next(extra)))
+    return styles
 
 
 def save_figure(
@@ -49,7 +73,7 @@ def save_figure(
     return paths
 
 
-def _band(ax, x, values, name, label=None):
+def _band(ax, x, values, name, label=None, color=None):
     """Mean over axis 0 with a +- one standard deviation band (stages that are all NaN are
     left out: a run poured only at some numbers of demonstrations)."""
     x = np.asarray(x)
@@ -58,7 +82,7 @@ def _band(ax, x, values, name, label=None):
         return
     mean = np.nanmean(values[:, done], axis=0)
     std = np.nanstd(values[:, done], axis=0)
-    color = COLORS.get(name)
+    color = color or COLORS.get(name)
     ax.plot(x[done], mean, color=color, label=label or LABELS.get(name, name), lw=1.8, marker=".")
     ax.fill_between(x[done], mean - std, mean + std, color=color, alpha=0.2, lw=0)
 
@@ -82,10 +106,10 @@ def plot_learning_curves(
         mean_entropy: (S, R, I) mean H_lower over the context space.
         cost: (S, R, I, P, M) task cost at each test context (averaged over M per repetition;
             NaN where the run did not pour), P = len(predictions); (S, R, I, M) for P = 1.
-        strategies: S names.
+        strategies: S names or arm specs (``ours@0.01/top_component``).
         predictions: the P prediction rules (row titles).
         trajectory_error: (S, R, I, P, M) or None: RMS difference to the demonstrator.
-        reference_cost: (M,) or None: the demonstrator's cost (a dashed line).
+        reference_cost: (M,) or (R, M) or None: the demonstrator's cost (a dashed line).
     Returns:
         the matplotlib figure (bands: +- one standard deviation over repetitions).
     """
@@ -102,14 +126,17 @@ def plot_learning_curves(
         raise ValueError(f"{len(predictions)} prediction names for {n_p} rules in cost")
     with_error = trajectory_error is not None and np.isfinite(trajectory_error).any()
     n_col = 3 if with_error else 2
+    styles = arm_styles(list(strategies))
     fig, axes = plt.subplots(n_p, n_col, figsize=(5 * n_col, 3.8 * n_p), squeeze=False)
     for p, rule in enumerate(predictions):
         row = axes[p]
-        for s, name in enumerate(strategies):
-            _band(row[0], n_demos, mean_entropy[s], name)
-            _band(row[1], n_demos, np.mean(cost[s, :, :, p], axis=-1), name)
+        for s, (name, (label, color)) in enumerate(zip(strategies, styles, strict=True)):
+            style = dict(label=label, color=color)
+            _band(row[0], n_demos, mean_entropy[s], name, **style)
+            _band(row[1], n_demos, np.mean(cost[s, :, :, p], axis=-1), name, **style)
             if with_error:
-                _band(row[2], n_demos, np.mean(trajectory_error[s, :, :, p], axis=-1), name)
+                values = np.mean(trajectory_error[s, :, :, p], axis=-1)
+                _band(row[2], n_demos, values, name, **style)
         if reference_cost is not None:
             row[1].axhline(np.mean(reference_cost), color="k", ls="--", lw=1, label="demonstrator")
         row[0].set_ylabel("mean epistemic entropy (H_lower)")

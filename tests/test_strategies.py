@@ -24,6 +24,7 @@ SMALL = {
     "gp": {"n_box_samples": 256},
     "conkey19": {"n_box_samples": 256},
     "ours_density": {"n_box_samples": 64, "n_starts": 4, "n_steps": 10},
+    "lookahead": {"n_box_samples": 64, "n_target": 16},
 }
 
 
@@ -93,7 +94,9 @@ def test_jit_vmap_over_repetitions_equals_one_by_one(x64, name):
     pred, index, scores, box = _batched(strategy, keys, X, sizes, prior, grid, exclude, bounds)
     for r in range(3):
         s_pred, s_index, s_scores, s_box = singles[r]
-        assert np.all(np.isfinite(s_pred)) and np.all(np.isfinite(s_scores))
+        # lookahead scores only the candidates it refits (-inf elsewhere, excluded ones too)
+        allowed = ~np.asarray(exclude[r])
+        assert np.all(np.isfinite(s_pred)) and np.all(np.isfinite(s_scores[allowed]))
         assert int(index[r]) == int(s_index)
         assert not bool(exclude[r, int(index[r])])
         np.testing.assert_allclose(pred[r], s_pred, rtol=1e-7, atol=1e-10)
