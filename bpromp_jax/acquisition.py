@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -28,7 +27,9 @@ import optax
 from numpy.typing import ArrayLike
 
 from bpromp_jax import bgmm, entropy, predictive
+from bpromp_jax.bgmm import MEAN_PRECISION_GRID
 from bpromp_jax.predictive import DOF_MARGIN, ConditionalModel
+from bpromp_jax.validation import check_mean_precision_prior
 
 Array = jax.Array
 
@@ -50,7 +51,12 @@ class AcquisitionConfig:
         max_components: K_max; K = min(K_max, N - 1) (docs/method.md, Sec. 2).
         bgmm: the BGMM's static settings (full covariances are required for conditioning).
         alpha, bound, dof_margin: of the entropy (see :mod:`bpromp_jax.entropy`).
-        mean_precision_prior: beta_0 of the BGMM (None: scikit-learn's default, 1).
+        mean_precision_prior: beta_0 of the BGMM: a number > 0, None (scikit-learn's
+            default, 1), or ``"auto"``: each fit chooses it from ``mean_precision_grid`` by the
+            full evidence lower bound (:func:`bpromp_jax.bgmm.fit_select_mean_precision`;
+            docs/method.md, Sec. 13).
+        mean_precision_grid: the beta_0 values ``"auto"`` chooses from (a tuple; default
+            :data:`bpromp_jax.bgmm.MEAN_PRECISION_GRID`).
     """
 
     n_context: int
@@ -59,16 +65,44 @@ class AcquisitionConfig:
     alpha: float = 0.5
     bound: str = "lower"
     dof_margin: float = DOF_MARGIN
-    mean_precision_prior: float | None = None
+    mean_precision_prior: float | str | None = None
+    mean_precision_grid: tuple[float, ...] = MEAN_PRECISION_GRID
 
     def __post_init__(self):
         if self.bgmm.covariance_type != "full":
             raise ValueError("conditioning on contexts needs covariance_type='full'")
         if self.n_context < 1 or self.max_components < 1:
             raise ValueError("n_context and max_components must be >= 1")
-        beta0 = self.mean_precision_prior
-        if beta0 is not None and not (math.isfinite(beta0) and beta0 > 0):
-            raise ValueError(f"mean_precision_prior must be finite and > 0, got {beta0!r}")
+        check_mean_precision_prior(self.mean_precision_prior)
+        # a tuple of floats, so that the configuration stays hashable
+        object.__setattr__(
+            self, "mean_precision_grid", bgmm.check_mean_precision_grid(self.mean_precision_grid)
+        )
+
+    @property
+    def auto_mean_precision(self) -> bool:
+        """Whether each fit chooses beta_0 (``mean_precision_prior="auto"``)."""
+        return isinstance(self.mean_precision_prior, str)
+
+
+class ModelFit(NamedTuple):
+    """The BGMM fit of :func:`fit_model` (leading axes when vmapped).
+
+    Attributes:
+        state, lower_bound, n_iter, converged, lower_bounds: the (chosen) fit, as
+            :class:`bpromp_jax.bgmm.FitResult`.
+        mean_precision_prior: () the beta_0 it was fitted with (the chosen one under "auto").
+        full_lower_bounds: (G,) under "auto", the full lower bound of each grid value's fit
+            (:func:`bpromp_jax.bgmm.fit_full_lower_bound`); (1,) that of the one fit otherwise.
+    """
+
+    state: bgmm.BGMMState
+    lower_bound: Array
+    n_iter: Array
+    converged: Array
+    lower_bounds: Array
+    mean_precision_prior: Array
+    full_lower_bounds: Array
 
 
 class AcquisitionResult(NamedTuple):
@@ -81,6 +115,7 @@ class AcquisitionResult(NamedTuple):
         mean_entropy: () mean of H over the grid (the paper's Fig. 4a/5a/6a curve).
         lower_bound: () the BGMM fit's evidence lower bound.
         n_iter: () its VB iterations.
+        mean_precision_prior: () the fit's beta_0 (the chosen one under "auto").
     """
 
     index: Array
@@ -89,6 +124,7 @@ class AcquisitionResult(NamedTuple):
     mean_entropy: Array
     lower_bound: Array
     n_iter: Array
+    mean_precision_prior: Array
 
 
 #: H over a grid of contexts (G, D_c) -> (G,) in one jitted, vmapped call.
@@ -244,11 +280,13 @@ def fit_model(
     n_demos: Array,
     covariance_prior: Array,
     config: AcquisitionConfig,
-) -> tuple[ConditionalModel, bgmm.FitResult]:
+) -> tuple[ConditionalModel, ModelFit]:
     """BGMM on the first ``n_demos`` rows of ``X`` (N_max, d) and its conditional p(w | c).
 
     K = min(max_components, n_demos - 1) through the component mask; rows past ``n_demos`` are
-    padding (may hold anything).
+    padding (may hold anything). Under ``mean_precision_prior="auto"`` one fit per value of
+    ``config.mean_precision_grid`` runs (vmapped) and the fit of the largest full lower bound
+    is kept (:func:`bpromp_jax.bgmm.fit_select_mean_precision`).
     """
     n_max = X.shape[0]
     sample_mask = jnp.arange(n_max) < n_demos
@@ -260,11 +298,19 @@ def fit_model(
         component_mask,
         "full",
         covariance_prior=covariance_prior,
-        mean_precision_prior=config.mean_precision_prior,
+        mean_precision_prior=None if config.auto_mean_precision else config.mean_precision_prior,
     )
-    result = bgmm.fit(key, X, priors, sample_mask, component_mask, config.bgmm)
+    if config.auto_mean_precision:
+        chosen = bgmm.fit_select_mean_precision(
+            key, X, priors, sample_mask, component_mask, config.bgmm, config.mean_precision_grid
+        )
+        result, beta0, bounds = chosen.fit, chosen.mean_precision_prior, chosen.full_lower_bounds
+    else:
+        result = bgmm.fit(key, X, priors, sample_mask, component_mask, config.bgmm)
+        beta0 = priors.mean_precision
+        bounds = bgmm.fit_full_lower_bound(X, result.state, priors, sample_mask, config.bgmm)[None]
     model = predictive.conditional_model(result.state, config.bgmm, config.n_context)
-    return model, result
+    return model, ModelFit(*result, mean_precision_prior=beta0, full_lower_bounds=bounds)
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
@@ -297,4 +343,5 @@ def acquisition_step(
         mean_entropy=jnp.mean(values),
         lower_bound=result.lower_bound,
         n_iter=result.n_iter,
+        mean_precision_prior=result.mean_precision_prior,
     )

@@ -23,9 +23,16 @@ from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
-from bpromp_jax import acquisition, entropy, predictive, promp
+from bpromp_jax import acquisition, bgmm, entropy, predictive, promp
 from bpromp_jax.mixture import BayesianGaussianMixture
-from bpromp_jax.validation import check_box, check_density_weight, check_finite, check_int
+from bpromp_jax.validation import (
+    AUTO,
+    check_box,
+    check_density_weight,
+    check_finite,
+    check_int,
+    check_mean_precision_prior,
+)
 
 
 class TrajectoryDistribution(NamedTuple):
@@ -81,6 +88,21 @@ def _moments(model, cond, prediction="mixture_mean"):
     return jax.vmap(lambda c: predictive.weight_moments(model, c, prediction=prediction))(cond)
 
 
+_full_bound = jax.jit(bgmm.fit_full_lower_bound, static_argnames="config")
+
+
+def _full_lower_bound(mixture: BayesianGaussianMixture, X: np.ndarray) -> float:
+    """:func:`bpromp_jax.bgmm.fit_full_lower_bound` of a fitted mixture on its data X (N, d),
+    rows padded to a power of two (one compiled bound serves many N)."""
+    n = X.shape[0]
+    n_pad = max(8, 1 << (n - 1).bit_length())
+    Xp = np.zeros((n_pad, X.shape[1]), X.dtype)
+    Xp[:n] = X
+    mask = jnp.arange(n_pad) < n
+    state, priors = mixture._slot_state, mixture.priors_
+    return float(_full_bound(jnp.asarray(Xp), state, priors, mask, config=mixture.config_))
+
+
 def _is_float32(a) -> bool:
     """Whether ``a`` (an array or a list of arrays) holds float32 values only."""
     if isinstance(a, np.ndarray | jax.Array):
@@ -125,6 +147,10 @@ class BayesianProMP(BaseEstimator):
             ``predict_distribution``: ``"mixture_mean"`` (the moment-matched mixture, mean
             sum_k pi_k(c) mu_k(c)) or ``"top_component"`` (the component of largest conditional
             weight pi_k(c) alone, mean mu_k(c), Eq. 9); docs/method.md, Sec. 8.
+        mean_precision_prior: the BGMM's mean-precision prior beta_0: a number > 0, None
+            (scikit-learn's default, 1) or ``"auto"``: one fit per value of
+            :data:`bpromp_jax.bgmm.MEAN_PRECISION_GRID` and the fit of the largest full
+            evidence lower bound is kept (docs/method.md, Sec. 13).
         random_state: seeds the BGMM initialisation and sampling.
         **BGMM settings** ``weight_concentration_prior_type``, ``max_iter``, ``tol``, ``n_init``,
         ``init_params`` are passed to :class:`bpromp_jax.BayesianGaussianMixture`.
@@ -132,7 +158,9 @@ class BayesianProMP(BaseEstimator):
     Fitted attributes: ``basis_`` (:class:`bpromp_jax.promp.RBFBasis`), ``mixture_`` (the
     fitted :class:`bpromp_jax.BayesianGaussianMixture` over ``[c, w]``, contexts first),
     ``model_`` (:class:`bpromp_jax.predictive.ConditionalModel`), ``weights_`` (N, M*D),
-    ``contexts_`` (N, D_c), ``n_context_``, ``n_steps_``, ``n_dims_``.
+    ``contexts_`` (N, D_c), ``n_context_``, ``n_steps_``, ``n_dims_``,
+    ``mean_precision_prior_`` (the beta_0 fitted with: the chosen one under ``"auto"``, 1.0
+    for None).
     """
 
     # checked by ``fit`` before any work (scikit-learn's parameter validation)
@@ -147,6 +175,11 @@ class BayesianProMP(BaseEstimator):
         "context_bounds": ["array-like", None],
         "alpha": [Interval(Real, 0, 1, closed="neither")],
         "prediction": [StrOptions(set(predictive.PREDICTIONS))],
+        "mean_precision_prior": [
+            Interval(Real, 0, None, closed="neither"),
+            StrOptions({AUTO}),
+            None,
+        ],
         **{
             name: BayesianGaussianMixture._parameter_constraints[name]
             for name in (
@@ -173,6 +206,7 @@ class BayesianProMP(BaseEstimator):
         context_bounds: ArrayLike | None = None,
         alpha: float = 0.5,
         prediction: str = "mixture_mean",
+        mean_precision_prior: float | str | None = None,
         weight_concentration_prior_type: str = "dirichlet_process",
         max_iter: int = 100,
         tol: float = 1e-3,
@@ -190,12 +224,18 @@ class BayesianProMP(BaseEstimator):
         self.context_bounds = context_bounds
         self.alpha = alpha
         self.prediction = prediction
+        self.mean_precision_prior = mean_precision_prior
         self.weight_concentration_prior_type = weight_concentration_prior_type
         self.max_iter = max_iter
         self.tol = tol
         self.n_init = n_init
         self.init_params = init_params
         self.random_state = random_state
+
+    def _validate_params(self) -> None:
+        """scikit-learn's parameter validation, and bools refused as beta_0."""
+        super()._validate_params()
+        check_mean_precision_prior(self.mean_precision_prior)
 
     # -- input handling --------------------------------------------------------------------
 
@@ -297,21 +337,42 @@ class BayesianProMP(BaseEstimator):
         if not 1 <= k <= n:
             raise ValueError(f"n_components must be in [1, N = {n}], got {k}")
         prior = paper_covariance_prior(dc, dw, self.context_std, self.weight_std)
-        mixture = BayesianGaussianMixture(
-            n_components=k,
-            covariance_type="full",
-            covariance_prior=prior,
-            weight_concentration_prior_type=self.weight_concentration_prior_type,
-            max_iter=self.max_iter,
-            tol=self.tol,
-            n_init=self.n_init,
-            init_params=self.init_params,
-            random_state=self.random_state,
-        )
-        # K_max slots, the last max(0, K_max - K) masked: one compiled fit and one compiled
-        # predictive serve every N (the paper's K = min(5, N - 1) changes with N)
-        mixture._component_slots = max(_PAPER_MAX_COMPONENTS, k)
-        self.mixture_ = mixture.fit(np.concatenate([c.astype(dtype), w], axis=1))
+        X = np.concatenate([c.astype(dtype), w], axis=1)
+        auto = self.mean_precision_prior == AUTO
+        random_state = self.random_state
+        if auto and not isinstance(random_state, Integral):  # one draw: the same start for all
+            random_state = _seed(random_state)
+
+        def fit_mixture(beta0):
+            mixture = BayesianGaussianMixture(
+                n_components=k,
+                covariance_type="full",
+                covariance_prior=prior,
+                weight_concentration_prior_type=self.weight_concentration_prior_type,
+                mean_precision_prior=beta0,
+                max_iter=self.max_iter,
+                tol=self.tol,
+                n_init=self.n_init,
+                init_params=self.init_params,
+                random_state=random_state,
+            )
+            # K_max slots, the last max(0, K_max - K) masked: one compiled fit and one compiled
+            # predictive serve every N (the paper's K = min(5, N - 1) changes with N)
+            mixture._component_slots = max(_PAPER_MAX_COMPONENTS, k)
+            return mixture.fit(X)
+
+        if auto:
+            # one fit per grid value (one compiled fit serves them all, beta_0 being data),
+            # the fit of the largest full lower bound kept (docs/method.md, Sec. 13)
+            grid = bgmm.MEAN_PRECISION_GRID
+            fits = [fit_mixture(beta0) for beta0 in grid]
+            bounds = np.array([_full_lower_bound(m, X) for m in fits])
+            best = int(np.argmax(np.where(np.isnan(bounds), -np.inf, bounds)))
+            self.mixture_, self.mean_precision_prior_ = fits[best], grid[best]
+        else:
+            self.mixture_ = fit_mixture(self.mean_precision_prior)
+            beta0 = self.mean_precision_prior
+            self.mean_precision_prior_ = 1.0 if beta0 is None else float(beta0)
         self.basis_ = basis
         self.model_ = predictive.conditional_model(
             self.mixture_._slot_state, self.mixture_.config_, n_context=dc

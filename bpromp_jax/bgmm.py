@@ -507,6 +507,122 @@ def lower_bound(state: BGMMState, log_resp: Array, sample_mask: Array, config: B
     )
 
 
+def _log_wishart_b(log_det_w: Array, dof: Array, n_features: int) -> Array:
+    """log B(W, nu) of the Wishart normaliser (PRML B.79) from log|W|; same shape as ``dof``."""
+    i = jnp.arange(n_features, dtype=dof.dtype)
+    log_gamma_d = 0.25 * n_features * (n_features - 1) * math.log(math.pi) + jnp.sum(
+        gammaln(0.5 * (dof[..., None] - i)), axis=-1
+    )  # log Gamma_d(nu / 2)
+    return -0.5 * dof * log_det_w - 0.5 * dof * n_features * math.log(2.0) - log_gamma_d
+
+
+def _neg_kl_weights(state: BGMMState, priors: BGMMPriors, config: BGMMConfig) -> Array:
+    """E[log p(pi)] - E[log q(pi)] over the unmasked components (PRML 10.73, 10.76; for the
+    Dirichlet process, the stick-breaking Betas Beta(1, gamma) -> Beta(a_k, b_k)); ()."""
+    a, b, mask = state.weight_concentration_a, state.weight_concentration_b, state.component_mask
+    g0 = priors.weight_concentration
+    if config.weight_concentration_prior_type == "dirichlet_process":
+        b_in = jnp.where(mask, b, 1.0)
+        dg_sum = digamma(a + b_in)
+        e_log_v, e_log_1mv = digamma(a) - dg_sum, digamma(b_in) - dg_sum
+        log_p = jnp.log(g0) + (g0 - 1.0) * e_log_1mv  # log Beta(v | 1, gamma)
+        log_q = -betaln(a, b_in) + (a - 1.0) * e_log_v + (b_in - 1.0) * e_log_1mv
+        return jnp.sum(jnp.where(mask, log_p - log_q, 0.0))
+    k = jnp.sum(mask).astype(a.dtype)
+    a_in = jnp.where(mask, a, 1.0)
+    e_log_pi = jnp.where(mask, digamma(a_in) - digamma(jnp.sum(jnp.where(mask, a, 0.0))), 0.0)
+    log_p = gammaln(k * g0) - k * gammaln(g0) + (g0 - 1.0) * jnp.sum(e_log_pi)
+    log_q = (
+        gammaln(jnp.sum(jnp.where(mask, a, 0.0)))
+        - jnp.sum(jnp.where(mask, gammaln(a_in), 0.0))
+        + jnp.sum((a_in - 1.0) * e_log_pi)
+    )
+    return log_p - log_q
+
+
+def _neg_kl_normal_wishart(state: BGMMState, priors: BGMMPriors) -> Array:
+    """E[log p(mu, Lambda)] - E[log q(mu, Lambda)] per component (PRML 10.74, 10.77, B.79-B.82),
+    full covariances; (K,), 0 on masked components.
+
+    With W_k = P_k P_k^T / nu_k (P the stored precision Cholesky factor):
+    d/2 log(beta_0 / beta_k) + d/2 - d beta_0 / (2 beta_k) - beta_0 nu_k/2 |m_k - m_0|^2_{W_k}
+    + log B(W_0, nu_0) - log B(W_k, nu_k) + (nu_0 - nu_k)/2 E[log|Lambda_k|]
+    - nu_k/2 tr(W_0^{-1} W_k) + nu_k d/2.
+    """
+    mask = state.component_mask
+    d = state.means.shape[1]
+    dtype = state.means.dtype
+    nu, beta, p_chol = state.degrees_of_freedom, state.mean_precision, state.precisions_cholesky
+    nu = jnp.where(mask, nu, float(d))  # masked slots: harmless values, dropped below
+    beta = jnp.where(mask, beta, 1.0)
+    p_chol = jnp.where(mask[:, None, None], p_chol, jnp.eye(d, dtype=dtype))
+    beta0, nu0, m0 = priors.mean_precision, priors.degrees_of_freedom, priors.mean
+    log_det_w = 2.0 * log_det_cholesky(p_chol, "full", d) - d * jnp.log(nu)  # log|W_k|
+    i = jnp.arange(d, dtype=dtype)
+    e_log_lambda = (
+        jnp.sum(digamma(0.5 * (nu[:, None] - i)), axis=1) + d * math.log(2.0) + log_det_w
+    )  # PRML 10.65
+    chol0 = jnp.linalg.cholesky(priors.covariance)  # W_0^{-1} = chol0 chol0^T
+    log_det_w0 = -2.0 * jnp.sum(jnp.log(jnp.diagonal(chol0)))
+    y = jnp.einsum("ki,kij->kj", jnp.where(mask[:, None], state.means - m0, 0.0), p_chol)
+    maha0 = jnp.sum(y**2, axis=1)  # nu_k (m_k - m_0)^T W_k (m_k - m_0)
+    trace = jnp.sum(jnp.einsum("ij,kjl->kil", chol0.T, p_chol) ** 2, axis=(1, 2)) / nu
+    kl = (
+        0.5 * d * (jnp.log(beta0) - jnp.log(beta) + 1.0 - beta0 / beta)
+        - 0.5 * beta0 * maha0
+        + _log_wishart_b(log_det_w0, nu0, d)
+        - _log_wishart_b(log_det_w, nu, d)
+        + 0.5 * (nu0 - nu) * e_log_lambda
+        - 0.5 * nu * trace
+        + 0.5 * nu * d
+    )
+    return jnp.where(mask, kl, 0.0)
+
+
+def full_lower_bound(
+    X: Array,
+    state: BGMMState,
+    priors: BGMMPriors,
+    log_resp: Array,
+    sample_mask: Array,
+    config: BGMMConfig,
+) -> Array:
+    """The complete evidence lower bound L(q) of q(Z) q(pi) q(mu, Lambda), every term kept; ().
+
+    PRML 10.70: E[log p(X | Z, mu, Lambda)] + E[log p(Z | pi)] + E[log p(pi)]
+    + E[log p(mu, Lambda)] - E[log q(Z)] - E[log q(pi)] - E[log q(mu, Lambda)], with
+    q(Z) = exp(log_resp) and q(pi) q(mu, Lambda) = ``state`` (any pair, not only an M step's).
+    Unlike :func:`lower_bound` (scikit-learn's bound, constants dropped) it keeps the terms
+    that depend on the priors only (beta_0, W_0, nu_0, the weight concentration), so bounds of
+    fits under different priors compare: it is <= log p(X), with equality when q is the exact
+    posterior (K = 1, Dirichlet distribution). Full covariances only. ``reg_covar`` enters
+    only through ``state``: the data terms use the raw rows.
+
+    Args:
+        X: (N, d) data; masked rows may hold anything.
+        state: the variational posterior; priors: the priors it was fitted under.
+        log_resp: (N, K) log q(z_n = k) (e.g. :func:`e_step` of ``state``).
+        sample_mask: (N,) bool.
+    """
+    if config.covariance_type != "full":
+        raise ValueError(
+            f"full_lower_bound needs covariance_type='full', got {config.covariance_type!r}"
+        )
+    X = _clean(X, sample_mask)
+    valid = sample_mask[:, None] & state.component_mask[None, :]
+    resp = jnp.where(valid, jnp.exp(jnp.where(valid, log_resp, 0.0)), 0.0)
+    # E[log p(x_n | z_n, mu, Lambda)] + E[log p(z_n | pi)] (PRML 10.71-10.72, 10.64-10.66)
+    weighted = jnp.where(valid, estimate_weighted_log_prob(X, state, config), 0.0)
+    expected_log_joint = jnp.sum(resp * weighted)
+    entropy_z = -jnp.sum(jnp.where(valid & (resp > 0), resp * log_resp, 0.0))  # PRML 10.75
+    return (
+        expected_log_joint
+        + entropy_z
+        + _neg_kl_weights(state, priors, config)
+        + jnp.sum(_neg_kl_normal_wishart(state, priors))
+    )
+
+
 # ----------------------------------------------------------------------------------------------
 # The VB iteration
 # ----------------------------------------------------------------------------------------------
@@ -615,6 +731,88 @@ def fit(
     scores = jnp.where(jnp.isnan(results.lower_bound), -jnp.inf, results.lower_bound)
     best = jnp.argmax(scores)
     return jax.tree_util.tree_map(lambda leaf: leaf[best], results)
+
+
+# ----------------------------------------------------------------------------------------------
+# A mean-precision prior chosen by the data (docs/method.md, Sec. 13)
+# ----------------------------------------------------------------------------------------------
+
+#: The beta_0 values ``mean_precision_prior="auto"`` chooses from.
+MEAN_PRECISION_GRID: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)
+
+
+class PriorSelection(NamedTuple):
+    """The outcome of :func:`fit_select_mean_precision` (leading axes when vmapped).
+
+    Attributes:
+        fit: the chosen grid value's :class:`FitResult`.
+        mean_precision_prior: () the chosen beta_0.
+        index: () int32, its index in the grid.
+        full_lower_bounds: (G,) :func:`fit_full_lower_bound` of each grid value's fit.
+    """
+
+    fit: FitResult
+    mean_precision_prior: Array
+    index: Array
+    full_lower_bounds: Array
+
+
+def fit_full_lower_bound(
+    X: Array, state: BGMMState, priors: BGMMPriors, sample_mask: Array, config: BGMMConfig
+) -> Array:
+    """:func:`full_lower_bound` of a fitted ``state`` with q(Z) from one more E step (the
+    optimal q(Z) for that state, so the bound is at least that of the last iterate); ()."""
+    X = _clean(X, sample_mask)
+    _, log_resp = e_step(X, state, sample_mask, config)
+    return full_lower_bound(X, state, priors, log_resp, sample_mask, config)
+
+
+def check_mean_precision_grid(grid) -> tuple[float, ...]:
+    """The grid as a tuple of floats; ValueError unless a non-empty sequence of finite
+    numbers > 0."""
+    try:
+        values = tuple(float(v) for v in grid)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"mean_precision_grid must be numbers > 0, got {grid!r}") from err
+    if not values or not all(math.isfinite(v) and v > 0 for v in values):
+        raise ValueError(f"mean_precision_grid must be finite numbers > 0, got {grid!r}")
+    return values
+
+
+def fit_select_mean_precision(
+    key: Array,
+    X: Array,
+    priors: BGMMPriors,
+    sample_mask: Array,
+    component_mask: Array,
+    config: BGMMConfig,
+    grid: tuple[float, ...] = MEAN_PRECISION_GRID,
+    init_resp: Array | None = None,
+) -> PriorSelection:
+    """Fit once per beta_0 of ``grid`` (one call vmapped over beta_0; same key, so the same
+    initialisation) and keep the fit of the largest :func:`fit_full_lower_bound`.
+
+    ``priors.mean_precision`` is replaced by each grid value; everything else is shared. NaN
+    bounds lose; ties go to the first grid value. Jit with ``config`` and ``grid`` static;
+    vmaps over repetitions (key, X, masks).
+
+    Args:
+        key, X, priors, sample_mask, component_mask, config, init_resp: as for :func:`fit`.
+        grid: static tuple of G values of beta_0 (:data:`MEAN_PRECISION_GRID`).
+    """
+    grid = check_mean_precision_grid(grid)
+    X = _clean(X, sample_mask)
+    betas = jnp.asarray(grid, X.dtype)
+
+    def one(beta0):
+        p = priors._replace(mean_precision=beta0)
+        result = fit(key, X, p, sample_mask, component_mask, config, init_resp)
+        return result, fit_full_lower_bound(X, result.state, p, sample_mask, config)
+
+    results, bounds = jax.vmap(one)(betas)
+    best = jnp.argmax(jnp.where(jnp.isnan(bounds), -jnp.inf, bounds)).astype(jnp.int32)
+    chosen = jax.tree_util.tree_map(lambda leaf: leaf[best], results)
+    return PriorSelection(chosen, betas[best], best, bounds)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -36,6 +36,16 @@ def _format(values) -> str:
     return " ".join(repr(float(v)) for v in values)
 
 
+def _mean_precision_prior(text: str) -> float | str:
+    """``--mean-precision-prior``: "auto" or a number > 0 (a usage error otherwise)."""
+    from bpromp_jax.validation import AUTO, check_mean_precision_prior
+
+    try:
+        return check_mean_precision_prior(AUTO if text == AUTO else float(text))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"must be a number > 0 or 'auto', got {text!r}") from err
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``bpromp-jax`` parser: subcommands init, add, next, predict, remove and status."""
     parser = _Parser(
@@ -73,6 +83,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grid-size", type=int, default=None, help="entropy grid points per axis")
     p.add_argument(
         "--min-samples", type=int, default=2, help="fewest samples a demonstration may have"
+    )
+    p.add_argument(
+        "--mean-precision-prior",
+        type=_mean_precision_prior,
+        default=None,
+        metavar="BETA0",
+        help="the BGMM's mean-precision prior: a number > 0, or 'auto' to choose it from "
+        "1e-4 ... 1 by the full evidence lower bound at each fit (default: scikit-learn's 1)",
     )
 
     p = sub.add_parser("add", help="add a demonstration from a CSV or NPY file")
@@ -152,6 +170,11 @@ def _init(a: argparse.Namespace) -> None:
         seed=a.seed,
         grid_size=a.grid_size,
         min_samples=a.min_samples,
+        **(
+            {}
+            if a.mean_precision_prior is None
+            else {"mean_precision_prior": a.mean_precision_prior}
+        ),
     )
     print(f"created session {s.path}: contexts {s.context_names}, dimensions {s.dim_names}")
 

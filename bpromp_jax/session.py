@@ -205,7 +205,9 @@ class TeachingSession:
             grid_size: points per context axis of the entropy grid (None:
                 :func:`default_grid_size`).
             min_samples: the fewest samples a demonstration may have (at least 2).
-            **estimator_params: other :class:`BayesianProMP` parameters (e.g. ``max_iter``).
+            **estimator_params: other :class:`BayesianProMP` parameters (e.g. ``max_iter``, or
+                ``mean_precision_prior="auto"``: beta_0 chosen by the data at each fit,
+                docs/method.md Sec. 13; history.json records the value used).
 
         Raises:
             ValueError: bad settings or an existing, non-empty folder (nothing is written).
@@ -730,6 +732,7 @@ class TeachingSession:
             "grid_points": len(grid),
             "next_context": context.tolist(),
             "next_entropy": _finite_or_none(float(model.epistemic_entropy(context[None])[0])),
+            "mean_precision_prior": model.mean_precision_prior_,  # beta_0 used (Sec. 13)
             **metrics,
             "fingerprint": self._fingerprint(demos, seed),
         }

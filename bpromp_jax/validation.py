@@ -86,3 +86,21 @@ def check_density_weight(density_weight: float) -> float:
     if isinstance(w, bool) or not isinstance(w, int | float) or not 0.0 <= w < math.inf:
         raise ValueError(f"density_weight must be a finite number >= 0, got {w!r}")
     return float(w)
+
+
+#: the value of ``mean_precision_prior`` that lets each fit choose beta_0 (docs/method.md, Sec. 13)
+AUTO = "auto"
+
+
+def check_mean_precision_prior(
+    value: Any, name: str = "mean_precision_prior"
+) -> float | str | None:
+    """beta_0 of the BGMM: a finite number > 0 (as a float), None (scikit-learn's 1) or
+    ``"auto"`` (chosen by the data); ValueError naming ``name`` otherwise (bools refused)."""
+    if value is None or (isinstance(value, str) and value == AUTO):
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"{name} must be a number > 0, None or 'auto', got {value!r}")
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a number > 0, None or 'auto', got {value!r}")
+    return float(value)

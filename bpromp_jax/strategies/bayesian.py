@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from bpromp_jax import acquisition, bgmm, entropy, predictive
+from bpromp_jax.bgmm import MEAN_PRECISION_GRID
 from bpromp_jax.predictive import DOF_MARGIN, ConditionalModel
 from bpromp_jax.strategies._base import (
     Array,
@@ -74,7 +75,10 @@ class _BGMMStrategy(_Interface):
         dof_margin: the moment rule of :func:`bpromp_jax.predictive.moment_log_weights`.
         prediction: the point prediction ``predict`` makes, one of
             :data:`bpromp_jax.predictive.PREDICTIONS` (docs/method.md, Sec. 8).
-        mean_precision_prior: the BGMM's beta_0 (None: scikit-learn's default, 1).
+        mean_precision_prior: the BGMM's beta_0: a number > 0, None (scikit-learn's default,
+            1) or ``"auto"`` (each fit chooses it from ``mean_precision_grid`` by the full
+            lower bound; docs/method.md, Sec. 13).
+        mean_precision_grid: the values ``"auto"`` chooses from.
     """
 
     n_context: int
@@ -82,12 +86,16 @@ class _BGMMStrategy(_Interface):
     bgmm: bgmm.BGMMConfig = dataclasses.field(default_factory=bgmm.BGMMConfig)
     dof_margin: float = DOF_MARGIN
     prediction: str = "mixture_mean"
-    mean_precision_prior: float | None = None
+    mean_precision_prior: float | str | None = None
+    mean_precision_grid: tuple[float, ...] = MEAN_PRECISION_GRID
 
     def __post_init__(self):
         _check_n_context(self.n_context)
         _check_count(max_components=self.max_components)
         predictive.check_prediction(self.prediction)
+        # a tuple of floats, so that the strategy stays hashable (a static jit argument)
+        grid = bgmm.check_mean_precision_grid(self.mean_precision_grid)
+        object.__setattr__(self, "mean_precision_grid", grid)
         self.acquisition_config  # noqa: B018  (validates the BGMM settings)
 
     @property
@@ -99,6 +107,7 @@ class _BGMMStrategy(_Interface):
             bgmm=self.bgmm,
             dof_margin=self.dof_margin,
             mean_precision_prior=self.mean_precision_prior,
+            mean_precision_grid=self.mean_precision_grid,
         )
 
     def _fit(self, key, X, n_demos, covariance_prior) -> ConditionalModel:
