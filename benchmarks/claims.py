@@ -558,8 +558,8 @@ def metric_table(results: dict, metric: str = "cost", subset: str = "all") -> st
 
 def border_share(results: dict) -> dict:
     """Per strategy, the share of its requests at the border of the box
-    (:func:`bpromp_jax.experiment.at_border`: a coordinate in the outer tenth of its axis)."""
-    from bpromp_jax.experiment import at_border
+    (:func:`bpromp_jax.acquisition.at_border`: a coordinate in the outer tenth of its axis)."""
+    from bpromp_jax.acquisition import at_border
 
     c = np.asarray(results["next_context"][:, :, :-1], float)  # the last one is never used
     near = at_border(c, results["bounds"])  # (S, R, I)

@@ -42,6 +42,19 @@ def box_grid(bounds: ArrayLike, grid_size: int) -> np.ndarray:
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes))
 
 
+#: "at the border": a coordinate in the outer tenth of its axis (docs/method.md, Sec. 10); the
+#: held-out test contexts and the lookahead's targets lie in the complement, the interior
+BORDER_FRACTION = 0.1
+
+
+def at_border(contexts: ArrayLike, bounds: ArrayLike, fraction: float = BORDER_FRACTION):
+    """Whether each context (..., D_c) has a coordinate in the outer ``fraction`` of its axis
+    of the box ``bounds`` (D_c, 2): the project's one definition of "at the border"; (...,)."""
+    b = np.asarray(bounds, float)
+    u = (np.asarray(contexts, float) - b[:, 0]) / (b[:, 1] - b[:, 0])
+    return np.any((u < fraction) | (u > 1.0 - fraction), axis=-1)
+
+
 @dataclasses.dataclass(frozen=True)
 class AcquisitionConfig:
     """Static settings of :func:`acquisition_step` (hashable).

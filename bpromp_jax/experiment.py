@@ -47,6 +47,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from numpy.typing import ArrayLike
 
 from bpromp_jax import acquisition, entropy, io, predictive
+from bpromp_jax.acquisition import BORDER_FRACTION
 from bpromp_jax.strategies import make_strategy
 from bpromp_jax.validation import check_box, check_int
 
@@ -57,9 +58,6 @@ RESULTS = "results.npz"
 CONFIG = "config.json"
 #: RunState fields that hold wall times (they differ between otherwise identical runs)
 TIMING_FIELDS = ("elapsed", "seconds")
-#: "at the border": a coordinate in the outer tenth of its axis (docs/method.md, Sec. 10); the
-#: held-out test contexts lie in the complement, the interior
-BORDER_FRACTION = 0.1
 
 
 class StrategySpec(NamedTuple):
@@ -108,14 +106,6 @@ def parse_strategy(spec: str) -> StrategySpec:
     if (at or rule) and not uses_predictions(make_strategy(name, 1)):
         raise ValueError(f"{spec!r}: strategy {name!r} has no BGMM, so no prior or rule to set")
     return StrategySpec(name, prior, rule or None)
-
-
-def at_border(contexts: ArrayLike, bounds: ArrayLike, fraction: float = BORDER_FRACTION):
-    """Whether each context (..., D_c) has a coordinate in the outer ``fraction`` of its axis
-    of the box ``bounds`` (D_c, 2): the project's one definition of "at the border"; (...,)."""
-    b = np.asarray(bounds, float)
-    u = (np.asarray(contexts, float) - b[:, 0]) / (b[:, 1] - b[:, 0])
-    return np.any((u < fraction) | (u > 1.0 - fraction), axis=-1)
 
 
 @dataclasses.dataclass(frozen=True)

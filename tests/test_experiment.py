@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bpromp_jax import experiment
+from bpromp_jax import acquisition, experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = experiment.ExperimentConfig(
@@ -322,7 +322,7 @@ SHARDED = """
 import sys, numpy as np, jax
 sys.path.insert(0, {root!r}); sys.path.insert(0, {tests!r})
 from test_experiment import CONFIG, synthetic_task
-from bpromp_jax import experiment
+from bpromp_jax import acquisition, experiment
 assert len(jax.devices()) == 2, jax.devices()
 with jax.enable_x64(True):
     a = experiment.run(CONFIG, synthetic_task(), {out!r} + "/sharded", progress=False)
@@ -869,10 +869,12 @@ def test_per_repetition_test_contexts_are_poured_where_each_repetition_has_them(
 def test_at_border_is_the_outer_tenth_of_each_axis():
     bounds = np.array([[0.0, 1.0], [0.0, 2.0]])
     c = np.array([[0.5, 1.0], [0.05, 1.0], [0.5, 1.85], [0.11, 0.21], [0.95, 0.5]])
-    np.testing.assert_array_equal(experiment.at_border(c, bounds), [False, True, True, False, True])
+    np.testing.assert_array_equal(
+        acquisition.at_border(c, bounds), [False, True, True, False, True]
+    )
     # the held-out contexts lie in the interior, the complement
     inside = experiment.heldout_contexts(bounds, 64, seed=[3, 1, 4])
-    assert not experiment.at_border(inside, bounds).any()
+    assert not acquisition.at_border(inside, bounds).any()
 
 
 def test_peak_errors_against_the_mean_of_the_demonstrations():

@@ -196,7 +196,7 @@ class Lookahead(_BGMMStrategy):
     objective: str = "variance"
     basis: tuple[int, int, int] | None = None
     log_density: Callable[[Array], Array] | None = None
-    margin: float = 0.1
+    margin: float = acquisition.BORDER_FRACTION
     n_target: int = 64
     n_top: int = 16
     n_uniform: int = 16
