@@ -244,29 +244,30 @@ def _eval_at(a: argparse.Namespace) -> tuple[int, ...] | None:
     return tuple(stages)
 
 
+def experiment_config(a: argparse.Namespace):
+    """The :class:`bpromp_jax.experiment.ExperimentConfig` of the command line (ValueError
+    naming what is wrong)."""
+    from bpromp_jax.experiment import ExperimentConfig
+
+    return ExperimentConfig(
+        strategies=a.strategies,
+        n_repetitions=a.repetitions,
+        n_initial=a.initial,
+        n_iterations=a.iterations,
+        seed=a.seed,
+        dtype=a.precision,
+        predictions=a.prediction,
+        eval_at=_eval_at(a),
+        mean_precision_prior=a.mean_precision_prior,
+        density_weight=a.density_weight,
+        batch=a.batch,
+    )
+
+
 def check_args(a: argparse.Namespace) -> None:
     """Every configuration error, before any work."""
-    from bpromp_jax.experiment import parse_strategy
-
     if not a.strategies:
         raise SystemExit("error: --strategies is empty")
-    for spec in a.strategies:
-        try:
-            parsed = parse_strategy(spec)
-        except ValueError as e:
-            raise SystemExit(f"error: --strategies: {e}") from None
-        if parsed.rule is not None and parsed.rule not in a.prediction:
-            raise SystemExit(
-                f"error: --strategies {spec}: rule {parsed.rule} is not among --prediction "
-                f"{','.join(a.prediction)}"
-            )
-    if len(set(a.strategies)) != len(a.strategies):
-        raise SystemExit(f"error: --strategies repeats a strategy: {','.join(a.strategies)}")
-    fitted = [parse_strategy(spec)[:2] for spec in a.strategies]
-    if len(set(fitted)) != len(fitted):
-        raise SystemExit(
-            f"error: --strategies fits one strategy at one prior twice: {','.join(a.strategies)}"
-        )
     for name in ("blocks", "reference_demos"):
         if getattr(a, name) < 1:
             raise SystemExit(f"error: --{name.replace('_', '-')} must be >= 1")
@@ -287,9 +288,6 @@ def check_args(a: argparse.Namespace) -> None:
             check_eval_at(stages, a.initial, a.initial + a.iterations)
         except ValueError as e:
             raise SystemExit(f"error: --eval-at: {e}") from None
-    prior = a.mean_precision_prior
-    if prior is not None and prior != "auto" and not (math.isfinite(prior) and prior > 0):
-        raise SystemExit("error: --mean-precision-prior must be a number > 0 or auto")
     if a.density_weight is not None and not 0 <= a.density_weight < math.inf:
         raise SystemExit("error: --density-weight must be a finite number >= 0")
     if a.batch < 1:
@@ -324,6 +322,10 @@ def check_args(a: argparse.Namespace) -> None:
         raise SystemExit("error: --initial must be >= 2")
     if a.iterations < 0:
         raise SystemExit("error: --iterations must be >= 0")
+    try:  # the arms (name[@beta_0][/rule]), the priors and the rest, as the library checks them
+        experiment_config(a)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
     if a.task != "3d":
         from envs import datasets
 
@@ -528,16 +530,21 @@ def build_task(a: argparse.Namespace):
 
     limits = np.asarray(COMMAND_LIMITS["3d" if a.task == "3d" else "tilt"], float)
 
-    def evaluate(contexts, weights):
+    def executed(weights, say=False):
+        """The trajectories (B, T, D) a robot executes for predicted weights: Phi w, saturated
+        at the scene's command limits (``say``: print how many were)."""
         trajectories = np.asarray(promp.reconstruct(basis, weights), float)
         beyond = np.any(np.abs(trajectories) > limits, axis=(1, 2))
-        if beyond.any():  # a robot's limits saturate such commands; say how many
+        if say and beyond.any():
             print(
                 f"{int(beyond.sum())} of {len(beyond)} predicted trajectories command beyond "
                 "the scene's limits: saturated at them",
                 file=sys.stderr,
             )
-            trajectories = np.clip(trajectories, -limits, limits)
+        return np.clip(trajectories, -limits, limits)
+
+    def evaluate(contexts, weights):
+        trajectories = executed(weights, say=True)
         kw = {}
         if a.backend == "hybrid":  # batch order (arm, repetition, test context)
             m = test_contexts.shape[-2]
@@ -556,13 +563,13 @@ def build_task(a: argparse.Namespace):
     def trajectory_error(rep, test_index, weights):
         """Mean over the K demonstrations of the RMS (over steps and dimensions) of executed
         minus demonstrated commands; (B,)."""
-        executed = np.asarray(promp.reconstruct(basis, weights), float)
-        diff = executed[None] - demonstrations(rep, test_index)
+        diff = executed(weights)[None] - demonstrations(rep, test_index)
         return np.mean(np.sqrt(np.mean(diff**2, axis=(2, 3))), axis=0)
 
     def task_metrics(rep, test_index, weights):
-        executed = np.asarray(promp.reconstruct(basis, weights), float)
-        return peak_errors(executed, demonstrations(rep, test_index), a.task, env.control_dt)
+        return peak_errors(
+            executed(weights), demonstrations(rep, test_index), a.task, env.control_dt
+        )
 
     flat_tests = test_contexts.reshape(-1, env.context_dim)
     unavoidable = np.maximum(env.desired(flat_tests) - env.n_active(flat_tests), 0)
@@ -810,7 +817,10 @@ def pours_per_evaluation(a: argparse.Namespace) -> int:
     n_arms = sum(len(arm_labels(spec, list(a.prediction))) for spec in a.strategies)
     n_test = a.test_contexts if a.test_set != "grid" else a.test_contexts ** int(a.task[0])
     demos = DEMO_POURS * len(a.strategies) * a.repetitions if a.task == "3d" else 0
-    return n_arms * a.repetitions * n_test + demos
+    # the demonstrator's pours at the test contexts come before the first checkpoint
+    per_rep = a.test_set == "heldout"
+    reference = a.reference_demos * n_test * (a.repetitions if per_rep else 1)
+    return n_arms * a.repetitions * n_test + demos + reference
 
 
 def stall_seconds(a: argparse.Namespace) -> float:
@@ -913,6 +923,10 @@ def main(argv=None) -> dict:
     (``--blocks`` > 1: {block folder: summary})."""
     a = parse_args(argv)
     check_args(a)
+    if argv is None:  # the script itself (tests call main in-process, already configured)
+        from bpromp_jax.runtime import configure_cpu_runtime
+
+        configure_cpu_runtime()  # the batched-LAPACK deadlock (bpromp_jax/runtime.py)
     if a.blocks > 1:
         return run_blocks(a, list(sys.argv[1:] if argv is None else argv))
     stall_s = stall_seconds(a)
@@ -928,27 +942,10 @@ def main(argv=None) -> dict:
         return json.loads(summary_path.read_text()) if summary_path.exists() else {}
     import jax
 
-    if argv is None:  # the script itself (tests call main in-process, already configured)
-        from bpromp_jax.runtime import configure_cpu_runtime
-
-        configure_cpu_runtime()  # the batched-LAPACK deadlock (bpromp_jax/runtime.py)
-
     from benchmarks import provenance
     from bpromp_jax import experiment, io
 
-    config = experiment.ExperimentConfig(
-        strategies=a.strategies,
-        n_repetitions=a.repetitions,
-        n_initial=a.initial,
-        n_iterations=a.iterations,
-        seed=a.seed,
-        dtype=a.precision,
-        predictions=a.prediction,
-        eval_at=_eval_at(a),
-        mean_precision_prior=a.mean_precision_prior,
-        density_weight=a.density_weight,
-        batch=a.batch,
-    )
+    config = experiment_config(a)
     out = Path(a.out)
     t0 = time.perf_counter()
     with jax.enable_x64(a.precision == "float64"):

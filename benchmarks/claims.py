@@ -131,7 +131,8 @@ PRIOR_QUESTIONS = [
     ),
     Claim("(lookahead) Lookahead beats Ours, both at beta_0 = auto", "lookahead@auto", "ours@auto"),
     Claim(
-        "(prior) Ours lowers the mean epistemic entropy faster than Random, both at auto",
+        "(prior) Ours at auto lowers the mean epistemic entropy (of the BGMM at the run's "
+        "beta_0) faster than Random at auto",
         "ours@auto",
         "random@auto",
         kind="entropy",
@@ -146,9 +147,11 @@ def fitted_names(results: dict) -> list[str]:
 
 def claims_of(results: dict) -> list[Claim]:
     """The paper's claims of the run's task, then the questions beyond the paper whose two
-    arms the run has."""
+    arms the run has (the prior questions where the run's own prior is the paper's)."""
     names = set(fitted_names(results))
-    extra = [c for c in BEYOND_THE_PAPER + PRIOR_QUESTIONS if {c.a, c.b} <= names]
+    prior = results["config"].get("experiment", {}).get("mean_precision_prior")
+    questions = BEYOND_THE_PAPER + (PRIOR_QUESTIONS if prior in (None, 1.0) else [])
+    extra = [c for c in questions if {c.a, c.b} <= names]
     return CLAIMS[results["config"]["task"]["task"]] + extra
 
 
@@ -329,13 +332,20 @@ _REPETITION = ("test_contexts", "reference_cost", "unavoidable_cost")
 
 
 def pool(blocks: list[dict]) -> dict:
-    """The blocks' repetitions together, as one run's results (the arms, rules and stages must
-    agree; per-repetition arrays concatenated, the rest taken from the first block)."""
+    """The blocks' repetitions together, as one run's results (the arms, rules, stages and
+    configurations must agree and the seeds differ; per-repetition arrays concatenated, the
+    rest taken from the first block). ValueError otherwise."""
     first = blocks[0]
     for other in blocks[1:]:
         for key in ("strategies", "predictions", "n_demos", "eval_at"):
             if key in first and not np.array_equal(np.asarray(first[key]), np.asarray(other[key])):
                 raise ValueError(f"the blocks differ in {key}: they cannot be pooled")
+    configs = [dict(b["config"].get("experiment", {})) for b in blocks]
+    seeds = [c.pop("seed", None) for c in configs]
+    if len(blocks) > 1 and len(set(seeds)) < len(seeds):
+        raise ValueError(f"the blocks' seeds {seeds} repeat: the same repetitions twice")
+    if any(c != configs[0] for c in configs[1:]):
+        raise ValueError("the blocks' configurations differ beyond their seeds")
     out = dict(first)
     for key in _STRATEGY_REPETITION:
         if key in first:
@@ -566,6 +576,15 @@ def border_share(results: dict) -> dict:
     return {str(name): float(np.mean(near[s])) for s, name in enumerate(results["strategies"])}
 
 
+def _key_positions(results: dict) -> list[int]:
+    """Per strategy of a run, the position its random draws are folded in with: that of the
+    first arm of the same strategy (``bpromp_jax.experiment.model_step``)."""
+    from bpromp_jax.experiment import parse_strategy
+
+    names = [parse_strategy(str(s)).name for s in results["strategies"]]
+    return [names.index(n) for n in names]
+
+
 def compare_runs(
     a: dict, b: dict, metric: str = "cost", alpha: float = 0.05, versus: str | None = None
 ) -> list[dict]:
@@ -590,11 +609,12 @@ def compare_runs(
         if versus not in names:
             raise ValueError(f"the other run has no strategy {versus!r}; it has {names}")
     else:
+        key_a, key_b = _key_positions(a), _key_positions(b)
         moved = sorted(
             {
                 label.split("/")[0]
                 for label, s, _ in arms_a
-                if label in labels_b and s != labels_b[label][0]
+                if label in labels_b and key_a[s] != key_b[labels_b[label][0]]
             }
         )
         if moved:  # a strategy's keys fold in its position (docs/experiments.md)
@@ -652,16 +672,31 @@ def compare_runs_markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def load_blocks(run: Path) -> tuple[Path, list[dict]]:
-    """(path, [results of each block]) of a run folder, a folder of blocks (block0/,
-    block1/, ... each with results.npz) or a results.npz file; SystemExit if nothing is
-    complete."""
+def load_blocks(run: Path, partial: bool = False) -> tuple[Path, list[dict]]:
+    """(path, [results of each block]) of a run folder, a folder of blocks (``blocks.json``
+    listing block0/, block1/, ..., each with results.npz) or a results.npz file. SystemExit if
+    nothing is complete, or if a listed block is not complete yet, unless ``partial`` (then
+    the complete ones, with a warning naming the others)."""
+    import json
+
     from bpromp_jax import experiment
 
-    blocks = sorted(run.glob("block*/" + experiment.RESULTS)) if run.is_dir() else []
-    if blocks:
-        blocks = sorted(blocks, key=lambda p: int(p.parent.name.removeprefix("block")))
-        return run, [experiment.load_results(p) for p in blocks]
+    listing = run / "blocks.json" if run.is_dir() else None
+    if listing is not None and listing.is_file():
+        folders = [Path(b["out"]) for b in json.loads(listing.read_text())["blocks"]]
+        folders = [f if f.is_absolute() and f.exists() else run / f.name for f in folders]
+        missing = [f for f in folders if not (f / experiment.RESULTS).is_file()]
+        if missing and not partial:
+            names = ", ".join(f.name for f in missing)
+            raise SystemExit(f"error: {run}: blocks {names} are not complete (--partial: "
+                             "judge the complete ones)")  # fmt: skip
+        if missing:
+            print(f"warning: {run}: blocks {', '.join(f.name for f in missing)} are not "
+                  "complete; judging the others", file=sys.stderr)  # fmt: skip
+        done = [f for f in folders if f not in missing]
+        if not done:
+            raise SystemExit(f"error: {run}: no block is complete")
+        return run, [experiment.load_results(f / experiment.RESULTS) for f in done]
     path = run / experiment.RESULTS if run.is_dir() else run
     if not path.is_file():
         raise SystemExit(f"error: {path} not found (is the run complete?)")
@@ -680,6 +715,11 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--metric", choices=("cost", "trajectory_error"), default="cost")
     ap.add_argument("--alpha", type=float, default=0.05)
     ap.add_argument("--json", type=Path, default=None, help="also write the tests as JSON")
+    ap.add_argument(
+        "--partial",
+        action="store_true",
+        help="a folder of blocks some of which are not complete: judge the complete ones",
+    )
     ap.add_argument(
         "--tables",
         action="store_true",
@@ -718,8 +758,11 @@ def main(argv=None) -> list[dict]:
 
     evaluations = []
     for run in a.runs:
-        path, blocks = load_blocks(run)
-        evaluations.append(evaluate_run(blocks, a.metric, a.alpha))
+        path, blocks = load_blocks(run, a.partial)
+        try:
+            evaluations.append(evaluate_run(blocks, a.metric, a.alpha))
+        except ValueError as e:  # blocks that cannot be pooled
+            raise SystemExit(f"error: {run}: {e}") from None
         results = pool(blocks)
         if a.tables:
             for subset in SUBSETS:

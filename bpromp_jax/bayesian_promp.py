@@ -367,7 +367,7 @@ class BayesianProMP(BaseEstimator):
             grid = bgmm.MEAN_PRECISION_GRID
             fits = [fit_mixture(beta0) for beta0 in grid]
             bounds = np.array([_full_lower_bound(m, X) for m in fits])
-            best = int(np.argmax(np.where(np.isnan(bounds), -np.inf, bounds)))
+            best = int(bgmm.best_mean_precision_index(jnp.asarray(bounds), grid))
             self.mixture_, self.mean_precision_prior_ = fits[best], grid[best]
         else:
             self.mixture_ = fit_mixture(self.mean_precision_prior)

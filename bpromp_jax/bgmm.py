@@ -779,6 +779,16 @@ def check_mean_precision_grid(grid) -> tuple[float, ...]:
     return values
 
 
+def best_mean_precision_index(bounds: Array, grid: tuple[float, ...]) -> Array:
+    """Index of the largest full lower bound (G,) over ``grid``; NaN bounds lose, ties go to
+    the first value, and when every bound is NaN the grid's largest beta_0 (the least
+    committal choice, scikit-learn's 1 on the default grid) is taken; () int32."""
+    scores = jnp.where(jnp.isnan(bounds), -jnp.inf, bounds)
+    fallback = max(range(len(grid)), key=lambda i: grid[i])
+    best = jnp.where(jnp.all(jnp.isnan(bounds)), fallback, jnp.argmax(scores))
+    return best.astype(jnp.int32)
+
+
 def fit_select_mean_precision(
     key: Array,
     X: Array,
@@ -810,7 +820,7 @@ def fit_select_mean_precision(
         return result, fit_full_lower_bound(X, result.state, p, sample_mask, config)
 
     results, bounds = jax.vmap(one)(betas)
-    best = jnp.argmax(jnp.where(jnp.isnan(bounds), -jnp.inf, bounds)).astype(jnp.int32)
+    best = best_mean_precision_index(bounds, grid)
     chosen = jax.tree_util.tree_map(lambda leaf: leaf[best], results)
     return PriorSelection(chosen, betas[best], best, bounds)
 

@@ -74,6 +74,12 @@ class StrategySpec(NamedTuple):
     rule: str | None = None
 
 
+def resolved_prior(own: float | str | None, run: float | str | None) -> float | str:
+    """The beta_0 an arm fits with: its own, else the run's, else scikit-learn's 1."""
+    prior = own if own is not None else run
+    return 1.0 if prior is None else prior
+
+
 def parse_strategy(spec: str) -> StrategySpec:
     """``"ours"``, ``"ours@0.01"``, ``"random@auto/top_component"`` -> :class:`StrategySpec`.
 
@@ -162,7 +168,8 @@ class ExperimentConfig:
         if len(set(self.strategies)) != len(self.strategies):
             raise ValueError(f"strategies repeat: {self.strategies}")
         specs = [parse_strategy(spec) for spec in self.strategies]
-        fitted = [(p.name, p.mean_precision_prior) for p in specs]
+        fitted = [(p.name, resolved_prior(p.mean_precision_prior, self.mean_precision_prior))
+                  for p in specs]  # fmt: skip
         if len(set(fitted)) != len(fitted):
             raise ValueError(
                 f"strategies {self.strategies} fit one strategy at one prior twice: give it no "
@@ -477,8 +484,11 @@ def model_step(
     box = exclude.shape[-1] == 0
     key = jax.random.fold_in(root_key, evaluation)
     outs = []
+    names = [strategy.name for strategy in strategies]
     for s, strategy in enumerate(strategies):
-        key_s = jax.random.fold_in(key, s)
+        # arms of one strategy (at other priors) share their draws: Random's picks, the BGMM's
+        # initialisation (common random numbers; a run without such arms folds in s itself)
+        key_s = jax.random.fold_in(key, names.index(strategy.name))
 
         def one(rep, x, excl, tests, strategy=strategy, key_s=key_s):
             key_round = jax.random.fold_in(key_s, rep)
@@ -852,6 +862,9 @@ def run(
                 f"{ckpt} was written by another configuration:\n{saved}\nnot\n{record}"
             )
         state = RunState.from_arrays(arrays)
+        n_q = len(task.task_metric_names)
+        if state.task_metrics.shape[-1] != n_q:  # a checkpoint without the task's metrics
+            state.task_metrics = np.full((*state.cost.shape, n_q), np.nan)
     else:
         out.mkdir(parents=True, exist_ok=True)
         io.save_json(out / CONFIG, record)

@@ -29,7 +29,7 @@ def _results(offsets: dict, n_rep=20, seed=0):
         "cost": cost,
         "trajectory_error": cost / 10,
         "mean_entropy": entropy,
-        "config": {"task": {"task": "1d"}},
+        "config": {"task": {"task": "1d"}, "experiment": {"seed": seed}},
     }
 
 
@@ -264,3 +264,34 @@ def test_best_configuration_and_metric_correlations():
     res["task_metric_names"] = np.array(["noise"])
     corr = claims.metric_correlations(res, subset="all")
     assert corr["trajectory_error"]["spearman"] > 0.9 and abs(corr["noise"]["spearman"]) < 0.1
+
+
+def test_blocks_that_repeat_a_seed_or_differ_are_not_pooled(tmp_path):
+    """Two copies of one block would count its repetitions twice; blocks of other settings are
+    other experiments; a folder of blocks one of which is not complete is refused unless
+    --partial (then judged on the complete ones)."""
+    a, b = _results({}, seed=1), _results({}, seed=1)
+    with pytest.raises(ValueError, match="seeds"):
+        claims.pool([a, b])
+    c = _results({}, seed=2)
+    c["config"]["experiment"]["n_repetitions"] = 7
+    with pytest.raises(ValueError, match="configurations differ"):
+        claims.pool([a, c])
+    import json
+
+    from bpromp_jax import io
+
+    run = tmp_path / "blocks"
+    for k in (0, 1):
+        (run / f"block{k}").mkdir(parents=True)
+    listing = {"blocks": [{"out": str(run / f"block{k}"), "seed": k} for k in (0, 1)]}
+    (run / "blocks.json").write_text(json.dumps(listing))
+    res = _results({}, seed=0)
+    arrays = {k: v for k, v in res.items() if k != "config"}
+    io.save_npz(
+        run / "block0" / "results.npz", {**arrays, "config_json": json.dumps(res["config"])}
+    )
+    with pytest.raises(SystemExit, match="block1 are not complete"):
+        claims.load_blocks(run)
+    _, blocks = claims.load_blocks(run, partial=True)
+    assert len(blocks) == 1 and blocks[0]["cost"].shape == res["cost"].shape

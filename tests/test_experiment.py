@@ -369,17 +369,19 @@ def cli(*args):
         (["--eval-at", "2,23"], r"--eval-at: eval_at stages \[23\] lie outside \[2, 22\]"),
         (["--eval-at", "5,3"], "strictly increasing"),
         (["--eval-at", "3,3"], "strictly increasing"),
-        (["--mean-precision-prior", "-1"], "--mean-precision-prior must be a number > 0 or auto"),
+        (["--mean-precision-prior", "-1"], "mean_precision_prior must be a number > 0"),
         (["--strategies", "gp@0.1"], "no BGMM"),
         (["--strategies", "ours@0"], "number > 0"),
         (
             ["--strategies", "ours@0.1/top_component", "--prediction", "mixture_mean"],
-            "rule top_component is not among --prediction mixture_mean",
+            "poured with 'top_component', which is not among the run's predictions",
         ),
-        (["--strategies", "ours,ours/top_component"], "fits one strategy at one prior twice"),
+        (["--strategies", "ours,ours/top_component"], "fit one strategy at one prior twice"),
+        (["--strategies", "ours,ours@1"], "fit one strategy at one prior twice"),
+        (["--mean-precision-prior", "inf"], "mean_precision_prior must be a number > 0"),
         (["--blocks", "0"], "--blocks must be >= 1"),
         (["--reference-demos", "0"], "--reference-demos must be >= 1"),
-        (["--strategies", "ours,ours"], "--strategies repeats a strategy: ours,ours"),
+        (["--strategies", "ours,ours"], r"strategies repeat: \('ours', 'ours'\)"),
         (["--initial", "200"], "database holds 100 contexts, fewer than --initial"),
         (["--stop-after", "-1"], "--stop-after must be >= 1"),
         (["--density-weight", "-1"], "--density-weight must be a finite number >= 0"),
@@ -685,9 +687,11 @@ def test_a_reference_poured_with_other_physics_is_refused(tmp_path):
 def test_the_watchdog_allows_each_evaluation_its_pours():
     """The default stall timeout is 2 s per pour of one evaluation (at least 900 s), so that a
     large evaluation on 2 cores is never taken for a hang: 2-D, 4 strategies x 2 rules of the
-    BGMM ones = 6 arms x 20 repetitions x 16 held-out contexts = 1,920 pours -> 3,840 s; 3-D on
-    the 2 x 2 x 2 grid with Random and GP only: (2 + 1) x 5 x 8 pours + 10 x 2 x 5 demonstrator
-    pours = 220 -> 900 s; an explicit --stall-timeout wins."""
+    BGMM ones = 6 arms x 20 repetitions x 16 held-out contexts = 1,920 pours, plus the 3
+    demonstrator pours at each of the 20 x 16 contexts that come before the first checkpoint
+    = 2,880 -> 5,760 s; 3-D on the 2 x 2 x 2 grid with Random and GP only: (2 + 1) x 5 x 8
+    pours + 10 x 2 x 5 demonstrations + 3 x 8 demonstrator pours = 244 -> 900 s; an explicit
+    --stall-timeout wins."""
     from benchmarks import active_learning
 
     def allowance(*argv):
@@ -695,9 +699,9 @@ def test_the_watchdog_allows_each_evaluation_its_pours():
         active_learning.check_args(a)
         return active_learning.pours_per_evaluation(a), active_learning.stall_seconds(a)
 
-    assert allowance("--task", "2d", "--prediction", "mixture_mean,top_component") == (1920, 3840)
+    assert allowance("--task", "2d", "--prediction", "mixture_mean,top_component") == (2880, 5760)
     argv = ["--task", "3d", "--strategies", "random,gp", "--repetitions", "5"]
-    assert allowance(*argv, "--test-set", "grid", "--test-contexts", "2") == (220, 900)
+    assert allowance(*argv, "--test-set", "grid", "--test-contexts", "2") == (244, 900)
     assert allowance("--task", "1d", "--stall-timeout", "60")[1] == 60
 
 
@@ -828,6 +832,12 @@ def test_an_arm_fits_at_its_prior_and_pours_only_its_rule(tmp_path, x64):
     assert set(task.calls) == {4 * 2 * 3}
     strategies = experiment.build_strategies(config, 1)
     assert strategies[1].mean_precision_prior == 0.01 and strategies[0].mean_precision_prior is None
+    # arms of one strategy share their draws (common random numbers): Random at another prior
+    # asks exactly what Random asks, so the two differ by the prior alone
+    pair = dataclasses.replace(CONFIG, strategies=("random", "gp", "random@0.01/top_component"))
+    state = experiment.run(pair, synthetic_task(), tmp_path / "pair", progress=False)
+    np.testing.assert_array_equal(state.next_index[0], state.next_index[2])
+    assert not np.allclose(state.trajectory_error[0, :, 1:, 1], state.trajectory_error[2, :, 1:, 1])
     for bad, match in (
         (("ours", "ours/top_component"), "twice"),
         (("ours@0.5/top_component",), "not among"),
@@ -858,6 +868,14 @@ def test_per_repetition_test_contexts_are_poured_where_each_repetition_has_them(
     np.testing.assert_array_equal(poured[0][:, 0], np.tile(per_rep[:, :, 0].ravel(), 6))
     # the synthetic cost is sqrt(3) x the RMS metric at the same contexts
     np.testing.assert_allclose(state.cost, np.sqrt(3) * state.trajectory_error, rtol=1e-12)
+    # GP's fit has no random draw: refitted on a repetition's final demonstrations it predicts,
+    # at that repetition's own contexts, the weights whose cost the run recorded
+    gp = experiment.build_strategies(CONFIG, 1)[2]
+    for r in range(2):
+        model = gp.fit(jax.random.key(0), state.X[2, r], CONFIG.n_max, task.covariance_prior)
+        w = np.asarray(gp.predict(model, per_rep[r]))
+        cost = np.linalg.norm(w - truth(per_rep[r]), axis=1)
+        np.testing.assert_allclose(state.cost[2, r, -1, 0], cost, rtol=1e-9)
     res = experiment.load_results(tmp_path / "per_rep" / experiment.RESULTS)
     np.testing.assert_array_equal(res["test_contexts"], per_rep)
     np.testing.assert_array_equal(res["unavoidable_cost"], task.unavoidable_cost)

@@ -447,3 +447,16 @@ def test_session_and_console_script_take_auto_and_refuse_bad_values(tmp_path, ca
                 tmp_path / "u", ["fill"], [0, 1], ["angle"], mean_precision_prior=bad
             )
         assert not (tmp_path / "u").exists()
+
+
+def test_every_bound_nan_falls_back_to_the_largest_prior():
+    """NaN bounds lose; when every bound is NaN the least committal grid value wins (1 on the
+    default grid), never the most extreme 1e-4."""
+    from bpromp_jax import bgmm
+
+    grid = bgmm.MEAN_PRECISION_GRID
+    nan = jnp.full(len(grid), jnp.nan)
+    assert grid[int(bgmm.best_mean_precision_index(nan, grid))] == 1.0
+    some = nan.at[1].set(-5.0).at[3].set(-7.0)
+    assert int(bgmm.best_mean_precision_index(some, grid)) == 1
+    assert int(bgmm.best_mean_precision_index(jnp.array([2.0, 2.0, 1.0]), (0.1, 0.5, 1.0))) == 0
