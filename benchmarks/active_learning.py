@@ -29,6 +29,7 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -37,13 +38,14 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bpromp_jax.acquisition import box_grid
-from envs.pouring import COMMAND_LIMITS, PHYSICS_PRESETS
+from envs.pouring import COMMAND_LIMITS, PHYSICS_PRESETS, context_bounds
 
 #: the paper's strategies, run by default (``--strategies`` also takes "ours_density")
 STRATEGIES = ("ours", "random", "gp", "conkey19")
@@ -207,6 +209,15 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--recorded-command", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.quick:
+        typed = sys.argv[1:] if argv is None else list(argv)
+        given = sorted(
+            f"--{k.replace('_', '-')}"
+            for k in QUICK
+            if any(t == f"--{k.replace('_', '-')}" or t.startswith(f"--{k.replace('_', '-')}=")
+                   for t in typed)
+        )  # fmt: skip
+        if given:
+            ap.error(f"--quick sets {', '.join(given)} itself; leave them out or drop --quick")
         for k, v in QUICK.items():
             setattr(a, k, v)
     a.strategies = _names(a.strategies)
@@ -264,6 +275,10 @@ def experiment_config(a: argparse.Namespace):
     )
 
 
+#: seeds lie in [0, 2^32): JAX keys and NumPy seed sequences take them alike
+SEED_LIMIT = 2**32
+
+
 def check_args(a: argparse.Namespace) -> None:
     """Every configuration error, before any work."""
     if not a.strategies:
@@ -271,6 +286,9 @@ def check_args(a: argparse.Namespace) -> None:
     for name in ("blocks", "reference_demos"):
         if getattr(a, name) < 1:
             raise SystemExit(f"error: --{name.replace('_', '-')} must be >= 1")
+    for name, top in (("seed", SEED_LIMIT - a.blocks), ("test_seed", SEED_LIMIT)):
+        if not 0 <= getattr(a, name) < top:
+            raise SystemExit(f"error: --{name.replace('_', '-')} must lie in [0, {top})")
     if a.stop_after is not None and a.stop_after < 1:
         raise SystemExit(f"error: --stop-after must be >= 1, got {a.stop_after}")
     unknown = [s for s in a.prediction if s not in PREDICTIONS]
@@ -292,6 +310,8 @@ def check_args(a: argparse.Namespace) -> None:
         raise SystemExit("error: --density-weight must be a finite number >= 0")
     if a.batch < 1:
         raise SystemExit(f"error: --batch must be >= 1, got {a.batch}")
+    if not (math.isfinite(a.cpu_share) and 0.0 <= a.cpu_share <= 1.0):
+        raise SystemExit("error: --cpu-share must lie in [0, 1]")
     no_c_pours = not len(cpu_repetitions(a.backend, a.repetitions, a.cpu_share))
     for flag, on in (
         ("--freeze-parked", a.freeze_parked),
@@ -316,8 +336,6 @@ def check_args(a: argparse.Namespace) -> None:
     for name in ("repetitions", "test_contexts"):
         if getattr(a, name) < 1:
             raise SystemExit(f"error: --{name.replace('_', '-')} must be >= 1")
-    if not 0.0 <= a.cpu_share <= 1.0:
-        raise SystemExit("error: --cpu-share must lie in [0, 1]")
     if a.initial < 2:
         raise SystemExit("error: --initial must be >= 2")
     if a.iterations < 0:
@@ -340,6 +358,12 @@ def check_args(a: argparse.Namespace) -> None:
                 f"error: the {a.task} database holds {size} contexts, fewer than --initial + "
                 f"--iterations = {a.initial + a.iterations} (a context is demonstrated once)"
             )
+    if a.test_set != "grid":  # the held-out sets fit apart on the database's grid
+        try:
+            box = SimpleNamespace(context_bounds=context_bounds(a.task))
+            test_contexts_for(argparse.Namespace(**{**vars(a), "repetitions": 1}), box)
+        except ValueError as e:
+            raise SystemExit(f"error: --test-contexts {a.test_contexts}: {e}") from None
     out = Path(a.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -870,9 +894,21 @@ def supervise(
     return 1
 
 
+@contextlib.contextmanager
+def _one_line(*errors: type[BaseException]):
+    """``errors`` raised inside end the command in one line (no traceback)."""
+    try:
+        yield
+    except errors as e:
+        raise SystemExit(f"error: {e}") from None
+
+
 def strategy_options(meta: dict) -> dict:
     """Options the task gives its strategies: the lookahead measures the epistemic variance in
-    trajectory space, through the runner's ProMP basis (n_steps, N_BASIS, control_dim)."""
+    trajectory space, through the runner's ProMP basis (n_steps, N_BASIS, control_dim); a task
+    without one (no ``n_basis`` in its metadata) gives none."""
+    if "n_basis" not in meta:
+        return {}
     return {"lookahead": {"basis": (meta["n_steps"], meta["n_basis"], meta["control_dim"])}}
 
 
@@ -948,7 +984,7 @@ def main(argv=None) -> dict:
     config = experiment_config(a)
     out = Path(a.out)
     t0 = time.perf_counter()
-    with jax.enable_x64(a.precision == "float64"):
+    with jax.enable_x64(a.precision == "float64"), _one_line(experiment.ConfigurationMismatch):
         task = build_task(a)
         state = experiment.run(
             config,

@@ -60,6 +60,10 @@ CONFIG = "config.json"
 TIMING_FIELDS = ("elapsed", "seconds")
 
 
+class ConfigurationMismatch(ValueError):
+    """A checkpoint written by another configuration than the run resuming it."""
+
+
 class StrategySpec(NamedTuple):
     """A parsed arm ``name[@beta_0][/rule]`` (:func:`parse_strategy`).
 
@@ -808,6 +812,17 @@ def build_strategies(
     return tuple(strategies)
 
 
+def _differences(a, b, prefix: str = "") -> list[tuple[str, Any, Any]]:
+    """(dotted key, a's value, b's value) wherever two JSON records differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for key in sorted(set(a) | set(b), key=str):
+            missing = "(absent)"
+            out += _differences(a.get(key, missing), b.get(key, missing), f"{prefix}{key}.")
+        return out
+    return [] if a == b else [(prefix.rstrip("."), a, b)]
+
+
 def _config_record(config: ExperimentConfig, task: Task) -> dict:
     return {"experiment": config.to_dict(), "task": task.metadata}
 
@@ -857,10 +872,11 @@ def run(
                 f"{ckpt} cannot be read ({type(e).__name__}: {e}); it is damaged: move it away "
                 "and run again without resume to start over"
             ) from None
-        if saved != json.loads(json.dumps(record)):
-            raise ValueError(
-                f"{ckpt} was written by another configuration:\n{saved}\nnot\n{record}"
-            )
+        wanted = json.loads(json.dumps(record))
+        if saved != wanted:
+            diff = _differences(saved, wanted)
+            changes = "; ".join(f"{key}: {old!r} there, {new!r} here" for key, old, new in diff)
+            raise ConfigurationMismatch(f"{ckpt} was written by another configuration ({changes})")
         state = RunState.from_arrays(arrays)
         n_q = len(task.task_metric_names)
         if state.task_metrics.shape[-1] != n_q:  # a checkpoint without the task's metrics

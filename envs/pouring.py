@@ -102,6 +102,14 @@ CONTEXT_NAMES = {
 }
 
 
+def context_bounds(task: str) -> np.ndarray:
+    """The context box (D_c, 2) of a task: the pitcher fill (1-D), and the mug fill (2-D), and
+    the grasp height (3-D)."""
+    bounds = [FILL_BOUNDS] + ([FILL_BOUNDS] if task != "1d" else [])
+    bounds += [GRASP_BOUNDS] if task == "3d" else []
+    return np.array(bounds, dtype=float)
+
+
 @dataclass
 class RolloutResult:
     """Outcome of a batch of pours (all arrays have the batch size B first).
@@ -217,9 +225,7 @@ class PouringEnv:
             raise ValueError("duration must be at least one control period")
         self.duration = self.n_steps * self.control_dt
         self.control_dim = 6 if task == "3d" else 1
-        bounds = [FILL_BOUNDS] + ([FILL_BOUNDS] if task != "1d" else [])
-        bounds += [GRASP_BOUNDS] if task == "3d" else []
-        self.context_bounds = np.array(bounds, dtype=float)
+        self.context_bounds = context_bounds(task)
         self.context_names = CONTEXT_NAMES[task]
         self.nthread = nthread or os.cpu_count() or 1
         self.impl = impl

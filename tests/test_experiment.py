@@ -380,6 +380,11 @@ def cli(*args):
         (["--strategies", "ours,ours@1"], "fit one strategy at one prior twice"),
         (["--mean-precision-prior", "inf"], "mean_precision_prior must be a number > 0"),
         (["--blocks", "0"], "--blocks must be >= 1"),
+        (["--seed", "-1"], r"--seed must lie in \[0, 4294967295\)"),
+        (["--seed", str(2**64)], "--seed must lie in"),
+        (["--test-seed", "-1"], "--test-seed must lie in"),
+        (["--test-contexts", "500"], "--test-contexts 500: .* do not fit apart"),
+        (["--backend", "hybrid", "--cpu-share", "nan"], "--cpu-share must lie in"),
         (["--reference-demos", "0"], "--reference-demos must be >= 1"),
         (["--strategies", "ours,ours"], r"strategies repeat: \('ours', 'ours'\)"),
         (["--initial", "200"], "database holds 100 contexts, fewer than --initial"),
@@ -948,3 +953,59 @@ def test_cli_blocks_with_per_repetition_test_sets_and_demonstrator_pours(tmp_pat
     stamp = (out / "block0" / "results.npz").stat().st_mtime_ns
     cli(*args, "--resume")
     assert (out / "block0" / "results.npz").stat().st_mtime_ns == stamp
+
+
+def test_quick_refuses_the_options_it_sets(capsys):
+    """--quick sets the task, repetitions, iterations, test contexts and physics itself: given
+    with any of them it stops in one line naming them, before any work."""
+    from benchmarks import active_learning
+
+    with pytest.raises(SystemExit):
+        active_learning.parse_args(["--quick", "--task", "2d", "--repetitions=5"])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "--quick sets --repetitions, --task itself" in err
+    assert active_learning.parse_args(["--quick", "--seed", "3"]).repetitions == 2
+
+
+def test_a_resume_with_another_configuration_names_what_differs(tmp_path, x64):
+    run(tmp_path, "a", dataclasses.replace(CONFIG, n_iterations=1), stop_after=1)
+    other = dataclasses.replace(CONFIG, n_iterations=1, seed=4)
+    with pytest.raises(
+        ValueError, match=r"another configuration \(experiment.seed: 3 there, 4 here\)$"
+    ):
+        run(tmp_path, "a", other, resume=True)
+
+
+def test_the_runner_refuses_a_resume_of_another_configuration_in_one_line(monkeypatch, tmp_path):
+    """--resume of a folder another configuration checkpointed: one line naming what differs
+    (a SystemExit, no traceback)."""
+    from benchmarks import active_learning
+
+    out = tmp_path / "run"
+    base = ["--strategies", "ours,gp", "--repetitions", "2", "--iterations", "1"]
+    base += ["--prediction", "mixture_mean", "--out", str(out), "--stall-timeout", "0"]
+    monkeypatch.setattr(active_learning, "build_task", lambda a: synthetic_task())
+    with jax.enable_x64(True):
+        config = active_learning.experiment_config(active_learning.parse_args(base))
+        experiment.run(config, synthetic_task(), out, stop_after=1, progress=False)
+    with pytest.raises(SystemExit, match=r"^error: .*\(experiment.seed: 0 there, 5 here\)$"):
+        active_learning.main([*base, "--seed", "5", "--resume", "--no-progress"])
+
+
+def test_the_runner_gives_the_lookahead_its_promp_basis():
+    """The lookahead measures the epistemic variance through the runner's ProMP basis: the
+    strategy the run builds has it; a task without a basis leaves the default."""
+    from benchmarks import active_learning
+
+    meta = {"n_steps": 300, "n_basis": active_learning.N_BASIS, "control_dim": 1}
+    config = experiment.ExperimentConfig(
+        strategies=("lookahead@auto/top_component", "ours"), predictions=("top_component",)
+    )
+    options = active_learning.strategy_options(meta)
+    lookahead, ours = experiment.build_strategies(config, 1, options)
+    assert lookahead.basis == (300, 20, 1) and lookahead.mean_precision_prior == "auto"
+    assert ours.mean_precision_prior is None
+    assert (
+        experiment.build_strategies(config, 1, active_learning.strategy_options({}))[0].basis
+        is None
+    )
