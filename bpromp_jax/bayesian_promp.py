@@ -24,6 +24,7 @@ from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
 from bpromp_jax import acquisition, bgmm, entropy, predictive, promp
+from bpromp_jax._pickling import PreservesPrecision
 from bpromp_jax.mixture import BayesianGaussianMixture
 from bpromp_jax.validation import (
     AUTO,
@@ -129,7 +130,7 @@ def _in_model_precision(method):
 _PAPER_MAX_COMPONENTS = 5
 
 
-class BayesianProMP(BaseEstimator):
+class BayesianProMP(PreservesPrecision, BaseEstimator):
     """Contextual ProMP learned with a variational Bayesian GMM over ``[c, w]``.
 
     Parameters:

@@ -35,6 +35,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_array, check_is_fitted, validate_data
 
 from bpromp_jax import bgmm
+from bpromp_jax._pickling import PreservesPrecision
 
 _ILL_DEFINED = (
     "Fitting the mixture model failed because some components have "
@@ -96,7 +97,7 @@ def _first_components(state: bgmm.BGMMState, k: int, config: bgmm.BGMMConfig) ->
     )
 
 
-class BayesianGaussianMixture(DensityMixin, BaseEstimator):
+class BayesianGaussianMixture(PreservesPrecision, DensityMixin, BaseEstimator):
     """Variational Bayesian estimation of a Gaussian mixture (JAX implementation).
 
     Same constructor arguments, defaults, fitted attributes and methods as

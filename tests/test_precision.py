@@ -110,3 +110,28 @@ def test_score_samples_far_from_the_data_stays_finite_like_scikit_learn():
     got, ref = ours.score_samples(far), sk.score_samples(far)
     assert np.all(np.isfinite(got))
     np.testing.assert_allclose(got, ref, rtol=1e-9)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_pickling_keeps_the_precision_of_a_fitted_model(dtype):
+    """pickle.loads(pickle.dumps(model)) (and deepcopy) computes as the original, in its
+    precision: a float64 BayesianProMP and BayesianGaussianMixture stay float64 (their JAX
+    arrays used to come back float32 in a process without x64, the entropies ~1e-5 apart)."""
+    import copy
+    import pickle
+
+    from bpromp_jax import BayesianGaussianMixture, BayesianProMP
+
+    rng = np.random.default_rng(0)
+    c, tr = rng.random((8, 1)).astype(dtype), rng.random((8, 30, 1)).astype(dtype)
+    model = BayesianProMP(n_basis=4, random_state=0).fit(c, tr)
+    grid = np.linspace(0.0, 1.0, 9, dtype=dtype)[:, None]
+    for other in (pickle.loads(pickle.dumps(model)), copy.deepcopy(model)):
+        assert other.model_.schur.dtype == model.model_.schur.dtype == dtype
+        np.testing.assert_array_equal(other.epistemic_entropy(grid), model.epistemic_entropy(grid))
+        np.testing.assert_array_equal(other.predict(grid), model.predict(grid))
+    X = rng.random((30, 2)).astype(dtype)
+    mixture = BayesianGaussianMixture(n_components=2, random_state=0).fit(X)
+    again = pickle.loads(pickle.dumps(mixture))
+    np.testing.assert_array_equal(again.score_samples(X), mixture.score_samples(X))
+    assert again.means_.dtype == mixture.means_.dtype == dtype
