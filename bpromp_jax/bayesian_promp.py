@@ -33,6 +33,7 @@ from bpromp_jax.validation import (
     check_finite,
     check_int,
     check_mean_precision_prior,
+    real_array,
 )
 
 
@@ -246,7 +247,7 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         return check_box(self.context_bounds, n_context, name="context_bounds")
 
     def _check_contexts(self, contexts, n_context: int | None = None) -> np.ndarray:
-        c = np.asarray(contexts, dtype=float)
+        c = real_array("contexts", contexts)
         if c.ndim == 1:
             c = c[:, None] if n_context in (None, 1) else c[None, :]
         if c.ndim != 2:
@@ -271,7 +272,7 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
 
     def _trajectories(self, trajectories) -> np.ndarray:
         if isinstance(trajectories, np.ndarray | jax.Array) and np.ndim(trajectories) in (2, 3):
-            tr = np.asarray(trajectories, dtype=float)
+            tr = real_array("trajectories", trajectories)
             if tr.ndim == 2:  # (N, T): one dimension
                 tr = tr[:, :, None]
             if tr.shape[1] < 2:
@@ -283,9 +284,10 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         if isinstance(trajectories, Sequence) and not isinstance(trajectories, str | bytes):
             if len(trajectories) == 0:
                 raise ValueError("no trajectories given")
+            trajectories = [real_array(f"trajectory {i}", t) for i, t in enumerate(trajectories)]
             lengths = [len(t) for t in trajectories]
             n_steps = self.n_steps if self.n_steps is not None else max(lengths)
-            return promp.align_trajectories(list(trajectories), n_steps)
+            return promp.align_trajectories(trajectories, n_steps)
         raise ValueError(
             "trajectories must be an array (N, T, D) or a list of (T_i, D) arrays, "
             f"got {type(trajectories).__name__}"

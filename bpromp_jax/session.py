@@ -51,6 +51,7 @@ from bpromp_jax.validation import (
     check_int,
     check_positive,
     check_seed,
+    real_array,
 )
 
 try:  # POSIX advisory locks keep a robot program and the console script from racing
@@ -442,10 +443,7 @@ class TeachingSession:
         Raises:
             ValueError: not D_c finite numbers, or outside the box.
         """
-        try:
-            c = np.asarray(context, dtype=float)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"the context must be numbers, got {context!r}") from err
+        c = real_array("the context", context)
         c = c.reshape(1) if c.ndim == 0 else c
         if c.shape != (self.n_context,):
             raise ValueError(
@@ -470,10 +468,7 @@ class TeachingSession:
                 samples, a NaN / inf, or a value beyond :data:`MAX_ABS_VALUE` (naming the
                 column, the value and the sample).
         """
-        try:
-            tr = np.asarray(trajectory, dtype=float)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"the trajectory must be a numeric array: {err}") from err
+        tr = real_array("the trajectory", trajectory)
         if tr.ndim == 1 and self.n_dims == 1:
             tr = tr[:, None]
         if tr.ndim != 2 or tr.shape[1] != self.n_dims:

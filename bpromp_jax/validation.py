@@ -17,6 +17,21 @@ from numpy.typing import ArrayLike
 MAX_SEED = 2**32 - 1
 
 
+def real_array(name: str, a: Any, dtype: Any = float) -> np.ndarray:
+    """``a`` as a ``dtype`` array; ValueError unless it holds real numbers (integers or floats:
+    never booleans, complex numbers, strings or objects, which NumPy would cast silently or
+    with a warning)."""
+    try:
+        arr = np.asarray(a)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be an array of real numbers: {err}") from None
+    if arr.dtype.kind not in "iuf":
+        kind = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes"}
+        what = kind.get(arr.dtype.kind, f"dtype {arr.dtype}")
+        raise ValueError(f"{name} must hold real numbers, got {what}")
+    return arr.astype(dtype, copy=False)
+
+
 def check_finite(name: str, a: ArrayLike) -> None:
     """ValueError naming the first NaN / inf entry of ``a``."""
     a = np.asarray(a)

@@ -103,6 +103,12 @@ BAD = [
     (lambda c, t: (c, t[:, :1]), "at least 2 time steps"),
     (lambda c, t: (c + 5.0, t), "outside the declared bounds"),
     (lambda c, t: (c[:1], t[:1]), "at least 2 demonstrations"),
+    # NumPy would cast these silently (or complex to its real part with a warning)
+    (lambda c, t: (c + 0j, t), "contexts must hold real numbers, got complex numbers"),
+    (lambda c, t: (c, t + 1j), "trajectories must hold real numbers, got complex numbers"),
+    (lambda c, t: (c > 0.5, t), "contexts must hold real numbers, got booleans"),
+    (lambda c, t: (c, list(t > 0)), "trajectory 0 must hold real numbers, got booleans"),
+    (lambda c, t: (c.astype(str), t), "contexts must hold real numbers, got strings"),
 ]
 
 
@@ -147,6 +153,8 @@ def test_bad_query_is_rejected(x64, fitted):
         model.next_context(grid=[[0.2], [0.4]], exclude=[True, True])
     with pytest.raises(ValueError, match="list"):
         BayesianProMP().fit([[0.1], [0.2]], "not trajectories")
+    with pytest.raises(ValueError, match="complex"):
+        model.predict(np.array([[0.3 + 0.1j]]))
 
 
 def test_bad_arguments_raise_before_any_work(fitted):

@@ -427,7 +427,7 @@ def test_bad_input_from_python_raises_value_error_and_changes_nothing(one_demo):
         ("must have 2 column", lambda: s.add([0.5, 0.5], good[:, :1])),
         ("minimum of 2", lambda: s.add([0.5, 0.5], good[:1])),
         ("NaN", lambda: s.add([0.5, 0.5], np.where(good > 1, np.nan, good))),
-        ("numeric array", lambda: s.add([0.5, 0.5], [[1, 2], [3]])),
+        ("array of real numbers", lambda: s.add([0.5, 0.5], [[1, 2], [3]])),
         ("already stored", lambda: s.add(c[0], tr[0] + 1e-12)),  # a duplicate within the tolerance
         ("at least 2 demonstrations", lambda: s.next()),
         ("method must be", lambda: s3.next(method="bayesian")),
@@ -597,3 +597,22 @@ def test_next_count_prints_a_round_of_distinct_contexts(tmp_path, capsys):
     assert box.shape == (3, 2) and np.all((box >= lo) & (box <= hi)), box
     one = TeachingSession.open(s.path).next(method="continuous", n_starts=4, plot=False)
     np.testing.assert_allclose(one, box[0], rtol=1e-6)
+
+
+def test_add_refuses_what_is_not_real_numbers(tmp_path):
+    """Complex, boolean and string contexts or trajectories are refused, naming the problem,
+    before anything is written (NumPy would cast them: complex to its real part)."""
+    s = TeachingSession.create(tmp_path / "s", ["pitcher", "mug"], BOUNDS, ["angle", "height"])
+    good = np.zeros((10, 2))
+    before = folder_digest(s.path)
+    for context, trajectory, match in (
+        ([0.5, 0.5j], good, "the context must hold real numbers, got complex numbers"),
+        ([True, False], good, "the context must hold real numbers, got booleans"),
+        (["0.5", "0.5"], good, "the context must hold real numbers, got strings"),
+        ([0.5, 0.5], good + 1j, "the trajectory must hold real numbers, got complex numbers"),
+        ([0.5, 0.5], good > 0, "the trajectory must hold real numbers, got booleans"),
+        ([0.5, 0.5], good.astype(str), "the trajectory must hold real numbers, got strings"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            s.add(context, trajectory)
+    assert folder_digest(s.path) == before
