@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -24,8 +25,18 @@ from typing import NoReturn
 PROG = "bpromp-jax"
 
 
+#: what argparse takes for a negative number rather than an option: also scientific notation
+#: (``--context -1e-05``, what ``bpromp-jax next -q`` prints for a small negative context)
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with its usage errors in one line (a person or a robot program reads it)."""
+    """argparse with its usage errors in one line (a person or a robot program reads it), and
+    negative numbers in scientific notation read as values."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER  # argparse's own: digits only
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {PROG} --help)\n")

@@ -616,3 +616,21 @@ def test_add_refuses_what_is_not_real_numbers(tmp_path):
         with pytest.raises(ValueError, match=match):
             s.add(context, trajectory)
     assert folder_digest(s.path) == before
+
+
+def test_negative_contexts_in_scientific_notation_are_values(tmp_path, capsys):
+    """`add ... --context $(bpromp-jax next SESSION -q)` works when a context prints as a small
+    negative number in scientific notation (argparse alone takes "-1e-05" for an option)."""
+    path = tmp_path / "s"
+    code, _, err = run_cli(
+        capsys, "init", str(path), "--contexts", "a", "b", "--bounds", "-1", "1", "-1", "1",
+        "--dims", "x",
+    )  # fmt: skip
+    assert code == 0, err
+    demo = tmp_path / "d.csv"
+    np.savetxt(demo, np.linspace(0.0, 1.0, 12)[:, None], delimiter=",")
+    code, _, err = run_cli(capsys, "add", str(path), str(demo), "--context", "-1e-05", "-2.5E-1")
+    assert code == 0, err
+    np.testing.assert_array_equal(
+        TeachingSession.open(path).demonstrations()[0][0], [-1e-05, -0.25]
+    )
