@@ -860,6 +860,20 @@ def command_line(argv: list[str] | None = None) -> str:
     return shlex.join(["python", "benchmarks/active_learning.py", *args])
 
 
+def _die_with_parent() -> None:
+    """In the watchdog's child, before it runs: have Linux kill it when its parent dies (a
+    kill -9 of the command the user started must not leave its child writing the folder).
+    Elsewhere the folder lock of ``experiment.run`` keeps a second run out."""
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux
+        pass
+
+
 def supervise(
     cmd: list[str],
     checkpoint: Path,
@@ -873,7 +887,7 @@ def supervise(
     import subprocess
 
     for attempt in range(max_restarts + 1):
-        proc = subprocess.Popen(cmd)
+        proc = subprocess.Popen(cmd, preexec_fn=_die_with_parent)
         stamp, last = _mtime(checkpoint), time.monotonic()
         while proc.poll() is None:
             time.sleep(poll_s)
@@ -984,7 +998,8 @@ def main(argv=None) -> dict:
     config = experiment_config(a)
     out = Path(a.out)
     t0 = time.perf_counter()
-    with jax.enable_x64(a.precision == "float64"), _one_line(experiment.ConfigurationMismatch):
+    one_line = _one_line(experiment.ConfigurationMismatch, io.FolderInUse)
+    with jax.enable_x64(a.precision == "float64"), one_line:
         task = build_task(a)
         state = experiment.run(
             config,

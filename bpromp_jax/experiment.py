@@ -850,12 +850,20 @@ def run(
         strategy_options: per-strategy keyword arguments for ``make_strategy``.
     Returns:
         the final (or, with ``stop_after``, the partial) :class:`RunState`.
+    Raises:
+        bpromp_jax.io.FolderInUse: another process is running in ``out_dir``.
     """
-    from tqdm.auto import tqdm
-
     task.validate(config)
     strategies = build_strategies(config, task.n_context, strategy_options)
     out = Path(out_dir)
+    with io.folder_lock(out):  # one process writes a run's folder at a time
+        return _run_locked(config, task, out, strategies, resume, stop_after, devices, progress)
+
+
+def _run_locked(config, task, out, strategies, resume, stop_after, devices, progress) -> RunState:
+    """:func:`run` inside the folder's lock."""
+    from tqdm.auto import tqdm
+
     record = _config_record(config, task)
     ckpt = out / CHECKPOINT
     if ckpt.exists():

@@ -81,3 +81,33 @@ def load_json(path: str | os.PathLike) -> Any:
     """The object a JSON file holds (what :func:`save_json` wrote)."""
     with open(path) as f:
         return json.load(f)
+
+
+class FolderInUse(RuntimeError):
+    """Another process holds the folder's lock (:func:`folder_lock`)."""
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | os.PathLike, name: str = ".lock") -> Iterator[None]:
+    """Hold an exclusive, non-blocking lock (POSIX ``flock``) on ``folder``/``name`` while the
+    block runs: a second process that asks for it raises :class:`FolderInUse` at once instead
+    of writing the same files. The lock goes with the process, however it ends (kill -9
+    included); the lock file stays and is reused. Where ``flock`` is missing, nothing is
+    locked."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover (not POSIX)
+        yield
+        return
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / name, "a+") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            message = f"{folder} is in use by another process (a run still writing it)"
+            raise FolderInUse(message) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)

@@ -9,6 +9,7 @@ task with the smallest sizes.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -1009,3 +1010,68 @@ def test_the_runner_gives_the_lookahead_its_promp_basis():
         experiment.build_strategies(config, 1, active_learning.strategy_options({}))[0].basis
         is None
     )
+
+
+def _gone(pid: int) -> bool:
+    """Whether process ``pid`` has ended (gone, or a zombie nobody has reaped yet)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return True
+    return state in ("Z", "X")
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_the_watchdogs_child_dies_with_it(tmp_path):
+    """kill -9 of the runner's own process (the watchdog) ends its working child too, so no
+    orphan keeps writing the run's folder."""
+    import signal
+    import time
+
+    script = (
+        "import sys; sys.path.insert(0, {root!r}); from benchmarks import active_learning as al;"
+        "al.supervise([sys.executable, '-c', 'import time; time.sleep(120)'], "
+        "__import__('pathlib').Path({ckpt!r}), stall_s=1000)"
+    ).format(root=str(ROOT), ckpt=str(tmp_path / "checkpoint.npz"))
+    parent = subprocess.Popen([sys.executable, "-c", script])
+    child = None
+    for _ in range(300):  # the sleeping child (not a short-lived helper of an import)
+        found = subprocess.run(["pgrep", "-P", str(parent.pid)], capture_output=True, text=True)
+        for pid in map(int, found.stdout.split()):
+            with contextlib.suppress(FileNotFoundError):
+                if b"time.sleep(120)" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    child = pid
+        if child is not None:
+            break
+        time.sleep(0.1)
+    assert child is not None, "the watchdog started no child"
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait()
+    for _ in range(50):
+        if _gone(child):
+            break
+        time.sleep(0.1)
+    assert _gone(child)
+
+
+def test_a_folder_another_process_runs_in_is_refused(tmp_path, x64):
+    """While another process holds a run folder (its lock), a second run there stops at once
+    with io.FolderInUse and writes nothing; once that process is killed the run goes ahead."""
+    from bpromp_jax import io
+
+    out = tmp_path / "run"
+    holder = subprocess.Popen(
+        [sys.executable, "-c",
+         f"import sys, time; sys.path.insert(0, {str(ROOT)!r}); from bpromp_jax import io\n"
+         f"with io.folder_lock({str(out)!r}):\n    print('held', flush=True); time.sleep(120)"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert holder.stdout.readline().strip() == "held"
+    task = synthetic_task()
+    with pytest.raises(io.FolderInUse, match="in use by another process"):
+        experiment.run(CONFIG, task, out, progress=False, stop_after=1)
+    assert sorted(p.name for p in out.iterdir()) == [".lock"] and task.calls == []
+    holder.kill()
+    holder.wait()
+    experiment.run(CONFIG, task, out, progress=False, stop_after=1)
+    assert (out / experiment.CHECKPOINT).exists()
