@@ -156,7 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("remove", help="delete a demonstration (e.g. a damaged file) by its id")
     p.add_argument("session", type=Path)
-    p.add_argument("id", type=int, help="the demonstration's id (its file number)")
+    p.add_argument(
+        "id", type=int, help="the demonstration's id (its file number, as status lists it)"
+    )
 
     p = sub.add_parser("status", help="demonstrations, uncertainty and its history")
     p.add_argument("session", type=Path)
@@ -191,13 +193,14 @@ def _init(a: argparse.Namespace) -> None:
 
 
 def _add(a: argparse.Namespace) -> None:
-    from bpromp_jax.session import TeachingSession
+    from bpromp_jax.session import DEMO_DIR, TeachingSession
     from bpromp_jax.trajectory_files import load_trajectory_file
 
     s = TeachingSession.open(a.session)
     trajectory = load_trajectory_file(a.file, s.dim_names)
     i = s.add(a.context, trajectory, allow_duplicate=a.allow_duplicate, source=str(a.file))
-    print(f"added demonstration {i} ({len(trajectory)} samples); {len(s)} demonstrations")
+    file = f"{DEMO_DIR}/{i:04d}.npz"
+    print(f"added demonstration {i} ({file}, {len(trajectory)} samples); {len(s)} demonstrations")
 
 
 def _next(a: argparse.Namespace) -> None:
@@ -252,11 +255,12 @@ def _predict(a: argparse.Namespace) -> None:
 
 
 def _remove(a: argparse.Namespace) -> None:
-    from bpromp_jax.session import TeachingSession
+    from bpromp_jax.session import DEMO_DIR, TeachingSession
 
     s = TeachingSession.open(a.session)
     s.remove(a.id)
-    print(f"removed demonstration {a.id}; {len(s)} demonstrations")
+    file = f"{DEMO_DIR}/{a.id:04d}.npz"
+    print(f"removed demonstration {a.id} ({file}); {len(s)} demonstrations")
 
 
 def _status(a: argparse.Namespace) -> None:

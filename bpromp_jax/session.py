@@ -16,9 +16,14 @@ Crash safety: every file is written by :mod:`bpromp_jax.io` (temporary file, fsy
 rename), and the demonstration files are the truth. ``add`` writes the demonstration file first
 and the index second; the loader scans ``demos/`` and never reads the index, so a crash between
 the two writes loses nothing (the index is rewritten by the next ``add``). Temporary files of
-an interrupted write start with a dot and are ignored.
+an interrupted write start with a dot and are ignored. A write that fails with an error (the
+index cannot be written) removes the demonstration file ``add`` wrote.
 
-Bad input raises :class:`ValueError` before anything is written.
+Bad input, a damaged session included, raises :class:`ValueError` before anything is written.
+
+A demonstration's id is its file number: ``add`` gives it one more than the largest id present
+(0 for the first). Ids stay with their demonstrations when others are removed; the id of a
+removed demonstration that was the largest is given again by the next ``add``.
 """
 
 from __future__ import annotations
@@ -29,8 +34,10 @@ import datetime as _dt
 import hashlib
 import json
 import math
+import numbers
 import os
 import re
+import unicodedata
 import zipfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -121,17 +128,104 @@ def _finite_or_none(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def _names(kind: str, names: Sequence[str]) -> list[str]:
-    if isinstance(names, str):
-        names = [names]
-    out = [str(n).strip() for n in names]
+def _breaks_a_csv_header(name: str) -> bool:
+    """Whether ``name`` would split or garble a CSV header: a comma, a double quote, a control
+    character (a newline, a tab) or a line or paragraph separator."""
+    return any(ch in ',"' or unicodedata.category(ch) in ("Cc", "Zl", "Zp") for ch in name)
+
+
+def _names(kind: str, names: Any, strict: bool = False) -> list[str]:
+    """``names`` as a list of unique, non-empty names that a CSV header can hold.
+
+    ``strict`` (the names of a session.json): a list of strings without surrounding spaces;
+    otherwise a single name or any sequence, converted with ``str`` and stripped.
+    """
+    if strict:
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise ValueError(f"{kind} names must be a list of strings, got {names!r}")
+        out = list(names)
+        if any(n != n.strip() for n in out):
+            raise ValueError(f"{kind} names must not begin or end with spaces, got {out!r}")
+    else:
+        if isinstance(names, str):
+            names = [names]
+        out = [str(n).strip() for n in names]
     if not out:
         raise ValueError(f"at least one {kind} name is required")
-    if any(not n or "," in n for n in out):
-        raise ValueError(f"{kind} names must be non-empty and without commas, got {out}")
+    if any(not n or _breaks_a_csv_header(n) for n in out):
+        raise ValueError(
+            f"{kind} names must be non-empty, without commas, double quotes or control "
+            f"characters (a newline, a tab), got {out!r}"
+        )
     if len(set(out)) != len(out):
         raise ValueError(f"{kind} names must be unique, got {out}")
     return out
+
+
+def _check_bounds(bounds: Any, n_context: int) -> np.ndarray:
+    """The box (D_c, 2) of :func:`check_box`, with every bound within :data:`MAX_ABS_VALUE`
+    in magnitude (a context beyond it could not be stored)."""
+    b = check_box(real_array("bounds", bounds), n_context, flat=True)
+    if np.abs(b).max() > MAX_ABS_VALUE:
+        raise ValueError(
+            f"bounds must lie within {MAX_ABS_VALUE:g} in magnitude (a demonstration's values "
+            f"are limited to it), got {b.tolist()}"
+        )
+    return b
+
+
+def _positive(name: str, value: Any) -> float:
+    """``value`` (a real number, never a string or a boolean) as a finite float > 0."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+    return check_positive(name, value)
+
+
+def _check_settings(s: dict, strict: bool) -> dict:
+    """The settings ``create`` stores (every key of :data:`_SETTINGS_KEYS` but ``format``,
+    ``version`` and ``created``), checked and normalised; ``strict`` for a session.json's
+    names (:func:`_names`).
+
+    Raises:
+        ValueError: a bad setting (the message names its key).
+    """
+    names = _names("context", s["context_names"], strict)
+    dims = _names("dimension", s["dim_names"], strict)
+    bounds = _check_bounds(s["bounds"], len(names))
+    _check_estimator_params(s["estimator_params"])
+    out = {
+        "context_names": names,
+        "bounds": bounds.tolist(),
+        "dim_names": dims,
+        "n_steps": check_int("n_steps", s["n_steps"], 2, allow_none=True),
+        "min_samples": check_int("min_samples", s["min_samples"], 2),
+        "n_basis": check_int("n_basis", s["n_basis"], 1),
+        "n_components": check_int("n_components", s["n_components"], 1, allow_none=True),
+        "context_std": _positive("context_std", s["context_std"]),
+        "weight_std": _positive("weight_std", s["weight_std"]),
+        "seed": check_seed(s["seed"]),
+        "grid_size": check_int("grid_size", s["grid_size"], 2, allow_none=True),
+        "estimator_params": dict(s["estimator_params"]),
+    }
+    if out["n_steps"] is not None and out["n_steps"] < out["n_basis"]:
+        raise ValueError(
+            f"n_steps = {out['n_steps']} is below n_basis = {out['n_basis']}: "
+            "the weights of a demonstration would be undetermined"
+        )
+    return out
+
+
+def _duplicate_of(demos: list[dict], c: np.ndarray, tr: np.ndarray) -> int | None:
+    """The id of the first of ``demos`` with context ``c`` and trajectory ``tr`` (same length,
+    values within ``DUPLICATE_RTOL`` / ``DUPLICATE_ATOL``), or None."""
+    for d in demos:
+        if (
+            d["trajectory"].shape == tr.shape
+            and np.allclose(d["context"], c, rtol=DUPLICATE_RTOL, atol=DUPLICATE_ATOL)
+            and np.allclose(d["trajectory"], tr, rtol=DUPLICATE_RTOL, atol=DUPLICATE_ATOL)
+        ):
+            return d["id"]
+    return None
 
 
 def default_grid_size(n_context: int) -> int:
@@ -206,84 +300,96 @@ class TeachingSession:
             grid_size: points per context axis of the entropy grid (None:
                 :func:`default_grid_size`).
             min_samples: the fewest samples a demonstration may have (at least 2).
+            The names must be unique and hold no comma, double quote or control character
+            (they head the columns of CSV files); every bound lies within
+            :data:`MAX_ABS_VALUE` in magnitude.
             **estimator_params: other :class:`BayesianProMP` parameters (e.g. ``max_iter``, or
                 ``mean_precision_prior="auto"``: beta_0 chosen by the data at each fit,
                 docs/method.md Sec. 13; history.json records the value used).
 
         Raises:
             ValueError: bad settings or an existing, non-empty folder (nothing is written).
+            OSError: a file cannot be written; the files and folders this call made are
+                removed again.
         """
         path = Path(path)
-        context_names = _names("context", context_names)
-        dim_names = _names("dimension", dim_names)
-        b = check_box(bounds, len(context_names), flat=True)
-        _check_estimator_params(estimator_params)
-        settings = {
-            "format": FORMAT,
-            "version": VERSION,
-            "created": _now(),
-            "context_names": context_names,
-            "bounds": b.tolist(),
-            "dim_names": dim_names,
-            "n_steps": check_int("n_steps", n_steps, 2, allow_none=True),
-            "min_samples": check_int("min_samples", min_samples, 2),
-            "n_basis": check_int("n_basis", n_basis, 1),
-            "n_components": check_int("n_components", n_components, 1, allow_none=True),
-            "context_std": check_positive("context_std", context_std),
-            "weight_std": check_positive("weight_std", weight_std),
-            "seed": check_seed(seed),
-            "grid_size": check_int("grid_size", grid_size, 2, allow_none=True),
-            "estimator_params": dict(estimator_params),
-        }
-        if settings["n_steps"] is not None and settings["n_steps"] < settings["n_basis"]:
-            raise ValueError(
-                f"n_steps = {settings['n_steps']} is below n_basis = {settings['n_basis']}: "
-                "the weights of a demonstration would be undetermined"
-            )
+        checked = _check_settings(
+            {
+                "context_names": context_names,
+                "bounds": bounds,
+                "dim_names": dim_names,
+                "n_steps": n_steps,
+                "min_samples": min_samples,
+                "n_basis": n_basis,
+                "n_components": n_components,
+                "context_std": context_std,
+                "weight_std": weight_std,
+                "seed": seed,
+                "grid_size": grid_size,
+                "estimator_params": estimator_params,
+            },
+            strict=False,
+        )
+        settings = {"format": FORMAT, "version": VERSION, "created": _now(), **checked}
         try:
             json.dumps(settings)
         except TypeError as err:
             raise ValueError(f"estimator parameters must be JSON values: {err}") from err
         if path.exists() and (not path.is_dir() or any(path.iterdir())):
             raise ValueError(f"{path} already exists and is not an empty folder")
-        (path / DEMO_DIR).mkdir(parents=True, exist_ok=True)
-        io.save_json(path / INDEX_FILE, {"demonstrations": []})
-        io.save_json(path / HISTORY_FILE, [])
-        # last: a folder with session.json is a complete session
-        io.save_json(path / SETTINGS_FILE, settings)
+        made = [p for p in (*reversed(path.parents), path) if not p.exists()]
+        try:
+            (path / DEMO_DIR).mkdir(parents=True, exist_ok=True)
+            io.save_json(path / INDEX_FILE, {"demonstrations": []})
+            io.save_json(path / HISTORY_FILE, [])
+            # last: a folder with session.json is a complete session
+            io.save_json(path / SETTINGS_FILE, settings)
+        except Exception:  # a write failed: take back what this call made
+            for name in (SETTINGS_FILE, HISTORY_FILE, INDEX_FILE):
+                with contextlib.suppress(OSError):
+                    (path / name).unlink()
+            for folder in [path / DEMO_DIR, *reversed(made)]:
+                with contextlib.suppress(OSError):  # only empty folders go
+                    folder.rmdir()
+            raise
         return cls(path, settings)
 
     @classmethod
     def open(cls, path: str | os.PathLike) -> TeachingSession:
         """Open an existing session folder (reads only).
 
+        Every setting is checked as :meth:`create` checks it (the names must be the strings
+        ``create`` writes, the numbers numbers), and the file is kept as it is.
+
         Raises:
-            ValueError: not a session folder, or an unknown format version.
+            ValueError: not a session folder, an unknown format version, or a bad setting (the
+                message names the file and the key).
         """
         path = Path(path)
+        file = path / SETTINGS_FILE
         try:
-            settings = io.load_json(path / SETTINGS_FILE)
+            settings = io.load_json(file)
         except FileNotFoundError as err:
             raise ValueError(f"{path} is not a session folder (no {SETTINGS_FILE})") from err
         except (OSError, ValueError) as err:
-            raise ValueError(f"cannot read {path / SETTINGS_FILE}: {err}") from err
+            raise ValueError(f"cannot read {file}: {err}") from err
         if not isinstance(settings, dict) or settings.get("format") != FORMAT:
-            raise ValueError(f"{path / SETTINGS_FILE} is not a bpromp-jax session file")
-        if settings.get("version") != VERSION:
+            raise ValueError(f"{file} is not a bpromp-jax session file")
+        version = settings.get("version")
+        if type(version) is not int:  # "1", 1.0 and true are not the format's integer
+            raise ValueError(f"{file}: version must be the integer {VERSION}, got {version!r}")
+        if version != VERSION:
             raise ValueError(
-                f"{path} has session format version {settings.get('version')}, "
+                f"{file} has session format version {version}, "
                 f"this bpromp-jax reads version {VERSION}"
             )
         missing = sorted(_SETTINGS_KEYS - set(settings))
         if missing:
-            raise ValueError(f"{path / SETTINGS_FILE} lacks the setting(s) {missing}")
+            raise ValueError(f"{file} lacks the setting(s) {missing}")
         try:
-            _check_estimator_params(settings["estimator_params"])
-            names = _names("context", settings["context_names"])
-            _names("dimension", settings["dim_names"])
-            check_box(settings["bounds"], len(names), flat=True)
+            _check_settings(settings, strict=True)
         except (TypeError, ValueError) as err:
-            raise ValueError(f"{path / SETTINGS_FILE}: {err}") from err
+            raise ValueError(f"{file}: {err}") from err
         return cls(path, settings)
 
     # -- settings ------------------------------------------------------------------------------
@@ -360,8 +466,39 @@ class TeachingSession:
             raise ValueError(damaged[0]["reason"])
         return demos
 
+    def _demo_path(self, demo_id: int) -> Path:
+        """The file of demonstration ``demo_id`` (``demos/0003.npz``)."""
+        return self.path / DEMO_DIR / f"{demo_id:04d}.npz"
+
+    def _describe(self, demo_id: int) -> str:
+        """How messages name a demonstration: its id and its file."""
+        return f"demonstration {demo_id} ({self._demo_path(demo_id)})"
+
+    def _demo_problem(self, c: np.ndarray, tr: np.ndarray) -> str | None:
+        """Why a context and a trajectory (float arrays) cannot be one of the session's
+        demonstrations (the wrong shapes, fewer than 2 samples, a NaN, an inf or a value beyond
+        :data:`MAX_ABS_VALUE`, a context outside the box), or None when they can."""
+        if c.shape != (self.n_context,) or tr.ndim != 2 or tr.shape[1] != self.n_dims:
+            return (
+                f"does not match session.json: context {c.shape}, trajectory {tr.shape} "
+                f"(expected ({self.n_context},) and (T, {self.n_dims}))"
+            )
+        if len(tr) < 2:
+            return f"has {len(tr)} sample(s); a demonstration needs at least 2"
+        values = np.concatenate([c, tr.ravel()])
+        if not np.all(np.isfinite(values)) or np.abs(values).max() > MAX_ABS_VALUE:
+            return f"holds a NaN, an inf or a value beyond {MAX_ABS_VALUE:g} in magnitude"
+        b = self.bounds
+        for j, name in enumerate(self.context_names):
+            if not b[j, 0] <= c[j] <= b[j, 1]:
+                return (
+                    f"has its context {name} = {c[j]:g} outside the box [{b[j, 0]:g}, {b[j, 1]:g}]"
+                )
+        return None
+
     def _load_healthy(self) -> tuple[list[dict], list[dict]]:
-        """The readable demonstrations, and the damaged ones as dicts with id, file, reason."""
+        """The readable demonstrations, and the damaged ones as dicts with id, file, reason
+        (the reason names the demonstration's id and file, and the command that removes it)."""
         demos, damaged = [], []
         for i, p in self._demo_files():
             remedy = (
@@ -374,25 +511,14 @@ class TeachingSession:
             except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
                 # truncated or not written by us: say which, and how to go on
                 reason = (
-                    f"demonstration file {p} is unreadable ({type(err).__name__}: {err}); "
+                    f"{self._describe(i)} is unreadable ({type(err).__name__}: {err}); "
                     f"{remedy} or move it away"
                 )
                 damaged.append({"id": i, "file": str(p), "reason": reason})
                 continue
-            if c.shape != (self.n_context,) or tr.ndim != 2 or tr.shape[1] != self.n_dims:
-                reason = (
-                    f"demonstration file {p} does not match session.json: context {c.shape}, "
-                    f"trajectory {tr.shape}; {remedy}"
-                )
-                damaged.append({"id": i, "file": str(p), "reason": reason})
-                continue
-            values = np.concatenate([c, tr.ravel()])
-            if not np.all(np.isfinite(values)) or np.abs(values).max() > MAX_ABS_VALUE:
-                # written before the checks of `add`, or edited by hand
-                reason = (
-                    f"demonstration file {p} holds a NaN, an inf or a value beyond "
-                    f"{MAX_ABS_VALUE:g} in magnitude; {remedy} and add it again"
-                )
+            problem = self._demo_problem(c, tr)
+            if problem is not None:  # written around the checks of `add`, or edited by hand
+                reason = f"{self._describe(i)} {problem}; {remedy}"
                 damaged.append({"id": i, "file": str(p), "reason": reason})
                 continue
             demos.append(
@@ -525,14 +651,7 @@ class TeachingSession:
         """The id of a stored demonstration with the same context and the same trajectory
         (same length, values within ``DUPLICATE_RTOL`` / ``DUPLICATE_ATOL``), or None."""
         c, tr = self.check_context(context), self.check_trajectory(trajectory)
-        for d in self._load():
-            if (
-                d["trajectory"].shape == tr.shape
-                and np.allclose(d["context"], c, rtol=DUPLICATE_RTOL, atol=DUPLICATE_ATOL)
-                and np.allclose(d["trajectory"], tr, rtol=DUPLICATE_RTOL, atol=DUPLICATE_ATOL)
-            ):
-                return d["id"]
-        return None
+        return _duplicate_of(self._load(), c, tr)
 
     def add(
         self,
@@ -541,8 +660,13 @@ class TeachingSession:
         allow_duplicate: bool = False,
         source: str = "",
     ) -> int:
-        """Store one demonstration; returns its id (0, 1, ...: its row in
-        :meth:`demonstrations`).
+        """Store one demonstration; returns its id, its file number (one more than the
+        largest id present, 0 for the first; see the module docstring).
+
+        Every check runs before the first write: the context, the trajectory, a duplicate and
+        the session's own files (a damaged demonstration file stops it). The demonstration
+        file is written first, then the index; when the index cannot be written the
+        demonstration file is removed again and the error raised.
 
         Args:
             context: (D_c,) inside the box.
@@ -552,31 +676,47 @@ class TeachingSession:
             source: free text kept with it (e.g. the file it came from).
 
         Raises:
-            ValueError: bad context or trajectory, or a duplicate; nothing is written.
+            ValueError: bad context or trajectory, a duplicate or a damaged demonstration file
+                in the session; nothing is written.
+            OSError: a file cannot be written; the session is left as it was.
         """
         c = self.check_context(context)
         try:
             tr = self.check_trajectory(trajectory)
         except ValueError as err:  # name the file the trajectory came from
             raise ValueError(f"{source}: {err}" if source else str(err)) from err
+        problem = self._demo_problem(c, tr)  # what the loader would refuse (none after checks)
+        if problem is not None:
+            raise ValueError(f"the demonstration {problem}")
         with self._locked():
+            demos, damaged = self._load_healthy()
+            if damaged:  # every later load would stop on it: store nothing
+                raise ValueError(damaged[0]["reason"])
             if not allow_duplicate:
-                dup = self.find_duplicate(c, tr)
+                dup = _duplicate_of(demos, c, tr)
                 if dup is not None:
                     raise ValueError(
-                        f"the same demonstration is already stored as {dup} "
+                        f"the same demonstration is already stored as {self._describe(dup)} "
                         "(allow_duplicate=True, or --allow-duplicate, adds it again)"
                     )
-            ids = self.demonstration_ids()
-            new_id = ids[-1] + 1 if ids else 0
-            added = _now()
+            new_id = demos[-1]["id"] + 1 if demos else 0
+            record = {
+                "id": new_id,
+                "context": c,
+                "trajectory": tr,
+                "added": _now(),
+                "source": str(source),
+            }
             # 1. the self-describing demonstration file (atomic): from here on it is stored
-            io.save_npz(
-                self.path / DEMO_DIR / f"{new_id:04d}.npz",
-                {"context": c, "trajectory": tr, "added": added, "source": str(source)},
-            )
-            # 2. the index, rebuilt from the files (so it also repairs an earlier crash)
-            self._write_index(self._load())
+            file = self._demo_path(new_id)
+            io.save_npz(file, {k: record[k] for k in ("context", "trajectory", "added", "source")})
+            # 2. the index of every demonstration (so it also repairs an earlier crash)
+            try:
+                self._write_index([*demos, record])
+            except Exception:  # an error, not a kill: leave the session as it was
+                with contextlib.suppress(OSError):
+                    file.unlink()
+                raise
         return new_id
 
     def remove(self, demo_id: int) -> None:
@@ -695,7 +835,8 @@ class TeachingSession:
             order they were chosen (history.json records them, the figure the first).
 
         Raises:
-            ValueError: fewer than 2 demonstrations or a bad argument; nothing is written.
+            ValueError: fewer than 2 demonstrations, a bad argument or an unreadable
+                history.json (checked first); nothing is written.
         """
         if method not in ("grid", "continuous"):
             raise ValueError(f"method must be 'grid' or 'continuous', got {method!r}")
@@ -704,6 +845,7 @@ class TeachingSession:
         lam = check_density_weight(density_weight)
         seed = self._seed(seed)
         grid = self.grid(grid_size)
+        self.history()  # before the figure: a history.json that cannot be updated stops here
         demos = self._load()
         model = self._fit(demos, seed)
         values, metrics = self._metrics(model, grid)
@@ -811,14 +953,31 @@ class TeachingSession:
     # -- status --------------------------------------------------------------------------------
 
     def history(self) -> list[dict]:
-        """The recorded uncertainty metrics, one entry per ``next`` and data state."""
+        """The recorded uncertainty metrics, one entry per ``next`` and data state ([] without
+        history.json).
+
+        Raises:
+            ValueError: history.json is unreadable, or holds something other than a list of
+                objects (the message names the file).
+        """
+        file = self.path / HISTORY_FILE
         try:
-            history = io.load_json(self.path / HISTORY_FILE)
+            history = io.load_json(file)
         except FileNotFoundError:
             return []
         except (OSError, ValueError) as err:
-            raise ValueError(f"cannot read {self.path / HISTORY_FILE}: {err}") from err
-        return history if isinstance(history, list) else []
+            raise ValueError(f"cannot read {file}: {err}") from err
+        if not isinstance(history, list) or not all(isinstance(h, dict) for h in history):
+            what = (
+                f"a JSON {type(history).__name__}"
+                if not isinstance(history, list)
+                else "a list with an entry that is not an object"
+            )
+            raise ValueError(
+                f"{file} holds {what}, not the list of entries `next` writes; "
+                "move it away to start a new history"
+            )
+        return history
 
     def status(self, grid_size: int | None = None) -> dict:
         """Where the session stands (JSON-ready; writes nothing).

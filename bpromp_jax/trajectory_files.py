@@ -25,9 +25,12 @@ if TYPE_CHECKING:
 def load_trajectory_file(path: str | os.PathLike, dim_names: Sequence[str]) -> np.ndarray:
     """Read one demonstration from a CSV or NPY file; (T_i, D) float64.
 
-    CSV: comma-separated, one row per time step. A first row that is not all numbers is a
-    header and must hold exactly ``dim_names`` (in any order: columns are reordered by name);
-    without a header the columns are taken in the order of ``dim_names``. NPY: a (T_i, D)
+    CSV: comma-separated, one row per time step. A first row that holds exactly ``dim_names``
+    (in any order: columns are reordered by name) is a header, even where the names are
+    numbers (dimensions named ``1``, ``2``: a first row ``1,2`` is their header, not a
+    sample); any other first row that is not all numbers is a header that does not name the
+    dimensions, an error. Without a header the columns are taken in the order of
+    ``dim_names``. NPY: a (T_i, D)
     array, or (T_i,) when D = 1. Shape and value checks are :meth:`TeachingSession.add`'s.
 
     Raises:
@@ -53,11 +56,15 @@ def load_trajectory_file(path: str | os.PathLike, dim_names: Sequence[str]) -> n
     if not lines:
         raise ValueError(f"{path} is empty")
     cells = [c.strip() for c in next(csv.reader(lines[:1]))]  # csv: quoted header names
-    header = None
-    try:
-        [float(c) for c in cells]
-    except ValueError:
-        header = cells
+    names = list(dim_names)
+    header = cells if sorted(cells) == sorted(names) else None  # by name, not by parsing
+    if header is None:
+        try:
+            [float(c) for c in cells]
+        except ValueError:
+            raise ValueError(
+                f"{path}: the header {cells} must name the dimensions {names} (in any order)"
+            ) from None
     rows = lines[0 if header is None else 1 :]
     if not rows:  # a header alone: no samples (rejected by the length check)
         return np.zeros((0, len(cells)))
@@ -67,11 +74,6 @@ def load_trajectory_file(path: str | os.PathLike, dim_names: Sequence[str]) -> n
         raise ValueError(f"cannot parse {path}: {err}") from err
     if header is None:
         return data
-    names = list(dim_names)
-    if sorted(header) != sorted(names):
-        raise ValueError(
-            f"{path}: the header {header} must name the dimensions {names} (in any order)"
-        )
     return data[:, [header.index(n) for n in names]]
 
 

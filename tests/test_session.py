@@ -634,3 +634,202 @@ def test_negative_contexts_in_scientific_notation_are_values(tmp_path, capsys):
     np.testing.assert_array_equal(
         TeachingSession.open(path).demonstrations()[0][0], [-1e-05, -0.25]
     )
+
+
+def test_add_writes_nothing_while_the_session_holds_a_damaged_file(tmp_path, capsys):
+    """The session's health is checked before the first write: a damaged file stops `add`
+    (with or without --allow-duplicate) and the new demonstration is not stored."""
+    s = make_session(tmp_path / "s", 2)
+    damaged = s.path / "demos" / "0001.npz"
+    damaged.write_bytes(damaged.read_bytes()[:40])
+    demo = write_csv(tmp_path / "d.csv", oracle([0.5, 0.5], 20))
+    before = folder_digest(s.path)
+    for extra in ([], ["--allow-duplicate"]):
+        rc, _, err = run_cli(capsys, "add", s.path, demo, "--context", 0.5, 0.5, *extra)
+        assert rc == 1 and "0001.npz" in err and len(err.strip().splitlines()) == 1, err
+        assert folder_digest(s.path) == before
+    with pytest.raises(ValueError, match="demonstration 1 "):
+        s.add([0.5, 0.5], oracle([0.5, 0.5], 20), allow_duplicate=True)
+    assert folder_digest(s.path) == before
+
+
+def test_bounds_beyond_the_value_limit_are_refused_by_init_and_open(tmp_path, capsys):
+    """A box `add` would accept contexts from but the loader would flag (|value| > 1e8) is
+    refused when the session is created, and in a hand-edited session.json."""
+    rc, _, err = run_cli(capsys, *_init(str(tmp_path / "w"), bounds=("0", "1e9")))
+    assert rc == 1 and "1e+08" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "w").exists()
+    with pytest.raises(ValueError, match="bounds"):
+        TeachingSession.create(tmp_path / "w", ["a"], [[-2e8, 0]], ["x"])
+    s = TeachingSession.create(tmp_path / "w", ["a"], [[0, 1]], ["x"])
+    settings = json.loads((s.path / "session.json").read_text())
+    settings["bounds"] = [[0, 1e9]]
+    (s.path / "session.json").write_text(json.dumps(settings))
+    demo = tmp_path / "d.csv"
+    np.savetxt(demo, np.linspace(0.0, 1.0, 7)[:, None], delimiter=",")
+    rc, _, err = run_cli(capsys, "add", s.path, demo, "--context", "2e8")
+    assert rc == 1 and "session.json" in err and "bounds" in err, err
+    assert not any((s.path / "demos").iterdir())
+
+
+def test_add_leaves_the_session_as_it_was_when_the_index_cannot_be_written(
+    tmp_path, capsys, monkeypatch
+):
+    """A failed index write removes the demonstration file `add` wrote: retrying stores it
+    once."""
+    s = make_session(tmp_path / "s", 2)
+    (s.path / "index.json").unlink()
+    (s.path / "index.json").mkdir()  # os.replace cannot put a file there
+    demo = write_csv(tmp_path / "d.csv", oracle([0.5, 0.5], 20))
+    before = folder_digest(s.path)
+    rc, _, err = run_cli(capsys, "add", s.path, demo, "--context", 0.5, 0.5)
+    assert rc == 1 and "index.json" in err and len(err.strip().splitlines()) == 1, err
+    assert folder_digest(s.path) == before
+    (s.path / "index.json").rmdir()
+    save_json = io.save_json
+
+    def refuse_index(path, obj):
+        if Path(path).name == "index.json":
+            raise OSError(28, "No space left on device")
+        save_json(path, obj)
+
+    monkeypatch.setattr(io, "save_json", refuse_index)
+    before = folder_digest(s.path)
+    with pytest.raises(OSError, match="No space"):
+        s.add([0.5, 0.5], oracle([0.5, 0.5], 20))
+    assert folder_digest(s.path) == before
+    monkeypatch.undo()
+    assert run_cli(capsys, "add", s.path, demo, "--context", 0.5, 0.5)[0] == 0
+    assert s.demonstration_ids() == [0, 1, 2] and s.index_is_current()
+
+
+def test_damaged_demonstrations_are_named_by_id_and_file(tmp_path, capsys):
+    """A demonstration of one sample or with a context outside the box, written around `add`,
+    is listed as damaged under its id (not its row), and so is every message's demonstration."""
+    s = make_session(tmp_path / "s", 4)
+    s.remove(1)  # ids 0, 2, 3: id 3 is row 2
+    path = s.path / "demos" / "0003.npz"
+    arrays = dict(np.load(path))
+    np.savez(path, **{**arrays, "trajectory": arrays["trajectory"][:1]})
+    st = TeachingSession.open(s.path).status()
+    assert st["ids"] == [0, 2] and [d["id"] for d in st["damaged"]] == [3], st
+    assert "demonstration 3 " in st["damaged"][0]["reason"]
+    assert "0003.npz" in st["damaged"][0]["reason"]
+    rc, _, err = run_cli(capsys, "next", s.path, "--no-plot")
+    assert rc == 1 and "demonstration 3 " in err and "remove" in err, err
+    np.savez(path, **{**arrays, "context": np.array([5.0, 0.5])})
+    st = TeachingSession.open(s.path).status()
+    assert [d["id"] for d in st["damaged"]] == [3] and "outside the box" in str(st["damaged"])
+    s.remove(3)
+    c, tr = s.demonstrations(raw=True)
+    with pytest.raises(ValueError, match=r"demonstration 2 \(.*0002\.npz\)"):
+        s.add(c[1], tr[1])  # a duplicate: named by id and file
+
+
+def test_next_checks_history_before_writing(tmp_path):
+    """A corrupt history.json, or one holding something other than a list, stops `next`
+    before the figure is written, naming the file."""
+    s = make_session(tmp_path / "s", 3)
+    for text, match in (("{not json", "cannot read"), ('{"a": 1}', "list"), ("[1]", "list")):
+        (s.path / "history.json").write_text(text)
+        before = folder_digest(s.path)
+        with pytest.raises(ValueError, match=match) as err:
+            s.next()
+        assert "history.json" in str(err.value)
+        assert folder_digest(s.path) == before
+        with pytest.raises(ValueError, match=r"history\.json"):
+            s.status()
+
+
+def test_a_csv_header_is_recognised_by_the_dimension_names(tmp_path):
+    """Numeric dimension names: a first row naming them is a header (not one more sample);
+    other numbers are data."""
+    f = tmp_path / "d.csv"
+    f.write_text("2,1\n0.1,0.2\n0.3,0.4\n")
+    np.testing.assert_array_equal(load_trajectory_file(f, ["1", "2"]), [[0.2, 0.1], [0.4, 0.3]])
+    f.write_text("3,4\n0.1,0.2\n")
+    np.testing.assert_array_equal(load_trajectory_file(f, ["1", "2"]), [[3, 4], [0.1, 0.2]])
+    f.write_text("angle,speed\n0.1,0.2\n")
+    with pytest.raises(ValueError, match="must name the dimensions"):
+        load_trajectory_file(f, ["angle", "height"])
+    f.write_text('"height", angle\n0.1,0.2\n')
+    np.testing.assert_array_equal(load_trajectory_file(f, ["angle", "height"]), [[0.2, 0.1]])
+
+
+def test_hand_edited_settings_are_refused_naming_the_file_and_the_key(tmp_path, capsys):
+    s = make_session(tmp_path / "s", 0)
+    settings = json.loads((s.path / "session.json").read_text())
+    for key, value, match in (
+        ("version", "1", "version must be the integer 1, got '1'"),
+        ("version", 2, "format version 2"),
+        ("n_steps", "abc", "n_steps must be an integer"),
+        ("n_steps", 3, "below n_basis"),
+        ("min_samples", 0, "min_samples must be an integer >= 2"),
+        ("n_basis", 0.5, "n_basis"),
+        ("seed", -1, "seed"),
+        ("grid_size", 1, "grid_size"),
+        ("context_std", 0, "context_std"),
+        ("dim_names", ["angle\nx", "height"], "dimension names"),
+        ("dim_names", ["angle", 7], "dimension names"),
+        ("context_names", ["pitcher", "mug,cup"], "context names"),
+        ("context_names", [" pitcher", "mug"], "context names"),
+    ):
+        (s.path / "session.json").write_text(json.dumps({**settings, key: value}))
+        with pytest.raises(ValueError, match=match) as err:
+            TeachingSession.open(s.path)
+        assert "session.json" in str(err.value), err.value
+        rc, _, err = run_cli(capsys, "status", s.path)
+        assert rc == 1 and "session.json" in err and len(err.strip().splitlines()) == 1, err
+    for names in (["a\nb"], ["a\rb"], ['a"b'], ["a\tb"]):
+        with pytest.raises(ValueError, match="names"):
+            TeachingSession.create(tmp_path / "n", ["c"], [[0, 1]], names)
+        with pytest.raises(ValueError, match="names"):
+            TeachingSession.create(tmp_path / "n", names, [[0, 1]], ["x"])
+    assert not (tmp_path / "n").exists()
+
+
+def test_an_atomic_write_honours_the_umask(tmp_path):
+    old = os.umask(0o077)
+    try:
+        io.save_json(tmp_path / "private.json", [])
+        os.umask(0o002)
+        io.save_json(tmp_path / "group.json", [])
+    finally:
+        os.umask(old)
+    assert (tmp_path / "private.json").stat().st_mode & 0o777 == 0o600
+    assert (tmp_path / "group.json").stat().st_mode & 0o777 == 0o664
+
+
+def test_an_atomic_write_removes_stale_temporary_files_of_its_target(tmp_path):
+    """Temporary files a killed write left beside the target (older than a minute) go with the
+    next write of that target; a fresh one (another writer's) and other targets' stay."""
+    stale, fresh = tmp_path / ".x.json.abcd1234.tmp", tmp_path / ".x.json.efgh5678.tmp"
+    other = tmp_path / ".y.json.abcd1234.tmp"
+    longer = tmp_path / ".x.json.z.abcd1234.tmp"  # the target x.json.z's
+    for p in (stale, fresh, other, longer):
+        p.write_text("half")
+    old = os.stat(stale).st_mtime - 3600
+    for p in (stale, other, longer):
+        os.utime(p, (old, old))
+    io.save_json(tmp_path / "x.json", {"a": 1})
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == sorted([fresh.name, other.name, longer.name, "x.json"]), left
+
+
+def test_a_failed_init_takes_back_what_it_wrote(tmp_path, monkeypatch):
+    save_json = io.save_json
+
+    def refuse_settings(path, obj):
+        if Path(path).name == "session.json":
+            raise OSError(28, "No space left on device")
+        save_json(path, obj)
+
+    monkeypatch.setattr(io, "save_json", refuse_settings)
+    with pytest.raises(OSError, match="No space"):
+        TeachingSession.create(tmp_path / "a" / "s", ["c"], [[0, 1]], ["x"])
+    (tmp_path / "e").mkdir()
+    with pytest.raises(OSError, match="No space"):
+        TeachingSession.create(tmp_path / "e", ["c"], [[0, 1]], ["x"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["e"] and not any(
+        (tmp_path / "e").iterdir()
+    )
