@@ -426,14 +426,16 @@ def _cell(result: dict) -> str:
     )
 
 
-def markdown(evaluations: list[dict]) -> str:
-    """One table: a row per (task, claim), a column per (prediction rule, subset)."""
-    columns = list(dict.fromkeys(c for ev in evaluations for c in ev["rules"]))
+def markdown(evaluations: list[dict], columns: list[str] | None = None) -> str:
+    """One table: a row per (task, claim), a column per (prediction rule, subset), or the
+    ``columns`` named ("top_component (feasible)", ...)."""
+    columns = columns or list(dict.fromkeys(c for ev in evaluations for c in ev["rules"]))
     lines = ["| task | claim | " + " | ".join(columns) + " |"]
     lines.append("| --- | --- | " + " | ".join("---" for _ in columns) + " |")
     for ev in evaluations:
         claims = next(iter(ev["rules"].values()))
-        label = ev["task"] + (f" ({ev['n_blocks']} blocks)" if ev.get("n_blocks", 1) > 1 else "")
+        n, listed = ev.get("n_blocks", 1), ev.get("blocks_listed", ev.get("n_blocks", 1))
+        label = ev["task"] + (f" ({n} of {listed} blocks)" if listed > 1 else "")
         for i, c in enumerate(claims):
             cells = [_cell(ev["rules"][r][i]) if r in ev["rules"] else "-" for r in columns]
             lines.append(f"| {label} | {c['claim']} | " + " | ".join(cells) + " |")
@@ -716,6 +718,12 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--alpha", type=float, default=0.05)
     ap.add_argument("--json", type=Path, default=None, help="also write the tests as JSON")
     ap.add_argument(
+        "--columns",
+        default=None,
+        help="comma-separated columns of the verdict table, e.g. 'mixture_mean (all),"
+        "top_component (all),top_component (feasible)' (default: every rule and subset)",
+    )
+    ap.add_argument(
         "--partial",
         action="store_true",
         help="a folder of blocks some of which are not complete: judge the complete ones",
@@ -763,6 +771,9 @@ def main(argv=None) -> list[dict]:
             evaluations.append(evaluate_run(blocks, a.metric, a.alpha))
         except ValueError as e:  # blocks that cannot be pooled
             raise SystemExit(f"error: {run}: {e}") from None
+        listing = run / "blocks.json" if run.is_dir() else None
+        if listing is not None and listing.is_file():  # complete or not
+            evaluations[-1]["blocks_listed"] = len(io.load_json(listing)["blocks"])
         results = pool(blocks)
         if a.tables:
             for subset in SUBSETS:
@@ -790,7 +801,8 @@ def main(argv=None) -> list[dict]:
             print("border requests: " + ", ".join(f"{k} {v:.0%}" for k, v in shares.items()))
             if "reference_cost" in results:
                 print(f"demonstrator: {np.mean(results['reference_cost']):.2f} balls\n")
-    print(markdown(evaluations))
+    columns = None if a.columns is None else [c.strip() for c in a.columns.split(",")]
+    print(markdown(evaluations, columns))
     if a.json is not None:
         io.save_json(a.json, evaluations)
     return evaluations

@@ -221,6 +221,9 @@ def test_blocks_pool_and_a_reversing_block_contests_the_verdict():
     row = next(c for c in ok["rules"]["top_component (all)"] if "Conkey19" in c["claim"])
     assert row["verdict"] == "holds" == row["pooled_verdict"]
     assert "blocks: holds, holds" in claims.markdown([ok])
+    ok["blocks_listed"] = 3  # a folder of 3 blocks, 2 of them complete (--partial)
+    table = claims.markdown([ok], ["top_component (all)"])
+    assert "| 1d (2 of 3 blocks) |" in table and "mixture_mean" not in table
 
 
 def test_feasible_subset_uses_each_repetitions_own_feasible_contexts():
