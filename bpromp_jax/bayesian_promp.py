@@ -376,15 +376,36 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
             self.mixture_ = fit_mixture(self.mean_precision_prior)
             beta0 = self.mean_precision_prior
             self.mean_precision_prior_ = 1.0 if beta0 is None else float(beta0)
+        return self._set_derived(c, w, basis, n_steps, n_dims)
+
+    def _set_derived(self, c, w, basis, n_steps, n_dims) -> BayesianProMP:
+        """The fitted attributes that follow from ``mixture_`` and the data (a fit, or
+        :meth:`load`)."""
         self.basis_ = basis
         self.model_ = predictive.conditional_model(
-            self.mixture_._slot_state, self.mixture_.config_, n_context=dc
+            self.mixture_._slot_state, self.mixture_.config_, n_context=c.shape[1]
         )
         self.geometry_ = entropy.pair_geometry(self.model_)
         self.contexts_ = c
         self.weights_ = w
-        self.n_context_, self.n_steps_, self.n_dims_ = dc, n_steps, n_dims
+        self.n_context_, self.n_steps_, self.n_dims_ = c.shape[1], n_steps, n_dims
         return self
+
+    def save(self, path) -> None:
+        """Write the fitted model to ``path`` (one ``.npz``: arrays, and the parameters and a
+        format version as JSON; no pickle), atomically. :meth:`load` reads it back without
+        refitting (:mod:`bpromp_jax.saving`)."""
+        from bpromp_jax import saving
+
+        saving.save_model(self, path)
+
+    @classmethod
+    def load(cls, path) -> BayesianProMP:
+        """The model :meth:`save` wrote, as it was fitted (precision included); ValueError for
+        a file that is not one, or of another format version."""
+        from bpromp_jax import saving
+
+        return saving.load_model(path)
 
     # -- prediction ------------------------------------------------------------------------
 
