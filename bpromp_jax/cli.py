@@ -57,6 +57,17 @@ def _mean_precision_prior(text: str) -> float | str:
         raise argparse.ArgumentTypeError(f"must be a number > 0 or 'auto', got {text!r}") from err
 
 
+def _ridge(text: str) -> float:
+    """``--ridge``: a finite number >= 0 (a usage error otherwise)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value >= 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``bpromp-jax`` parser: subcommands init, add, next, predict, remove and status."""
     parser = _Parser(
@@ -90,6 +101,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--context-std", type=float, default=0.1, help="prior std of contexts")
     p.add_argument("--weight-std", type=float, default=1.0, help="prior std of ProMP weights")
+    p.add_argument(
+        "--ridge",
+        type=_ridge,
+        default=None,
+        metavar="R",
+        help="ridge term of the weight least squares, >= 0 (default: none, Eq. 2 exactly); "
+        "R > 0 fits demonstrations of fewer time steps than basis functions",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--grid-size", type=int, default=None, help="entropy grid points per axis")
     p.add_argument(
@@ -183,11 +202,11 @@ def _init(a: argparse.Namespace) -> None:
         seed=a.seed,
         grid_size=a.grid_size,
         min_samples=a.min_samples,
-        **(
-            {}
-            if a.mean_precision_prior is None
-            else {"mean_precision_prior": a.mean_precision_prior}
-        ),
+        **{
+            k: v
+            for k, v in (("mean_precision_prior", a.mean_precision_prior), ("ridge", a.ridge))
+            if v is not None
+        },
     )
     print(f"created session {s.path}: contexts {s.context_names}, dimensions {s.dim_names}")
 

@@ -75,6 +75,13 @@ DEMO_DIR = "demos"
 #: the largest |value| a demonstration may hold: squares beyond 1e16 leave float64 no
 #: resolution for values of order 1 in the mixture fit's sums
 MAX_ABS_VALUE = 1e8
+#: the most grid points of the entropy grid (``grid_size ** D_c``): H_lower is evaluated at
+#: every one on each ``next`` and ``status`` (10^6 points in 1-D, 1000 x 1000 in 2-D, 100 per
+#: axis in 3-D)
+MAX_GRID_POINTS = 10**6
+#: the most time steps T a session aligns its demonstrations to (``n_steps``, or the longest
+#: demonstration when ``n_steps`` is None): the fit holds N x T x D values and T x n_basis
+MAX_STEPS = 100_000
 PREDICTION_DIR = "predictions"  # where `bpromp-jax predict` writes by default
 FIGURE_DIR = "figures"
 _DEMO_NAME = re.compile(r"^(\d{4}|[1-9]\d{4,})\.npz$")  # exactly the names `add` writes
@@ -197,22 +204,75 @@ def _check_settings(s: dict, strict: bool) -> dict:
         "context_names": names,
         "bounds": bounds.tolist(),
         "dim_names": dims,
-        "n_steps": check_int("n_steps", s["n_steps"], 2, allow_none=True),
+        "n_steps": _check_n_steps(s["n_steps"]),
         "min_samples": check_int("min_samples", s["min_samples"], 2),
         "n_basis": check_int("n_basis", s["n_basis"], 1),
         "n_components": check_int("n_components", s["n_components"], 1, allow_none=True),
         "context_std": _positive("context_std", s["context_std"]),
         "weight_std": _positive("weight_std", s["weight_std"]),
         "seed": check_seed(s["seed"]),
-        "grid_size": check_int("grid_size", s["grid_size"], 2, allow_none=True),
+        "grid_size": None
+        if s["grid_size"] is None
+        else check_grid_size(s["grid_size"], len(names)),
         "estimator_params": dict(s["estimator_params"]),
     }
-    if out["n_steps"] is not None and out["n_steps"] < out["n_basis"]:
+    ridge = out["estimator_params"].get("ridge", 0.0)
+    if isinstance(ridge, bool):  # a Real to scikit-learn's validation
+        raise ValueError(f"ridge must be a number >= 0, got {ridge!r}")
+    if out["n_steps"] is not None and out["n_steps"] < out["n_basis"] and not ridge:
         raise ValueError(
             f"n_steps = {out['n_steps']} is below n_basis = {out['n_basis']}: "
-            "the weights of a demonstration would be undetermined"
+            "the weights of a demonstration would be undetermined; pass more --steps, "
+            "fewer --basis, or --ridge > 0 (ridge: regularised weights)"
         )
     return out
+
+
+def _check_n_steps(value: Any) -> int | None:
+    """``n_steps`` (``--steps``): None, or an integer in [2, :data:`MAX_STEPS`]."""
+    n = check_int("n_steps", value, 2, allow_none=True)
+    if n is not None and n > MAX_STEPS:
+        raise ValueError(
+            f"n_steps (--steps) = {n} is beyond the limit of {MAX_STEPS} time steps "
+            "(MAX_STEPS); pass a smaller --steps"
+        )
+    return n
+
+
+def _max_grid_size(n_context: int) -> int:
+    """The most points per axis whose grid over ``n_context`` axes has at most
+    :data:`MAX_GRID_POINTS` points (1 where even 2 per axis have more)."""
+    n = max(1, round(MAX_GRID_POINTS ** (1.0 / n_context)))
+    while n**n_context > MAX_GRID_POINTS:
+        n -= 1
+    while (n + 1) ** n_context <= MAX_GRID_POINTS:
+        n += 1
+    return n
+
+
+def check_grid_size(value: Any, n_context: int) -> int:
+    """``grid_size`` (``--grid-size``) as an integer >= 2 whose grid over ``n_context`` axes,
+    ``grid_size ** n_context`` points, has at most :data:`MAX_GRID_POINTS`; checked before
+    the grid is built.
+
+    Raises:
+        ValueError: not an integer >= 2, or too many points (the message names the option,
+            the limit and the largest grid_size within it).
+    """
+    n = check_int("grid_size", value, 2)
+    points = n**n_context  # a Python int: no overflow
+    if points > MAX_GRID_POINTS:
+        largest = _max_grid_size(n_context)
+        way_out = (
+            f"pass --grid-size {largest} or fewer"
+            if largest >= 2
+            else "use fewer context axes (even 2 points per axis exceed it)"
+        )
+        raise ValueError(
+            f"grid_size (--grid-size) = {n} gives {n}^{n_context} = {points:.3g} grid points, "
+            f"beyond the limit of {MAX_GRID_POINTS:g} (MAX_GRID_POINTS); {way_out}"
+        )
+    return n
 
 
 def _duplicate_of(demos: list[dict], c: np.ndarray, tr: np.ndarray) -> int | None:
@@ -229,8 +289,10 @@ def _duplicate_of(demos: list[dict], c: np.ndarray, tr: np.ndarray) -> int | Non
 
 
 def default_grid_size(n_context: int) -> int:
-    """Grid points per context axis: the paper's 100 (1-D) and 20 x 20 (2-D); 10 / 5 above."""
-    return {1: 100, 2: 20, 3: 10}.get(n_context, 5)
+    """Grid points per context axis: the paper's 100 (1-D) and 20 x 20 (2-D); 10 / 5 above,
+    fewer where 5 per axis would exceed :data:`MAX_GRID_POINTS` (from 9 context axes on; 2
+    where even 2 per axis exceed it, which :func:`check_grid_size` then refuses)."""
+    return max(2, min({1: 100, 2: 20, 3: 10}.get(n_context, 5), _max_grid_size(n_context)))
 
 
 def _check_estimator_params(params: Any) -> None:
@@ -292,20 +354,23 @@ class TeachingSession:
             context_names: D_c names of the context variables.
             bounds: (D_c, 2) the box of valid contexts (or a flat list lo1, hi1, lo2, ...).
             dim_names: D names of the trajectory dimensions.
-            n_steps: T, the length every demonstration is aligned to by linear interpolation;
-                None: the longest demonstration so far (as :class:`BayesianProMP` does).
+            n_steps: T, the length every demonstration is aligned to by linear interpolation,
+                at most :data:`MAX_STEPS`; None: the longest demonstration so far (as
+                :class:`BayesianProMP` does). At least ``n_basis`` unless ``ridge`` > 0.
             n_basis, context_std, weight_std, n_components: the ProMP basis and the BGMM prior
                 (paper: 20 RBFs, 0.1, 1, K = min(5, N - 1) for None).
             seed: seeds the BGMM initialisation and the continuous search.
             grid_size: points per context axis of the entropy grid (None:
-                :func:`default_grid_size`).
+                :func:`default_grid_size`); the grid, ``grid_size ** D_c`` points, holds at
+                most :data:`MAX_GRID_POINTS`.
             min_samples: the fewest samples a demonstration may have (at least 2).
             The names must be unique and hold no comma, double quote or control character
             (they head the columns of CSV files); every bound lies within
             :data:`MAX_ABS_VALUE` in magnitude.
-            **estimator_params: other :class:`BayesianProMP` parameters (e.g. ``max_iter``, or
-                ``mean_precision_prior="auto"``: beta_0 chosen by the data at each fit,
-                docs/method.md Sec. 13; history.json records the value used).
+            **estimator_params: other :class:`BayesianProMP` parameters (e.g. ``max_iter``,
+                ``ridge`` > 0: regularised weights, for demonstrations of fewer time steps than
+                basis functions, or ``mean_precision_prior="auto"``: beta_0 chosen by the data
+                at each fit, docs/method.md Sec. 13; history.json records the value used).
 
         Raises:
             ValueError: bad settings or an existing, non-empty folder (nothing is written).
@@ -420,10 +485,34 @@ class TeachingSession:
         return len(self.settings["dim_names"])
 
     def grid(self, grid_size: int | None = None) -> np.ndarray:
-        """The entropy grid over the box; (G, D_c)."""
+        """The entropy grid over the box; (G, D_c).
+
+        Raises:
+            ValueError: ``grid_size`` below 2, or a grid of more than :data:`MAX_GRID_POINTS`
+                points (checked before it is built).
+        """
         n = grid_size if grid_size is not None else self.settings["grid_size"]
-        n = default_grid_size(self.n_context) if n is None else check_int("grid_size", n, 2)
-        return box_grid(self.bounds, n)
+        n = default_grid_size(self.n_context) if n is None else n
+        return box_grid(self.bounds, check_grid_size(n, self.n_context))
+
+    @property
+    def ridge(self) -> float:
+        """The ridge term of the weight least squares (``estimator_params``; 0: none)."""
+        return float(self.settings["estimator_params"].get("ridge", 0.0))
+
+    def _too_few_steps(self, n_steps: int | None) -> str | None:
+        """Why the weights cannot be fitted at T = ``n_steps`` (fewer time steps than basis
+        functions without a ridge, :func:`bpromp_jax.promp.fit_weights`), or None."""
+        m = self.settings["n_basis"]
+        if n_steps is None or n_steps >= m or self.ridge > 0:
+            return None
+        return (
+            f"fewer than the session's {m} basis functions (--basis): without --steps the "
+            "demonstrations are aligned to the longest one, and the weights cannot be fitted "
+            f"from fewer time steps than basis functions; record at least {m} samples, or "
+            f"make the session with `bpromp-jax init --steps T` (T >= {m}) or `--ridge R` "
+            "(R > 0)"
+        )
 
     def estimator(self, seed: int | None = None, n_steps: int | None = None) -> BayesianProMP:
         """An unfitted :class:`BayesianProMP` with the session's settings (``n_steps`` None:
@@ -664,7 +753,10 @@ class TeachingSession:
         largest id present, 0 for the first; see the module docstring).
 
         Every check runs before the first write: the context, the trajectory, a duplicate and
-        the session's own files (a damaged demonstration file stops it). The demonstration
+        the session's own files (a damaged demonstration file stops it). Without ``n_steps``
+        the trajectory may have at most :data:`MAX_STEPS` samples and, without a ridge, the
+        longest demonstration (this one included) must have at least ``n_basis`` samples, or
+        no fit could determine the weights. The demonstration
         file is written first, then the index; when the index cannot be written the
         demonstration file is removed again and the error raised.
 
@@ -676,8 +768,9 @@ class TeachingSession:
             source: free text kept with it (e.g. the file it came from).
 
         Raises:
-            ValueError: bad context or trajectory, a duplicate or a damaged demonstration file
-                in the session; nothing is written.
+            ValueError: bad context or trajectory, a trajectory the session could not fit
+                (too long, or too short for the basis), a duplicate or a damaged demonstration
+                file in the session; nothing is written.
             OSError: a file cannot be written; the session is left as it was.
         """
         c = self.check_context(context)
@@ -688,10 +781,25 @@ class TeachingSession:
         problem = self._demo_problem(c, tr)  # what the loader would refuse (none after checks)
         if problem is not None:
             raise ValueError(f"the demonstration {problem}")
+        where = f"{source}: " if source else ""
+        if self.settings["n_steps"] is None and len(tr) > MAX_STEPS:
+            raise ValueError(
+                f"{where}the trajectory has {len(tr)} samples, beyond the limit of {MAX_STEPS} "
+                "time steps (MAX_STEPS) that a session without --steps aligns its "
+                "demonstrations to; record it at a lower rate, or make the session with "
+                "`bpromp-jax init --steps T`"
+            )
         with self._locked():
             demos, damaged = self._load_healthy()
             if damaged:  # every later load would stop on it: store nothing
                 raise ValueError(damaged[0]["reason"])
+            longest = self.n_steps([*demos, {"trajectory": tr}])
+            problem = self._too_few_steps(longest)
+            if problem is not None:  # no fit could ever use the session's data
+                raise ValueError(
+                    f"{where}the trajectory has {len(tr)} samples, the longest demonstration "
+                    f"of the session would have {longest}: {problem}"
+                )
             if not allow_duplicate:
                 dup = _duplicate_of(demos, c, tr)
                 if dup is not None:
@@ -771,7 +879,8 @@ class TeachingSession:
         change; writes nothing).
 
         Raises:
-            ValueError: fewer than 2 demonstrations.
+            ValueError: fewer than 2 demonstrations, or, without ``n_steps`` and a ridge, a
+                longest demonstration of fewer samples than basis functions.
         """
         return self._fit(self._load(), self._seed(seed))
 
@@ -785,6 +894,9 @@ class TeachingSession:
             return self._model_cache[1]
         contexts = np.array([d["context"] for d in demos])
         n_steps = self.n_steps(demos)
+        problem = self._too_few_steps(n_steps)
+        if problem is not None:  # e.g. the one long demonstration was removed
+            raise ValueError(f"the longest demonstration has {n_steps} samples, {problem}")
         trajectories = promp.align_trajectories([d["trajectory"] for d in demos], n_steps)
         model = self.estimator(seed, n_steps).fit(contexts, trajectories)
         self._model_cache = (key, model)

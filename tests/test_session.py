@@ -463,7 +463,8 @@ def test_bad_input_from_python_raises_value_error_and_changes_nothing(one_demo):
 
 
 def test_demonstrations_are_aligned_by_linear_interpolation(tmp_path):
-    s = TeachingSession.create(tmp_path / "s", ["c"], [[0.0, 1.0]], ["x"])  # n_steps None: longest
+    # n_steps None: the longest (at least n_basis samples without a ridge)
+    s = TeachingSession.create(tmp_path / "s", ["c"], [[0.0, 1.0]], ["x"], n_basis=5)
     s.add(0.2, np.linspace(0, 1, 5))
     s.add([0.7], np.linspace(0, 2, 9)[:, None])
     contexts, trajectories = s.demonstrations()
@@ -624,7 +625,7 @@ def test_negative_contexts_in_scientific_notation_are_values(tmp_path, capsys):
     path = tmp_path / "s"
     code, _, err = run_cli(
         capsys, "init", str(path), "--contexts", "a", "b", "--bounds", "-1", "1", "-1", "1",
-        "--dims", "x",
+        "--dims", "x", "--basis", "10",
     )  # fmt: skip
     assert code == 0, err
     demo = tmp_path / "d.csv"
@@ -833,3 +834,171 @@ def test_a_failed_init_takes_back_what_it_wrote(tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["e"] and not any(
         (tmp_path / "e").iterdir()
     )
+
+
+def assert_one_line_error(rc: int, err: str, *phrases: str) -> None:
+    """A refusal of the console script: status 1, one line on stderr holding ``phrases``."""
+    lines = err.strip().splitlines()
+    assert rc == 1 and len(lines) == 1 and "Traceback" not in err, err
+    for phrase in phrases:
+        assert phrase in lines[0], err
+
+
+def test_add_refuses_what_is_not_a_regular_file_before_opening_it(tmp_path, capsys):
+    """A named pipe (which would block the open), a link to an endless device (which would be
+    read until memory runs out) and a folder are refused, naming the file; nothing is written."""
+    import threading
+
+    s = make_session(tmp_path / "s", 0)
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    zero = tmp_path / "zero.csv"
+    zero.symlink_to("/dev/zero")
+    folder = tmp_path / "folder.csv"
+    folder.mkdir()
+    before = folder_digest(s.path)
+    for path, kind in ((fifo, "named pipe"), (zero, "character device"), (folder, "a folder")):
+        result = {}
+
+        def add(path=path, result=result):
+            result["out"] = run_cli(capsys, "add", s.path, path, "--context", 0.5, 0.5)
+
+        worker = threading.Thread(target=add, daemon=True)
+        worker.start()
+        worker.join(30)
+        if worker.is_alive():  # blocked in the open of the pipe: give it a writer and fail
+            os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+            worker.join(30)
+            pytest.fail(f"add of {path} did not return")
+        rc, _, err = result["out"]
+        assert_one_line_error(rc, err, str(path), kind, "not a regular file")
+        assert folder_digest(s.path) == before
+        with pytest.raises(ValueError, match="not a regular file"):
+            load_trajectory_file(path, s.dim_names)
+    # a link to a regular file is read as that file
+    link = tmp_path / "link.csv"
+    link.symlink_to(write_csv(tmp_path / "good.csv", oracle([0.5, 0.5], 20)))
+    assert load_trajectory_file(link, s.dim_names).shape == (20, 2)
+
+
+def test_add_refuses_a_file_beyond_the_size_limit(tmp_path, capsys):
+    """A file larger than MAX_FILE_BYTES (here a sparse one) is refused before it is read,
+    naming the file, its size and the limit."""
+    from bpromp_jax import trajectory_files
+
+    s = make_session(tmp_path / "s", 0)
+    limit = 256 * 2**20
+    big = tmp_path / "big.npy"
+    with open(big, "wb") as f:
+        f.write(b"\x93NUMPY")
+        f.truncate(limit + 1)  # sparse: no disk space
+    before = folder_digest(s.path)
+    rc, _, err = run_cli(capsys, "add", s.path, big, "--context", 0.5, 0.5)
+    assert_one_line_error(rc, err, str(big), str(limit + 1), "256 MiB")
+    assert folder_digest(s.path) == before
+    assert trajectory_files.MAX_FILE_BYTES == limit  # the limit docs/session.md states
+
+
+def test_a_damaged_or_mislabelled_npy_file_is_named_in_one_line(tmp_path, capsys):
+    """An empty .npy, an .npz archive renamed .npy and a truncated .npy each give one line
+    naming the file (no traceback), and nothing is written."""
+    s = make_session(tmp_path / "s", 0)
+    empty = tmp_path / "empty.npy"
+    empty.write_bytes(b"")
+    npz = tmp_path / "archive.npy"
+    np.savez(tmp_path / "archive.npz", trajectory=oracle([0.5, 0.5], 20))
+    (tmp_path / "archive.npz").rename(npz)
+    truncated = tmp_path / "truncated.npy"
+    np.save(truncated, oracle([0.5, 0.5], 20))
+    truncated.write_bytes(truncated.read_bytes()[:-17])
+    before = folder_digest(s.path)
+    for path, phrase in ((empty, "empty"), (npz, "NPZ archive"), (truncated, "damaged NPY")):
+        rc, _, err = run_cli(capsys, "add", s.path, path, "--context", 0.5, 0.5)
+        assert_one_line_error(rc, err, f"cannot read {path}", phrase)
+        assert folder_digest(s.path) == before
+        with pytest.raises(ValueError, match=phrase):
+            load_trajectory_file(path, s.dim_names)
+
+
+def test_grid_and_steps_beyond_their_limits_are_refused_naming_the_option(tmp_path, capsys):
+    """`next` / `status --grid-size 100000` (1e10 points in 2-D), `init --steps 1000000` and
+    such values in a hand-edited session.json are refused in one line naming the option and
+    the limit, before anything is allocated or written."""
+    s = make_session(tmp_path / "s", 3)
+    before = folder_digest(s.path)
+    for command in (["status", s.path], ["next", s.path, "--no-plot"]):
+        rc, _, err = run_cli(capsys, *command, "--grid-size", 100000)
+        assert_one_line_error(rc, err, "--grid-size", "1e+06", "--grid-size 1000 or fewer")
+        assert folder_digest(s.path) == before
+    with pytest.raises(ValueError, match="MAX_GRID_POINTS"):
+        s.grid(1001)
+    assert len(s.grid(1000)) == 10**6  # the limit itself is allowed
+    for option, value in (("--steps", "1000000"), ("--grid-size", "1000001")):
+        rc, _, err = run_cli(capsys, *_init(str(tmp_path / "new"), option, value))
+        assert_one_line_error(rc, err, option, "limit")
+        assert not (tmp_path / "new").exists()
+    settings = json.loads((s.path / "session.json").read_text())
+    for key, value, phrase in (("n_steps", 10**7, "MAX_STEPS"), ("grid_size", 10**5, "MAX_GRID")):
+        (s.path / "session.json").write_text(json.dumps({**settings, key: value}))
+        with pytest.raises(ValueError, match=phrase) as raised:
+            TeachingSession.open(s.path)
+        assert "session.json" in str(raised.value) and key in str(raised.value)
+    (s.path / "session.json").write_text(json.dumps(settings))
+    # without --steps a demonstration longer than MAX_STEPS would set T beyond it
+    s0 = TeachingSession.create(tmp_path / "s0", ["c"], [[0.0, 1.0]], ["x"])
+    with pytest.raises(ValueError, match="MAX_STEPS"):
+        s0.add(0.5, np.zeros(session_module.MAX_STEPS + 1))
+    assert len(s0) == 0
+
+
+def test_init_ridge_is_stored_and_fits_fewer_steps_than_basis_functions(tmp_path, capsys):
+    """`init --ridge R` stores R in estimator_params, so the advice "pass ridge > 0" can be
+    followed: demonstrations of fewer samples than basis functions are then fitted."""
+    path = tmp_path / "s"
+    rc, _, err = run_cli(
+        capsys, "init", path, "--contexts", "pitcher", "mug", "--bounds", 0.1, 1, 0.1, 1,
+        "--dims", "angle", "height", "--basis", 5, "--components", 2, "--grid-size", 8,
+        "--seed", 3, "--ridge", 0.001,
+    )  # fmt: skip
+    assert rc == 0, err
+    s = TeachingSession.open(path)
+    assert s.settings["estimator_params"] == {"ridge": 0.001} and s.ridge == 0.001
+    assert s.estimator().ridge == 0.001
+    for i, c in enumerate([[0.2, 0.3], [0.8, 0.5], [0.5, 0.9]]):
+        s.add(c, oracle(c, 4, seed=i))  # 4 samples < 5 basis functions
+    assert s.status()["mean_entropy"] is not None
+    for bad in ("-1", "nan", "inf", "x"):
+        rc, _, err = run_cli(capsys, *_init(str(tmp_path / "n"), "--ridge", bad))
+        assert rc == 2 and "--ridge" in err and not (tmp_path / "n").exists(), err
+    # with a ridge, --steps below --basis is allowed
+    rc, _, err = run_cli(capsys, *_init(str(tmp_path / "t"), "--steps", 4, "--ridge", 0.1))
+    assert rc == 0, err
+    with pytest.raises(ValueError, match="ridge"):
+        TeachingSession.create(tmp_path / "b", ["c"], [[0, 1]], ["x"], ridge=True)
+
+
+def test_add_refuses_demonstrations_too_short_for_the_basis_without_ridge(tmp_path, capsys):
+    """Without --steps and --ridge, a demonstration that would leave the session's longest
+    one shorter than the basis is refused at `add`, naming the counts and the way out; a
+    shorter one beside a long one is aligned up and accepted. If the long one is removed the
+    fit says the same."""
+    s = TeachingSession.create(tmp_path / "s", ["c"], [[0.0, 1.0]], ["x"], n_basis=20)
+    short = write_csv(tmp_path / "short.csv", np.linspace(0, 1, 10)[:, None], header=None)
+    before = folder_digest(s.path)
+    rc, _, err = run_cli(capsys, "add", s.path, short, "--context", 0.5)
+    assert_one_line_error(rc, err, str(short), "10 samples", "20 basis functions", "--steps")
+    assert "--ridge" in err
+    assert folder_digest(s.path) == before
+    with pytest.raises(ValueError, match="20 basis functions"):
+        s.add(0.5, np.linspace(0, 1, 19))
+    s.add(0.1, np.linspace(0, 1, 20))
+    s.add(0.5, np.linspace(0, 1, 10))  # aligned to the longest, 20 samples
+    s.add(0.9, np.linspace(0, 2, 12))
+    s.remove(0)
+    with pytest.raises(ValueError, match=r"longest demonstration has 12 samples.*--ridge"):
+        s.fit()
+    with pytest.raises(ValueError, match="12 samples"):
+        s.status()
+    # with --steps the demonstrations are aligned to T >= n_basis: any length is accepted
+    fixed = TeachingSession.create(tmp_path / "f", ["c"], [[0.0, 1.0]], ["x"], n_steps=20)
+    fixed.add(0.5, np.linspace(0, 1, 3))
