@@ -40,8 +40,9 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-def save_model(model: BayesianProMP, path: str | os.PathLike) -> None:
-    """Write the fitted ``model`` to ``path`` (a ``.npz``; see the module docstring).
+def save_model(model: BayesianProMP, path: str | os.PathLike, extra: dict | None = None) -> None:
+    """Write the fitted ``model`` to ``path`` (a ``.npz``; see the module docstring), with
+    ``extra`` (JSON-ready) stored beside it for :func:`saved_extra`.
 
     Raises:
         sklearn.exceptions.NotFittedError: the model is not fitted.
@@ -67,6 +68,7 @@ def save_model(model: BayesianProMP, path: str | os.PathLike) -> None:
         "n_dims": int(model.n_dims_),
         "mean_precision_prior": float(model.mean_precision_prior_),
         "dtype": np.dtype(model._dtype()).name,
+        "extra": dict(extra or {}),
     }
     arrays = {"contexts": model.contexts_, "weights": model.weights_}
     for name, value in mixture._slot_state._asdict().items():
@@ -76,16 +78,8 @@ def save_model(model: BayesianProMP, path: str | os.PathLike) -> None:
     io.save_npz(path, {**arrays, "meta_json": json.dumps(meta)})
 
 
-def load_model(path: str | os.PathLike) -> BayesianProMP:
-    """The fitted model :func:`save_model` wrote to ``path``.
-
-    Raises:
-        ValueError: the file cannot be read, was not written by :func:`save_model`, or has
-            another format version.
-    """
-    from bpromp_jax.bayesian_promp import BayesianProMP
-    from bpromp_jax.mixture import BayesianGaussianMixture, _first_components
-
+def _meta(path: str | os.PathLike) -> tuple[dict, Any]:
+    """(meta, the open arrays) of a saved model; ValueError if it is not one of this format."""
     try:
         arrays = io.load_npz(path)
         meta = json.loads(str(arrays.pop("meta_json")))
@@ -98,6 +92,25 @@ def load_model(path: str | os.PathLike) -> BayesianProMP:
             f"{path} has format version {meta.get('format_version')!r}; this bpromp-jax reads "
             f"version {FORMAT_VERSION}"
         )
+    return meta, arrays
+
+
+def saved_extra(path: str | os.PathLike) -> dict:
+    """The ``extra`` a model was saved with (ValueError as :func:`load_model`)."""
+    return _meta(path)[0].get("extra", {})
+
+
+def load_model(path: str | os.PathLike) -> BayesianProMP:
+    """The fitted model :func:`save_model` wrote to ``path``.
+
+    Raises:
+        ValueError: the file cannot be read, was not written by :func:`save_model`, or has
+            another format version.
+    """
+    from bpromp_jax.bayesian_promp import BayesianProMP
+    from bpromp_jax.mixture import BayesianGaussianMixture, _first_components
+
+    meta, arrays = _meta(path)
     dtype = np.dtype(meta["dtype"])
     model = BayesianProMP(**meta["params"])
     mixture = BayesianGaussianMixture(**meta["mixture_params"])

@@ -9,6 +9,7 @@ robot program, the ``bpromp-jax`` console script and a person can take turns on 
       demos/0001.npz
       index.json          list of the demonstrations (a cache for people and tools)
       history.json        the model's uncertainty after each ``next`` (mean epistemic entropy)
+      model.npz           the fitted model, kept until the demonstrations change (a cache)
       figures/            next_<N>.png (Fig. 7 maps), predictions' plots
       predictions/        CSV files written by the console script's ``predict``
 
@@ -46,7 +47,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from sklearn.utils import check_array
 
-from bpromp_jax import io, plotting, promp
+from bpromp_jax import io, plotting, promp, saving
 from bpromp_jax.acquisition import box_grid
 from bpromp_jax.bayesian_promp import BayesianProMP
 from bpromp_jax.plotting import describe_context
@@ -71,6 +72,7 @@ VERSION = 1
 SETTINGS_FILE = "session.json"
 INDEX_FILE = "index.json"
 HISTORY_FILE = "history.json"
+MODEL_FILE = "model.npz"  # the fitted model, keyed by what it was fitted on (bpromp_jax.saving)
 DEMO_DIR = "demos"
 #: the largest |value| a demonstration may hold: squares beyond 1e16 leave float64 no
 #: resolution for values of order 1 in the mixture fit's sums
@@ -861,8 +863,12 @@ class TeachingSession:
     # -- the model -----------------------------------------------------------------------------
 
     def _fingerprint(self, demos: list[dict], seed: int) -> str:
-        """A hash of the settings, the seed and the data: equal hashes, equal models."""
-        h = hashlib.sha256(json.dumps(self.settings, sort_keys=True).encode())
+        """A hash of the release, the settings, the seed and the data: equal hashes, equal
+        models."""
+        from bpromp_jax import __version__
+
+        h = hashlib.sha256(f"{__version__} {saving.FORMAT_VERSION}".encode())
+        h.update(json.dumps(self.settings, sort_keys=True).encode())
         h.update(str(seed).encode())
         for d in demos:
             h.update(str(d["id"]).encode())
@@ -875,8 +881,9 @@ class TeachingSession:
         return self.settings["seed"] if seed is None else check_seed(seed)
 
     def fit(self, seed: int | None = None) -> BayesianProMP:
-        """The :class:`BayesianProMP` fitted to all demonstrations (cached while the data do not
-        change; writes nothing).
+        """The :class:`BayesianProMP` fitted to all demonstrations: fitted once and kept, in
+        memory and in the folder's :data:`MODEL_FILE`, until the demonstrations, the settings
+        or the seed change (a later process loads it instead of refitting).
 
         Raises:
             ValueError: fewer than 2 demonstrations, or, without ``n_steps`` and a ridge, a
@@ -892,6 +899,10 @@ class TeachingSession:
         key = self._fingerprint(demos, seed)
         if self._model_cache is not None and self._model_cache[0] == key:
             return self._model_cache[1]
+        saved = self._saved_model(key)
+        if saved is not None:
+            self._model_cache = (key, saved)
+            return saved
         contexts = np.array([d["context"] for d in demos])
         n_steps = self.n_steps(demos)
         problem = self._too_few_steps(n_steps)
@@ -900,7 +911,23 @@ class TeachingSession:
         trajectories = promp.align_trajectories([d["trajectory"] for d in demos], n_steps)
         model = self.estimator(seed, n_steps).fit(contexts, trajectories)
         self._model_cache = (key, model)
+        with contextlib.suppress(OSError):  # a read-only folder: the model is just not kept
+            saving.save_model(model, self.path / MODEL_FILE, extra={"fingerprint": key})
         return model
+
+    def _saved_model(self, key: str) -> BayesianProMP | None:
+        """The model kept in the folder (:data:`MODEL_FILE`) if it was fitted on exactly these
+        demonstrations, settings and seed by this release (``key``); else None (a damaged or
+        stale file is refitted and replaced)."""
+        path = self.path / MODEL_FILE
+        if not path.is_file():
+            return None
+        try:
+            if saving.saved_extra(path).get("fingerprint") != key:
+                return None
+            return saving.load_model(path)
+        except (ValueError, KeyError, OSError):
+            return None
 
     def _metrics(self, model: BayesianProMP, grid: np.ndarray) -> tuple[np.ndarray, dict]:
         """H_lower on the grid (G,) and its summary (mean, max, where)."""

@@ -1002,3 +1002,35 @@ def test_add_refuses_demonstrations_too_short_for_the_basis_without_ridge(tmp_pa
     # with --steps the demonstrations are aligned to T >= n_basis: any length is accepted
     fixed = TeachingSession.create(tmp_path / "f", ["c"], [[0.0, 1.0]], ["x"], n_steps=20)
     fixed.add(0.5, np.linspace(0, 1, 3))
+
+
+def test_a_session_keeps_its_fitted_model_until_the_demonstrations_change(tmp_path, monkeypatch):
+    """The fitted model is kept in the folder (model.npz, keyed by the release, the settings,
+    the seed and the demonstrations): a later session object (another process) loads it and
+    fits nothing; after `add` it refits once; a damaged file is refitted and replaced."""
+    s = make_session(tmp_path / "s", 4)
+    first = s.fit()
+    assert (s.path / session_module.MODEL_FILE).is_file()
+    fits = []
+    original = BayesianProMP.fit
+
+    def counting(self, *args, **kwargs):
+        fits.append(1)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(BayesianProMP, "fit", counting)
+    again = TeachingSession.open(s.path).fit()
+    grid = s.grid()
+    np.testing.assert_array_equal(again.epistemic_entropy(grid), first.epistemic_entropy(grid))
+    assert fits == []
+    reopened = TeachingSession.open(s.path)
+    reopened.add([0.5, 0.5], oracle([0.5, 0.5], 25, seed=9))
+    reopened.fit()
+    TeachingSession.open(s.path).fit()
+    TeachingSession.open(s.path).fit(seed=7)  # another seed: another model
+    assert fits == [1, 1]
+    (s.path / session_module.MODEL_FILE).write_bytes(b"damaged")
+    TeachingSession.open(s.path).fit(seed=7)
+    assert fits == [1, 1, 1]
+    TeachingSession.open(s.path).fit(seed=7)
+    assert fits == [1, 1, 1]
