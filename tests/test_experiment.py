@@ -921,16 +921,18 @@ def test_peak_errors_against_the_mean_of_the_demonstrations():
 
 
 def test_cli_blocks_with_per_repetition_test_sets_and_demonstrator_pours(tmp_path):
-    """--blocks 2 on the pouring task: two runs with seeds 0 and 1, each with its own
-    held-out set per repetition (distinct between repetitions and blocks, in the interior),
-    K = 2 demonstrator pours per test context (the floor is their mean), the task metrics, and
-    blocks.json; --resume keeps complete blocks."""
+    """--blocks 2 on the pouring task (GP alone: the arms' priors and rules are tested on the
+    synthetic task): two runs with seeds 0 and 1, each with its own held-out set per
+    repetition (distinct between repetitions and blocks, in the interior), K = 2 demonstrator
+    pours per test context (the floor is their mean), the task metrics, and blocks.json;
+    --resume keeps complete blocks."""
     from bpromp_jax import io
 
     out = tmp_path / "blocks"
-    args = ["--task", "1d", "--strategies", "ours@0.01/top_component,gp", "--repetitions", "2"]
-    args += ["--iterations", "1", "--test-contexts", "2", "--reference-demos", "2"]
-    args += ["--blocks", "2", "--eval-at", "3", "--physics", "faster", "--out", str(out)]
+    args = ["--task", "1d", "--strategies", "gp", "--prediction", "top_component"]
+    args += ["--repetitions", "2", "--iterations", "1", "--test-contexts", "2"]
+    args += ["--reference-demos", "2", "--blocks", "2", "--eval-at", "3", "--physics", "faster"]
+    args += ["--out", str(out)]
     info = cli(*args)
     assert set(info) == {str(out / "block0"), str(out / "block1")}
     record = json.loads((out / "blocks.json").read_text())
@@ -939,16 +941,15 @@ def test_cli_blocks_with_per_repetition_test_sets_and_demonstrator_pours(tmp_pat
     for b in (0, 1):
         res = experiment.load_results(out / f"block{b}" / "results.npz")
         assert res["config"]["experiment"]["seed"] == b
-        assert res["test_contexts"].shape == (2, 2, 1) and res["cost"].shape == (2, 2, 2, 2, 2)
+        assert res["test_contexts"].shape == (2, 2, 1) and res["cost"].shape == (1, 2, 2, 1, 2)
         tests.append(res["test_contexts"])
         ref = io.load_npz(out / f"block{b}" / "reference.npz")
         assert ref["cost"].shape == (2, 2, 2) and ref["trajectories"].shape[:3] == (2, 2, 2)
         np.testing.assert_allclose(res["reference_cost"], ref["cost"].mean(0))
         assert list(res["task_metric_names"]) == ["peak_tilt_error", "peak_time_error"]
-        metrics = res["task_metrics"][1, :, :, 0]  # gp: (R, I, M, Q)
+        metrics = res["task_metrics"][0, :, :, 0]  # gp: (R, I, M, Q)
         assert np.all(np.isfinite(metrics)) and np.all(metrics >= 0)
-        assert np.isnan(res["cost"][0, :, :, 0]).all()  # ours@0.01 is poured with top_component
-        assert np.isfinite(res["cost"][0, :, 1, 1]).all()
+        assert np.isnan(res["cost"][0, :, 0]).all() and np.isfinite(res["cost"][0, :, 1]).all()
     tests = np.concatenate(tests).reshape(-1)
     assert len(np.unique(tests)) == len(tests) and np.all((tests > 0.14) & (tests < 0.91))
     stamp = (out / "block0" / "results.npz").stat().st_mtime_ns

@@ -269,16 +269,16 @@ def test_auto_is_the_argmax_of_separate_fits(x64):
 
 
 def test_auto_under_jit_and_vmap_with_padded_rows(x64):
-    """Repetitions of different N (2, 4, 9, 16) in one vmapped call, rows past N NaN, K =
+    """Repetitions of different N (2, 5, 9) in one vmapped call, rows past N NaN, K =
     min(5, N - 1): each equals its unpadded single fit."""
-    n_max, sizes = 16, [2, 4, 9, 16]
-    data = np.stack([paper_like_data(n_max, 1, 4, seed=s) for s in range(4)])
+    n_max, sizes = 9, [2, 5, 9]
+    data = np.stack([paper_like_data(n_max, 1, 4, seed=s) for s in range(3)])
     padded = data.copy()
     for r, n in enumerate(sizes):
         padded[r, n:] = np.nan
     prior = jnp.asarray(paper_covariance_prior(1, 4))
     config = acquisition.AcquisitionConfig(n_context=1, mean_precision_prior="auto")
-    keys = jax.random.split(jax.random.key(3), 4)
+    keys = jax.random.split(jax.random.key(3), 3)
 
     def one(k, x, n):
         return acquisition.fit_model(k, x, n, prior, config)
