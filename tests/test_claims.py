@@ -9,6 +9,13 @@ from scipy.stats import wilcoxon
 from benchmarks import claims
 
 
+@pytest.fixture(autouse=True)
+def fewer_resamples(monkeypatch, request):
+    """999 bootstrap resamples instead of 9,999 where the intervals are not what is tested."""
+    if "bootstrap" not in request.node.name:
+        monkeypatch.setitem(claims.BOOTSTRAP, "n_resamples", 999)
+
+
 def _results(offsets: dict, n_rep=20, seed=0):
     """Fake 1-D results: strategy s's cost at every stage is base + offsets[s] (per rule)."""
     rng = np.random.default_rng(seed)

@@ -824,9 +824,7 @@ def test_an_arm_fits_at_its_prior_and_pours_only_its_rule(tmp_path, x64):
     prior (its requests differ from Ours' at beta_0 = 1), poured under its one rule only (NaN
     cost and metric under the other); a spec that fits one strategy at one prior twice, or
     names a rule the run does not predict with, is refused."""
-    config = dataclasses.replace(
-        CONFIG, strategies=("ours", "ours@0.01/top_component", "gp"), n_iterations=4
-    )
+    config = dataclasses.replace(CONFIG, strategies=("ours", "ours@0.01/top_component", "gp"))
     task = synthetic_task()
     state = experiment.run(config, task, tmp_path / "arms", progress=False)
     np.testing.assert_array_equal(state.X[0, :, :2], state.X[1, :, :2])
@@ -970,8 +968,8 @@ def test_quick_refuses_the_options_it_sets(capsys):
 
 
 def test_a_resume_with_another_configuration_names_what_differs(tmp_path, x64):
-    run(tmp_path, "a", dataclasses.replace(CONFIG, n_iterations=1), stop_after=1)
-    other = dataclasses.replace(CONFIG, n_iterations=1, seed=4)
+    run(tmp_path, "a", CONFIG, stop_after=1)
+    other = dataclasses.replace(CONFIG, seed=4)
     with pytest.raises(
         ValueError, match=r"another configuration \(experiment.seed: 3 there, 4 here\)$"
     ):
@@ -984,8 +982,15 @@ def test_the_runner_refuses_a_resume_of_another_configuration_in_one_line(monkey
     from benchmarks import active_learning
 
     out = tmp_path / "run"
-    base = ["--strategies", "ours,gp", "--repetitions", "2", "--iterations", "1"]
-    base += ["--prediction", "mixture_mean", "--out", str(out), "--stall-timeout", "0"]
+    base = ["--strategies", ",".join(CONFIG.strategies), "--repetitions", "2", "--iterations", "3"]
+    base += [
+        "--prediction",
+        ",".join(CONFIG.predictions),
+        "--out",
+        str(out),
+        "--stall-timeout",
+        "0",
+    ]
     monkeypatch.setattr(active_learning, "build_task", lambda a: synthetic_task())
     with jax.enable_x64(True):
         config = active_learning.experiment_config(active_learning.parse_args(base))
