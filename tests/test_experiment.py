@@ -918,41 +918,66 @@ def test_peak_errors_against_the_mean_of_the_demonstrations():
     np.testing.assert_allclose(al.tilt_angles(poses, "3d"), theta, atol=2e-3)  # float32 IK maths
 
 
-def test_cli_blocks_with_per_repetition_test_sets_and_demonstrator_pours(tmp_path):
-    """--blocks 2 on the pouring task (GP alone: the arms' priors and rules are tested on the
-    synthetic task): two runs with seeds 0 and 1, each with its own held-out set per
-    repetition (distinct between repetitions and blocks, in the interior), K = 2 demonstrator
-    pours per test context (the floor is their mean), the task metrics, and blocks.json;
-    --resume keeps complete blocks."""
+def test_cli_per_repetition_test_sets_and_demonstrator_pours(tmp_path):
+    """The pouring task with its own held-out set per repetition (distinct, in the interior),
+    K = 2 demonstrator pours per test context (the floor is their mean) and the task metrics
+    (GP alone at 2 demonstrations: the arms' priors and rules are tested on the synthetic
+    task)."""
     from bpromp_jax import io
 
-    out = tmp_path / "blocks"
+    out = tmp_path / "run"
     args = ["--task", "1d", "--strategies", "gp", "--prediction", "top_component"]
-    args += ["--repetitions", "2", "--iterations", "1", "--test-contexts", "2"]
-    args += ["--reference-demos", "2", "--blocks", "2", "--eval-at", "3", "--physics", "faster"]
-    args += ["--out", str(out)]
-    info = cli(*args)
-    assert set(info) == {str(out / "block0"), str(out / "block1")}
-    record = json.loads((out / "blocks.json").read_text())
-    assert [b["seed"] for b in record["blocks"]] == [0, 1]
-    tests = []
-    for b in (0, 1):
-        res = experiment.load_results(out / f"block{b}" / "results.npz")
-        assert res["config"]["experiment"]["seed"] == b
-        assert res["test_contexts"].shape == (2, 2, 1) and res["cost"].shape == (1, 2, 2, 1, 2)
-        tests.append(res["test_contexts"])
-        ref = io.load_npz(out / f"block{b}" / "reference.npz")
-        assert ref["cost"].shape == (2, 2, 2) and ref["trajectories"].shape[:3] == (2, 2, 2)
-        np.testing.assert_allclose(res["reference_cost"], ref["cost"].mean(0))
-        assert list(res["task_metric_names"]) == ["peak_tilt_error", "peak_time_error"]
-        metrics = res["task_metrics"][0, :, :, 0]  # gp: (R, I, M, Q)
-        assert np.all(np.isfinite(metrics)) and np.all(metrics >= 0)
-        assert np.isnan(res["cost"][0, :, 0]).all() and np.isfinite(res["cost"][0, :, 1]).all()
-    tests = np.concatenate(tests).reshape(-1)
+    args += ["--repetitions", "2", "--iterations", "0", "--test-contexts", "2"]
+    args += ["--reference-demos", "2", "--eval-at", "2", "--physics", "faster", "--out", str(out)]
+    cli(*args)
+    res = experiment.load_results(out / "results.npz")
+    assert res["test_contexts"].shape == (2, 2, 1) and res["cost"].shape == (1, 2, 1, 1, 2)
+    ref = io.load_npz(out / "reference.npz")
+    assert ref["cost"].shape == (2, 2, 2) and ref["trajectories"].shape[:3] == (2, 2, 2)
+    np.testing.assert_allclose(res["reference_cost"], ref["cost"].mean(0))
+    assert list(res["task_metric_names"]) == ["peak_tilt_error", "peak_time_error"]
+    metrics = res["task_metrics"][0, :, 0, 0]  # gp: (R, M, Q)
+    assert np.all(np.isfinite(metrics)) and np.all(metrics >= 0)
+    assert np.isfinite(res["cost"]).all()
+    tests = res["test_contexts"].reshape(-1)
     assert len(np.unique(tests)) == len(tests) and np.all((tests > 0.14) & (tests < 0.91))
-    stamp = (out / "block0" / "results.npz").stat().st_mtime_ns
-    cli(*args, "--resume")
-    assert (out / "block0" / "results.npz").stat().st_mtime_ns == stamp
+
+
+def test_blocks_run_one_after_another_with_their_own_seeds_and_folders(monkeypatch, tmp_path):
+    """--blocks 3: block b is the typed command with seed --seed + b in --out/block<b>, every
+    block's configuration checked before the first runs, blocks.json lists them; --resume keeps
+    a complete block and continues the first incomplete one; a block that stops early (e.g.
+    --stop-after) ends the loop."""
+    from benchmarks import active_learning as al
+
+    out = tmp_path / "blocks"
+    calls = []
+
+    def fake_main(argv):
+        a = al.parse_args(argv)
+        calls.append((a.seed, a.out, a.blocks, a.recorded_command))
+        if not (a.stop_after and a.seed == 11):
+            Path(a.out).mkdir(parents=True, exist_ok=True)
+            (Path(a.out) / "summary.json").write_text(json.dumps({"seed": a.seed}))
+        return {}
+
+    typed = ["--seed", "10", "--blocks", "3", "--out", str(out), "--strategies", "gp"]
+    monkeypatch.setattr(al, "main", fake_main)
+    info = al.run_blocks(al.parse_args(typed), typed)
+    assert [(c[0], Path(c[1]).name, c[2]) for c in calls] == [
+        (10, "block0", 1), (11, "block1", 1), (12, "block2", 1),
+    ]  # fmt: skip
+    assert calls[0][3] == al.command_line(typed)  # each block records the typed command
+    assert [v["seed"] for v in info.values()] == [10, 11, 12]
+    listing = json.loads((out / "blocks.json").read_text())
+    assert [b["seed"] for b in listing["blocks"]] == [10, 11, 12]
+    # resume: block 0 complete and kept, block 1 stops early, block 2 is not started
+    calls.clear()
+    (out / "block1" / "summary.json").unlink()
+    (out / "block2" / "summary.json").unlink()
+    again = [*typed, "--resume", "--stop-after", "1"]
+    al.run_blocks(al.parse_args(again), again)
+    assert [c[0] for c in calls] == [11]
 
 
 def test_quick_refuses_the_options_it_sets(capsys):
