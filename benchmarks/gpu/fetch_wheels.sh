@@ -3,7 +3,7 @@
 # (benchmarks/gpu/setup.sh): mujoco, mujoco-core and mujoco-mjx at the versions this checkout
 # pins (pyproject.toml), and their pure-Python needs glfw, PyOpenGL and trimesh, for the host's
 # Python (PY_VERSION, default 3.12) on x86-64 Linux. mujoco-studio, which `import mujoco` does
-# not need, is left out: the wheels must fit a device call's carry limit beside the tree (~21 MB).
+# not need, is left out: the wheels must fit an offline GPU job's upload limit beside the tree (~21 MB).
 # Usage: bash benchmarks/gpu/fetch_wheels.sh   (DEST, default .whl; DRY_RUN=1 prints the pip
 # command instead of running it)
 set -euo pipefail

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The pouring scene's GPU measurements in one device call (under 9 minutes), one JSON:
+# The pouring scene's GPU measurements in one time-limited job (under 9 minutes), one JSON:
 #   mjx_jax   MJX's JAX implementation, `faster` physics (CG 4, 4 ms), at two batch sizes, with
 #             the MuJoCo C baselines of the host and one hybrid batch (MJX + the host's threads);
 #   mjx_warp  the same with MuJoCo Warp (impl="warp"; one part per CUDA graph mode of

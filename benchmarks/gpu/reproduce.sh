@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# One slice of a full reproduction on a GPU device call; repeat the same call while the machine
+# One slice of a full reproduction in one time-limited GPU job; repeat the same job while the machine
 # is warm until it prints "complete". The run lives in /tmp/al_<task> on the device (it survives
 # between calls of a warm machine), resumes from its checkpoint, reuses compiled programs
 # (JAX_COMPILATION_CACHE_DIR) and is packed into $OUT/al_<task>.tar.gz after every slice (one
-# file: a device call returns at most 8), so what a slice finished comes back even when the call
+# file: a job returns at most 8), so what a slice finished comes back even when the call
 # runs out of time. BACKEND=cpu pours with MuJoCo C on the host's cores (the model side stays on
 # the GPU), BACKEND=hybrid with MJX and the host's cores at once (--cpu-share); PHYSICS picks
 # the evaluation physics (default: faster); RUN_DIR and PYTHON override the run folder and the

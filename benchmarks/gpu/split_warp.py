@@ -1,5 +1,5 @@
 """Splits the compressed warp-lang (``pack_warp.sh``) over folders ``.warpA``, ``.warpB``, ...,
-each small enough to travel with one device call beside the working tree.
+each small enough to travel with one offline GPU job beside the working tree.
 
 Usage (from ``pack_warp.sh``)::
 
