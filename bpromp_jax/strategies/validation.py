@@ -3,15 +3,19 @@ empty candidate sets and n_demos out of range."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from bpromp_jax.validation import check_box, check_finite
 
-if TYPE_CHECKING:
-    from bpromp_jax.strategies._base import Strategy
+
+class _HasContextDim(Protocol):
+    """What the checks read of a strategy: D_c (not ``_base.Strategy``: ``_base`` imports this
+    module)."""
+
+    n_context: int
 
 
 def _as_float_array(name: str, a) -> np.ndarray:
@@ -96,7 +100,7 @@ def validate_bounds(bounds: ArrayLike, n_context: int) -> None:
 
 
 def check_inputs(
-    strategy: Strategy,
+    strategy: _HasContextDim,
     *,
     X: ArrayLike | None = None,
     n_demos: ArrayLike | None = None,
