@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     from matplotlib.image import AxesImage
 
     from bpromp_jax.bayesian_promp import BayesianProMP
-    from bpromp_jax.session import Prediction
+    from bpromp_jax.predictive import Prediction
 
 #: display names and colours of the strategies (one colour each: curves share a figure)
 LABELS = {

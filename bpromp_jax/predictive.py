@@ -42,6 +42,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.linalg import cho_solve, solve_triangular
 from jax.scipy.special import gammaln, logsumexp
 
@@ -62,6 +63,20 @@ def check_prediction(prediction: str) -> str:
     if prediction not in PREDICTIONS:
         raise ValueError(f"unknown prediction {prediction!r}; choose one of {PREDICTIONS}")
     return prediction
+
+
+class Prediction(NamedTuple):
+    """p(tau | c) at one context, as a teaching session reports it.
+
+    Attributes:
+        mean: (T, D) E[tau | c].
+        aleatoric_std: (T, D) the demonstrator's variability (Eq. 12).
+        epistemic_std: (T, D) the model's lack of knowledge (Eq. 13).
+    """
+
+    mean: np.ndarray
+    aleatoric_std: np.ndarray
+    epistemic_std: np.ndarray
 
 
 class StudentTMixture(NamedTuple):

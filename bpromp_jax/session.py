@@ -42,7 +42,7 @@ import unicodedata
 import zipfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 from sklearn.utils import check_array
@@ -51,7 +51,7 @@ from bpromp_jax import io, plotting, promp, saving
 from bpromp_jax.acquisition import box_grid
 from bpromp_jax.bayesian_promp import BayesianProMP
 from bpromp_jax.plotting import describe_context
-from bpromp_jax.predictive import check_prediction
+from bpromp_jax.predictive import Prediction, check_prediction
 from bpromp_jax.trajectory_files import write_prediction_csv
 from bpromp_jax.validation import (
     check_box,
@@ -112,20 +112,6 @@ _MANAGED |= {"context_std", "weight_std"}
 
 #: tolerance of the duplicate check (relative, absolute), about float32 round-off
 DUPLICATE_RTOL, DUPLICATE_ATOL = 1e-6, 1e-9
-
-
-class Prediction(NamedTuple):
-    """p(tau | c) at one context.
-
-    Attributes:
-        mean: (T, D) E[tau | c].
-        aleatoric_std: (T, D) the demonstrator's variability (Eq. 12).
-        epistemic_std: (T, D) the model's lack of knowledge (Eq. 13).
-    """
-
-    mean: np.ndarray
-    aleatoric_std: np.ndarray
-    epistemic_std: np.ndarray
 
 
 def _now() -> str:

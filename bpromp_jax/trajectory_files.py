@@ -21,7 +21,7 @@ import numpy as np
 from bpromp_jax import io
 
 if TYPE_CHECKING:
-    from bpromp_jax.session import Prediction
+    from bpromp_jax.predictive import Prediction
 
 #: the largest demonstration file :func:`load_trajectory_file` reads (256 MiB, some 33 million
 #: float64 values in an NPY file); a larger file is refused before it is opened
