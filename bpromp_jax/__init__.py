@@ -7,9 +7,9 @@ Primitives", IEEE RA-L 2021. The functional core lives in the submodules
 estimators users import follow scikit-learn's conventions.
 """
 
+from bpromp_jax._version import __version__ as __version__
 from bpromp_jax.bayesian_promp import BayesianProMP
 from bpromp_jax.mixture import BayesianGaussianMixture
 from bpromp_jax.session import TeachingSession
 
 __all__ = ["BayesianGaussianMixture", "BayesianProMP", "TeachingSession"]
-__version__ = "0.1.0"

@@ -14,6 +14,7 @@ in the session; a malformed command line ends with status 2, also in one line.
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import json
 import os
 import re
@@ -23,6 +24,16 @@ from pathlib import Path
 from typing import NoReturn
 
 PROG = "bpromp-jax"
+
+
+def installed_version() -> str:
+    """The installed distribution's version; the source tree's where it is not installed."""
+    try:
+        return importlib.metadata.version("bpromp-jax")
+    except importlib.metadata.PackageNotFoundError:
+        from bpromp_jax._version import __version__
+
+        return __version__
 
 
 #: what argparse takes for a negative number rather than an option: also scientific notation
@@ -75,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Active learning of Bayesian ProMPs with a human demonstrator "
         "(Kulak et al., RA-L 2021). A session is a folder; see docs/session.md.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {installed_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("init", help="create a session folder")

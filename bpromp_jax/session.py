@@ -851,7 +851,7 @@ class TeachingSession:
     def _fingerprint(self, demos: list[dict], seed: int) -> str:
         """A hash of the release, the settings, the seed and the data: equal hashes, equal
         models."""
-        from bpromp_jax import __version__
+        from bpromp_jax._version import __version__
 
         h = hashlib.sha256(f"{__version__} {saving.FORMAT_VERSION}".encode())
         h.update(json.dumps(self.settings, sort_keys=True).encode())
