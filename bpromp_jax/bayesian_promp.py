@@ -405,7 +405,7 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         a file that is not one, or of another format version."""
         from bpromp_jax import saving
 
-        return saving.load_model(path)
+        return saving.load_model(path, cls)
 
     # -- prediction ------------------------------------------------------------------------
 

@@ -15,17 +15,18 @@ from __future__ import annotations
 
 import json
 import os
-from typing import TYPE_CHECKING, Any
+from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 
 from bpromp_jax import bgmm, io, promp
 
-if TYPE_CHECKING:
-    from bpromp_jax.bayesian_promp import BayesianProMP
+#: the estimator class a file is loaded into (``BayesianProMP``, which imports this module)
+Model = TypeVar("Model", bound=BaseEstimator)
 
 #: the format :func:`save_model` writes and :func:`load_model` reads
 FORMAT_VERSION = 1
@@ -40,7 +41,7 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
-def save_model(model: BayesianProMP, path: str | os.PathLike, extra: dict | None = None) -> None:
+def save_model(model: BaseEstimator, path: str | os.PathLike, extra: dict | None = None) -> None:
     """Write the fitted ``model`` to ``path`` (a ``.npz``; see the module docstring), with
     ``extra`` (JSON-ready) stored beside it for :func:`saved_extra`.
 
@@ -100,19 +101,19 @@ def saved_extra(path: str | os.PathLike) -> dict:
     return _meta(path)[0].get("extra", {})
 
 
-def load_model(path: str | os.PathLike) -> BayesianProMP:
-    """The fitted model :func:`save_model` wrote to ``path``.
+def load_model(path: str | os.PathLike, cls: type[Model]) -> Model:
+    """The fitted model :func:`save_model` wrote to ``path``, as a ``cls``
+    (:class:`bpromp_jax.BayesianProMP`; :meth:`BayesianProMP.load` passes itself).
 
     Raises:
         ValueError: the file cannot be read, was not written by :func:`save_model`, or has
             another format version.
     """
-    from bpromp_jax.bayesian_promp import BayesianProMP
     from bpromp_jax.mixture import BayesianGaussianMixture, _first_components
 
     meta, arrays = _meta(path)
     dtype = np.dtype(meta["dtype"])
-    model = BayesianProMP(**meta["params"])
+    model = cls(**meta["params"])
     mixture = BayesianGaussianMixture(**meta["mixture_params"])
     mixture._component_slots = meta["component_slots"]
     mixture.n_features_in_ = meta["n_features_in"]

@@ -911,7 +911,7 @@ class TeachingSession:
         try:
             if saving.saved_extra(path).get("fingerprint") != key:
                 return None
-            return saving.load_model(path)
+            return BayesianProMP.load(path)
         except (ValueError, KeyError, OSError):
             return None
 
