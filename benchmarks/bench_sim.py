@@ -157,7 +157,7 @@ def bench_cpu(a) -> dict:
     nthread = os.cpu_count() or 1
     _, n_active, h, q_init, targets, qpos0 = _inputs(env, a, 1)
     # controls for cpu_steps physics steps (the episode's schedule, repeated if shorter)
-    ctrl = mujoco_c.pour_schedule(env, q_init, targets, None)[0][0]
+    ctrl = mujoco_c.pour_schedule(env.spec, q_init, targets, None)[0][0]
     ctrl = np.resize(ctrl, (a.cpu_steps, ctrl.shape[1]))
     m = env.model_for(float(h[0]), int(n_active[0]))  # the model MuJoCo C steps
     d = mujoco.MjData(m)
@@ -171,7 +171,7 @@ def bench_cpu(a) -> dict:
     single = a.cpu_steps / (time.perf_counter() - t0)
 
     batch = a.cpu_batch or 4 * nthread
-    state = mujoco_c.initial_state(env, qpos0, q_init, h)
+    state = mujoco_c.initial_state(env.spec, qpos0, q_init, h)
     state = np.repeat(state, batch, axis=0)
     datas = [mujoco.MjData(m) for _ in range(nthread)]
     with rollout.Rollout(nthread=nthread) as r:

@@ -102,7 +102,7 @@ def profile(env, contexts, trajectories, control_steps=None) -> dict:
         q_prev = q_init[b : b + 1]
         t0 = time.perf_counter()
         for t in range(n_steps):
-            schedule = mujoco_c.ctrl_schedule(env, q_prev, targets[b : b + 1, t])[0]
+            schedule = mujoco_c.ctrl_schedule(env.spec, q_prev, targets[b : b + 1, t])[0]
             q_prev = targets[b : b + 1, t]
             for ctrl in schedule:
                 d.ctrl[:] = ctrl
@@ -118,9 +118,8 @@ def profile(env, contexts, trajectories, control_steps=None) -> dict:
         wall += time.perf_counter() - t0
         durations = np.array([d.timer[i].duration for i in range(len(d.timer))])
         timers = durations if timers is None else timers + durations
-        in_mug.append(
-            int(mujoco_c.counts(env, d.qpos[None].copy(), h[b : b + 1], n_active[b : b + 1])[0, 0])
-        )
+        final = mujoco_c.counts(env.spec, d.qpos[None].copy(), h[b : b + 1], n_active[b : b + 1])
+        in_mug.append(int(final[0, 0]))
     step_time = timers[mujoco.mjtTimer.mjTIMER_STEP]
     shares = {
         name: float(timers[getattr(mujoco.mjtTimer, key)] / step_time) for name, key in STAGES

@@ -178,8 +178,8 @@ def demonstrate(
 
         return demonstrate_mjx(env, contexts, seed, params, record_states=record_states)
     b, p, n_active, desired, h, q_init, qpos0 = start(env, contexts, seed, params)
-    state = mujoco_c.initial_state(env, qpos0, q_init, h)
-    stepper = mujoco_c.CpuStepper(env, h, n_active)
+    state = mujoco_c.initial_state(env.spec, qpos0, q_init, h)
+    stepper = mujoco_c.CpuStepper(env.spec, h, n_active)
     n = env.n_particles
     active = np.arange(n)[None] < n_active[:, None]
     tau = drag_time_constant(env)
@@ -257,11 +257,11 @@ def demonstrate(
             tpos, tmat = env.target_poses(cmd[:, None], h)
             q_next = np.asarray(ik(tpos[:, 0], tmat[:, 0], jnp.asarray(q_prev, jnp.float32)))
             q_next = q_next.astype(float)
-            state = stepper.step(state, mujoco_c.ctrl_schedule(env, q_prev, q_next))
+            state = stepper.step(state, mujoco_c.ctrl_schedule(env.spec, q_prev, q_next))
             q_prev = q_next
     finally:
         stepper.close()
-    counts = mujoco_c.counts(env, stepper.qpos(state), h, n_active)
+    counts = mujoco_c.counts(env.spec, stepper.qpos(state), h, n_active)
     return DemoResult(
         trajectories=traj,
         tilt=tilt,

@@ -1,9 +1,9 @@
 """MJX engine of the pouring environment: MJX's JAX implementation or MuJoCo Warp.
 
-``MjxEngine(env)`` builds the ``mjx.Model`` once, compiles ``jit(vmap(episode))`` per
-recording flag (and per batch size for Warp, whose contact buffer spans the batch), splits a
-batch across JAX devices (``shard_batch``) and dispatches a rollout asynchronously
-(``start``). MuJoCo Warp's overflow flags are checked after every episode
+``MjxEngine(spec)`` (``PouringEnv.spec``) builds the ``mjx.Model`` once, compiles
+``jit(vmap(episode))`` per recording flag (and per batch size for Warp, whose contact buffer
+spans the batch), splits a batch across JAX devices (``shard_batch``) and dispatches a rollout
+asynchronously (``start``). MuJoCo Warp's overflow flags are checked after every episode
 (``check_warp_overflow``): a buffer too small never drops contacts silently.
 """
 
@@ -19,6 +19,7 @@ from jax.typing import DTypeLike
 from numpy.typing import ArrayLike
 
 from envs import kinematics, particles, scene
+from envs.pour_spec import PourSpec
 
 if TYPE_CHECKING:
     from mujoco import mjx
@@ -123,12 +124,12 @@ def final_counts(
 
 
 class MjxEngine:
-    """MJX pours of a :class:`envs.pouring.PouringEnv`: ``jit(vmap(episode))`` with
-    ``lax.scan`` over control steps and substeps (state in, state out), the compiled episodes
-    cached per (recording, batch size for Warp)."""
+    """MJX pours of a :class:`envs.pouring.PouringEnv` (its ``spec``): ``jit(vmap(episode))``
+    with ``lax.scan`` over control steps and substeps (state in, state out), the compiled
+    episodes cached per (recording, batch size for Warp)."""
 
-    def __init__(self, env) -> None:
-        self.env = env
+    def __init__(self, spec: PourSpec) -> None:
+        self.spec = spec
         self._model = None
         self._fns: dict[tuple, object] = {}
 
@@ -137,15 +138,15 @@ class MjxEngine:
         if self._model is None:
             from mujoco import mjx
 
-            kw = {} if self.env.impl is None else {"impl": self.env.impl}
-            mode = self.env.physics.warp_graph_mode
-            if self.env.impl == "warp" and mode is not None:
+            kw = {} if self.spec.impl is None else {"impl": self.spec.impl}
+            mode = self.spec.physics.warp_graph_mode
+            if self.spec.impl == "warp" and mode is not None:
                 import warp
 
                 kw["graph_mode"] = getattr(warp.JaxCallableGraphMode, mode)
-            mx = mjx.put_model(self.env.model, **kw)
-            broadphase = self.env.physics.warp_broadphase
-            if self.env.impl == "warp" and broadphase is not None:
+            mx = mjx.put_model(self.spec.model, **kw)
+            broadphase = self.spec.physics.warp_broadphase
+            if self.spec.impl == "warp" and broadphase is not None:
                 from mujoco.mjx.third_party.mujoco_warp import BroadphaseType
 
                 opt = mx.opt._impl.replace(broadphase=int(getattr(BroadphaseType, broadphase)))
@@ -169,14 +170,14 @@ class MjxEngine:
         ``batch`` = B is needed for ``impl="warp"`` only (its contact buffer spans the
         batch); the JAX implementation serves any B.
         """
-        warp = self.env.impl == "warp"
+        warp = self.spec.impl == "warp"
         if warp and batch is None:
             raise ValueError("impl='warp' needs the batch size")
 
         def build():
             mx = self.put_model()
             d_template = self.data_template(batch)
-            n_sub = self.env.n_substeps
+            n_sub = self.spec.n_substeps
 
             def episode(body_pos, qpos0, q_init, targets, n_active):
                 m, d = episode_start(mx, d_template, body_pos, qpos0, q_init)
@@ -199,9 +200,10 @@ class MjxEngine:
         MuJoCo Warp sizes its buffers for ``batch`` worlds (``PhysicsConfig.warp_sizes``)."""
         from mujoco import mjx
 
-        if self.env.impl == "warp":  # Warp's make_data takes the MjModel and explicit sizes
-            return mjx.make_data(self.env.model, impl="warp", **self.env.physics.warp_sizes(batch))
-        kw = {} if self.env.impl is None else {"impl": self.env.impl}
+        if self.spec.impl == "warp":  # Warp's make_data takes the MjModel and explicit sizes
+            sizes = self.spec.physics.warp_sizes(batch)
+            return mjx.make_data(self.spec.model, impl="warp", **sizes)
+        kw = {} if self.spec.impl is None else {"impl": self.spec.impl}
         return mjx.make_data(self.put_model(), **kw)
 
     @staticmethod
@@ -244,7 +246,7 @@ class MjxEngine:
         Returns the arrays and the number of padding environments.
         """
         devices = jax.devices()
-        if len(devices) < 2 or self.env.impl == "warp":
+        if len(devices) < 2 or self.spec.impl == "warp":
             return arrays, 0
         from jax.sharding import Mesh, NamedSharding, PartitionSpec
 

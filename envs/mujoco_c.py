@@ -4,20 +4,17 @@ One ``rollout`` call per control step (the servo targets interpolated over its s
 solver warm start reset to zero at each call, so a pour is deterministic for any thread count
 (``CpuStepper``). The demonstrator steps the same ``CpuStepper``. With
 ``PhysicsConfig.one_rollout_per_pour`` an open-loop pour is one call over all its physics steps
-instead (``CpuStepper.pour``; deterministic for any thread count too).
+instead (``CpuStepper.pour``; deterministic for any thread count too). Every function takes
+the environment's ``PourSpec`` (``PouringEnv.spec``).
 """
 
 from __future__ import annotations
-
-from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 
 from envs import particles
-
-if TYPE_CHECKING:
-    from envs.pouring import PouringEnv
+from envs.pour_spec import PourSpec
 
 
 class CpuStepper:
@@ -26,21 +23,21 @@ class CpuStepper:
     recorded demonstration replays exactly."""
 
     def __init__(
-        self, env: PouringEnv, grasp_height: np.ndarray, n_active: np.ndarray | None = None
+        self, spec: PourSpec, grasp_height: np.ndarray, n_active: np.ndarray | None = None
     ) -> None:
-        """``grasp_height`` (B,) and, for ``physics.freeze_parked``, ``n_active`` (B,)."""
+        """``spec`` (``PouringEnv.spec``), ``grasp_height`` (B,) and, for
+        ``physics.freeze_parked``, ``n_active`` (B,)."""
 
-        self.env = env
+        self.spec = spec
         h = np.asarray(grasp_height, dtype=float).reshape(-1)
         active = [None] * len(h) if n_active is None else np.asarray(n_active).reshape(-1)
         # one model per environment: its grasp height and, with physics.freeze_parked, its
         # active particles (the models share their sizes, so rollout takes them as a list)
-        self.models = [env.model_for(x, k) for x, k in zip(h, active, strict=True)]
+        self.models = [spec.model_for(x, k) for x, k in zip(h, active, strict=True)]
         n = len(self.models)
-        self.nthread = max(1, min(env.nthread, n))
+        self.nthread = max(1, min(spec.nthread, n))
         self.datas = [mujoco.MjData(self.models[0]) for _ in range(self.nthread)]
-        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-        self.nstate = mujoco.mj_stateSize(env.model, spec)
+        self.nstate = mujoco.mj_stateSize(spec.model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
         self._roll = None  # the per-period stepping's thread pool and buffers, made by step
         self._buf = self._warm = None
         self._closed = False
@@ -64,12 +61,12 @@ class CpuStepper:
                     "would depend on the batch size and the thread count (envs/SCENE.md)"
                 )
             n = len(self.models)
-            self._buf = np.empty((n, self.env.n_substeps, self.nstate))
-            self._warm = np.zeros((n, self.env.model.nv))
+            self._buf = np.empty((n, self.spec.n_substeps, self.nstate))
+            self._warm = np.zeros((n, self.spec.model.nv))
             if self.nthread > 1:
                 self._roll = rollout.Rollout(nthread=self.nthread)
         kw = dict(
-            nstep=self.env.n_substeps,
+            nstep=self.spec.n_substeps,
             state=self._buf,
             initial_warmstart=self._warm,
             skip_checks=False,
@@ -96,7 +93,7 @@ class CpuStepper:
 
         n, nstep = ctrl.shape[:2]
         final = np.empty((n, self.nstate))
-        rec = None if record_at is None else np.empty((n, len(record_at), self.env.nq))
+        rec = None if record_at is None else np.empty((n, len(record_at), self.spec.nq))
 
         def worker(w: int) -> None:
             d = self.datas[w]
@@ -114,7 +111,7 @@ class CpuStepper:
                 )
                 final[b] = out[0, -1]
                 if rec is not None:
-                    rec[b] = out[0, record_at, 1 : 1 + self.env.nq]
+                    rec[b] = out[0, record_at, 1 : 1 + self.spec.nq]
 
         with ThreadPoolExecutor(self.nthread) as pool:
             list(pool.map(worker, range(self.nthread)))  # re-raises a worker's error
@@ -122,11 +119,11 @@ class CpuStepper:
 
     def qpos(self, state: np.ndarray) -> np.ndarray:
         """(B, nq) from full-physics states (time, qpos, qvel, ...)."""
-        return state[:, 1 : 1 + self.env.nq].copy()
+        return state[:, 1 : 1 + self.spec.nq].copy()
 
     def qvel(self, state: np.ndarray) -> np.ndarray:
         """(B, nv)."""
-        nq, nv = self.env.nq, self.env.model.nv
+        nq, nv = self.spec.nq, self.spec.model.nv
         return state[:, 1 + nq : 1 + nq + nv].copy()
 
     def close(self) -> None:
@@ -138,14 +135,14 @@ class CpuStepper:
 
 
 def counts(
-    env: PouringEnv, qpos: np.ndarray, grasp_height: np.ndarray, n_active: np.ndarray
+    spec: PourSpec, qpos: np.ndarray, grasp_height: np.ndarray, n_active: np.ndarray
 ) -> np.ndarray:
     """(B, 3) [in_mug, in_pitcher, spilled] of states qpos (B, nq) (MuJoCo C FK)."""
     out = np.empty((len(qpos), 3), dtype=int)
     # one MjData (each has a 32 MB arena); models of all grasp heights share its sizes
-    d = mujoco.MjData(env.model)
+    d = mujoco.MjData(spec.model)
     for b in range(len(qpos)):
-        m = env.model_for(grasp_height[b])
+        m = spec.model_for(grasp_height[b], None)
         d.qpos[:] = qpos[b]
         mujoco.mj_kinematics(m, d)
         pos, mat = particles.pitcher_pose(d)
@@ -155,32 +152,32 @@ def counts(
     return out
 
 
-def ctrl_schedule(env: PouringEnv, q_prev: np.ndarray, q_next: np.ndarray) -> np.ndarray:
+def ctrl_schedule(spec: PourSpec, q_prev: np.ndarray, q_next: np.ndarray) -> np.ndarray:
     """(B, n_sub, 7) servo targets over one control period, linear from q_prev to q_next."""
-    w = (np.arange(1, env.n_substeps + 1) / env.n_substeps)[None, :, None]
+    w = (np.arange(1, spec.n_substeps + 1) / spec.n_substeps)[None, :, None]
     return q_prev[:, None] + w * (q_next - q_prev)[:, None]
 
 
 def initial_state(
-    env: PouringEnv, qpos0: np.ndarray, q_init: np.ndarray, grasp_height: np.ndarray
+    spec: PourSpec, qpos0: np.ndarray, q_init: np.ndarray, grasp_height: np.ndarray
 ) -> np.ndarray:
     """(B, nstate) MuJoCo full-physics states at rest: qpos0 (B, nq), servo targets q_init
     (B, 7), grasp heights (B,)."""
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    n = mujoco.mj_stateSize(env.model, spec)
+    kind = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    n = mujoco.mj_stateSize(spec.model, kind)
     out = np.empty((len(qpos0), n))
-    d = mujoco.MjData(env.model)
+    d = mujoco.MjData(spec.model)
     for b in range(len(qpos0)):
-        m = env.model_for(grasp_height[b])
+        m = spec.model_for(grasp_height[b], None)
         mujoco.mj_resetData(m, d)
         d.qpos[:] = qpos0[b]
         d.ctrl[:] = q_init[b]
-        mujoco.mj_getState(m, d, out[b], spec)
+        mujoco.mj_getState(m, d, out[b], kind)
     return out
 
 
 def rollout(
-    env: PouringEnv,
+    spec: PourSpec,
     n_active: np.ndarray,
     h: np.ndarray,
     q_init: np.ndarray,
@@ -190,40 +187,40 @@ def rollout(
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """MuJoCo C pours of prepared inputs (``PouringEnv.prepare``): counts (B, 3) and the
     recorded qpos (B, R, nq) or None (qpos0, then every ``record_every`` control steps)."""
-    stepper = CpuStepper(env, h, n_active)
-    state = initial_state(env, qpos0, q_init, h)
+    stepper = CpuStepper(spec, h, n_active)
+    state = initial_state(spec, qpos0, q_init, h)
     rec = [qpos0.copy()] if record_every else None
     try:
-        if env.physics.one_rollout_per_pour:
+        if spec.physics.one_rollout_per_pour:
             state, recorded = stepper.pour(
-                state, *pour_schedule(env, q_init, targets, record_every)
+                state, *pour_schedule(spec, q_init, targets, record_every)
             )
             if rec is not None:
                 rec.extend(np.moveaxis(recorded, 1, 0))
         else:
             q_prev = q_init
-            for t in range(env.n_steps):
-                state = stepper.step(state, ctrl_schedule(env, q_prev, targets[:, t]))
+            for t in range(spec.n_steps):
+                state = stepper.step(state, ctrl_schedule(spec, q_prev, targets[:, t]))
                 q_prev = targets[:, t]
                 if record_every and (t + 1) % record_every == 0:
                     rec.append(stepper.qpos(state))
     finally:
         stepper.close()
-    final = counts(env, stepper.qpos(state), h, n_active)
+    final = counts(spec, stepper.qpos(state), h, n_active)
     return final, (np.stack(rec, axis=1) if rec is not None else None)
 
 
 def pour_schedule(
-    env: PouringEnv, q_init: np.ndarray, targets: np.ndarray, record_every: int | None
+    spec: PourSpec, q_init: np.ndarray, targets: np.ndarray, record_every: int | None
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """The servo schedule of a whole pour, (B, n_steps * n_sub, 7) (every control period's
     ``ctrl_schedule``, concatenated), and the physics steps (R,) after which the per-period
     loop records qpos (the ends of every ``record_every``-th control period), or None."""
     prev = np.concatenate([q_init[:, None], targets[:, :-1]], axis=1)
     ctrl = np.concatenate(
-        [ctrl_schedule(env, prev[:, t], targets[:, t]) for t in range(env.n_steps)], axis=1
+        [ctrl_schedule(spec, prev[:, t], targets[:, t]) for t in range(spec.n_steps)], axis=1
     )
     if not record_every:
         return ctrl, None
-    ends = np.arange(record_every, env.n_steps + 1, record_every)  # control periods done
-    return ctrl, ends * env.n_substeps - 1
+    ends = np.arange(record_every, spec.n_steps + 1, record_every)  # control periods done
+    return ctrl, ends * spec.n_substeps - 1

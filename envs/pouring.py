@@ -72,6 +72,7 @@ from numpy.typing import ArrayLike
 from envs import kinematics, mujoco_c, particles, scene
 from envs import physics as physics_config
 from envs.mjx_engine import MjxEngine, check_warp_available
+from envs.pour_spec import PourSpec
 
 TASKS = ("1d", "2d", "3d")
 BACKENDS = ("cpu", "mjx", "hybrid")
@@ -440,7 +441,7 @@ class PouringEnv:
         c, n_active, h, q_init, targets, qpos0 = self.prepare(contexts, trajectories)
         inputs = (n_active, h, q_init, targets, qpos0, record_every)
         if self.backend == "cpu":
-            counts, rec = mujoco_c.rollout(self, *inputs)
+            counts, rec = mujoco_c.rollout(self.spec, *inputs)
         elif self.backend == "mjx":
             counts, rec = self.mjx.start(*inputs)()
         else:
@@ -464,12 +465,25 @@ class PouringEnv:
         """(B,) |final particles in the mug - desired| of rolling out ``trajectories``."""
         return self.rollout(contexts, trajectories).cost
 
-    # ---------------------------------------------------------------- MJX
+    # ---------------------------------------------------------------- engines
+    @property
+    def spec(self) -> PourSpec:
+        """What the engines (``envs.mujoco_c``, ``envs.mjx_engine``) need of this environment."""
+        return PourSpec(
+            model=self.model,
+            model_for=self.model_for,
+            physics=self.physics,
+            impl=self.impl,
+            n_substeps=self.n_substeps,
+            n_steps=self.n_steps,
+            nthread=self.nthread,
+        )
+
     @property
     def mjx(self) -> MjxEngine:
         """The MJX engine of this environment (``envs.mjx_engine``; built on first use)."""
         if self._mjx is None:
-            self._mjx = MjxEngine(self)
+            self._mjx = MjxEngine(self.spec)
         return self._mjx
 
     def cpu_mask(self, batch: int, on_cpu: ArrayLike | None = None) -> np.ndarray:
@@ -492,7 +506,7 @@ class PouringEnv:
             finish = self.mjx.start(*(a[on_mjx] for a in arrays), record_every)
         if on_cpu.any():
             parts.append(
-                (on_cpu, mujoco_c.rollout(self, *(a[on_cpu] for a in arrays), record_every))
+                (on_cpu, mujoco_c.rollout(self.spec, *(a[on_cpu] for a in arrays), record_every))
             )
         if on_mjx.any():
             parts.append((on_mjx, finish()))

@@ -514,14 +514,14 @@ def test_hybrid_assembles_each_environment_from_its_backend(monkeypatch):
 
     def fake_mjx(*arrays):
         calls.append(len(arrays[-2]))
-        counts, rec = mujoco_c.rollout(env, *arrays)
+        counts, rec = mujoco_c.rollout(env.spec, *arrays)
         return lambda: (counts + 100, rec + 100.0)
 
     monkeypatch.setattr(env.mjx, "start", fake_mjx)
     c = np.array([[0.3], [1.0], [0.5], [0.75], [0.9]])
     x = np.deg2rad(np.linspace(0.0, 120.0, env.n_steps))[None, :, None].repeat(len(c), 0)
     _, *inputs = env.prepare(c, x)
-    alone_counts, alone_rec = mujoco_c.rollout(env, *inputs, 2)
+    alone_counts, alone_rec = mujoco_c.rollout(env.spec, *inputs, 2)
     for on_cpu in ([True, False, True, False, False], [False] * 5, [True] * 5):
         on_cpu = np.array(on_cpu)
         calls.clear()
@@ -618,9 +618,9 @@ def test_sleeping_is_refused_where_pours_are_stepped_per_control_period():
     with pytest.raises(ValueError, match=r"sleep flag\).*needs PhysicsConfig\.one_rollout"):
         env.rollout([[0.5]], trajectory)
     _, n_active, h, q_init, _, qpos0 = env.prepare([[0.5]], trajectory)
-    stepper = mujoco_c.CpuStepper(env, h, n_active)
+    stepper = mujoco_c.CpuStepper(env.spec, h, n_active)
     with pytest.raises(ValueError, match=r"needs PhysicsConfig\.one_rollout_per_pour"):
-        stepper.step(mujoco_c.initial_state(env, qpos0, q_init, h), np.zeros((1, 5, 7)))
+        stepper.step(mujoco_c.initial_state(env.spec, qpos0, q_init, h), np.zeros((1, 5, 7)))
     kw = dict(n_particles=2, duration=0.1, mujoco_flags=flags, one_rollout_per_pour=True)
     assert PouringEnv("1d", "cpu", **kw).rollout([[0.5]], trajectory).n_poured[0] == 1
 
@@ -646,9 +646,9 @@ def test_one_rollout_per_pour_is_mujocos_own_step_loop_over_the_whole_pour(nthre
     np.testing.assert_array_equal(res.record_times, per_period.record_times)
 
     _, n_active, h, q_init, targets, qpos0 = env.prepare(contexts, trajectories)
-    stepper = mujoco_c.CpuStepper(env, h, n_active)
-    schedule, _ = mujoco_c.pour_schedule(env, q_init, targets, None)
-    final_states, _ = stepper.pour(mujoco_c.initial_state(env, qpos0, q_init, h), schedule)
+    stepper = mujoco_c.CpuStepper(env.spec, h, n_active)
+    schedule, _ = mujoco_c.pour_schedule(env.spec, q_init, targets, None)
+    final_states, _ = stepper.pour(mujoco_c.initial_state(env.spec, qpos0, q_init, h), schedule)
     stepper.close()
     for b in range(len(contexts)):
         m = env.model_for(h[b], n_active[b])
@@ -656,7 +656,7 @@ def test_one_rollout_per_pour_is_mujocos_own_step_loop_over_the_whole_pour(nthre
         d.qpos[:], d.ctrl[:] = qpos0[b], q_init[b]
         recorded, q_prev = [qpos0[b].copy()], q_init[b : b + 1]
         for t in range(env.n_steps):
-            for ctrl in mujoco_c.ctrl_schedule(env, q_prev, targets[b : b + 1, t])[0]:
+            for ctrl in mujoco_c.ctrl_schedule(env.spec, q_prev, targets[b : b + 1, t])[0]:
                 d.ctrl[:] = ctrl
                 mujoco.mj_step(m, d)
             q_prev = targets[b : b + 1, t]
@@ -666,7 +666,7 @@ def test_one_rollout_per_pour_is_mujocos_own_step_loop_over_the_whole_pour(nthre
             assert (d.ntree_awake < m.ntree) == sleep
         np.testing.assert_array_equal(res.qpos[b], np.stack(recorded))
         np.testing.assert_array_equal(stepper.qpos(final_states)[b], d.qpos)
-        final = mujoco_c.counts(env, d.qpos[None].copy(), h[b : b + 1], n_active[b : b + 1])
+        final = mujoco_c.counts(env.spec, d.qpos[None].copy(), h[b : b + 1], n_active[b : b + 1])
         assert [res.in_mug[b], res.in_pitcher[b], res.spilled[b]] == final[0].tolist()
 
 
