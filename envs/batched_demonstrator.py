@@ -25,7 +25,7 @@ from jax.typing import DTypeLike
 from numpy.typing import ArrayLike
 
 from envs import kinematics, mjx_engine, particles, scene
-from envs.demonstrator import (
+from envs.demo_policy import (
     APPROACH,
     BACK,
     FLOW_WINDOW,
