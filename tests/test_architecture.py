@@ -1,6 +1,8 @@
 """The layers import downwards only (read from the sources, nothing imported): the library never
 imports envs/ or benchmarks/, envs/ never imports benchmarks/, and the functional core never
-imports the estimators, the session or the CLI above it."""
+imports the estimators, the session or the CLI above it; and no modules of bpromp_jax/ and
+envs/ import each other in a cycle (imports inside functions and under ``if TYPE_CHECKING:``
+count: ``import_graph``)."""
 
 import ast
 from pathlib import Path
@@ -89,3 +91,118 @@ def test_the_checker_lets_core_imports_pass(tmp_path):
     p = tmp_path / "m.py"
     p.write_text("from bpromp_jax import predictive, validation\nimport bpromp_jax.bgmm as b\n")
     assert upward_imports(p) == []
+
+
+# ---------------------------------------------------------------- no import cycles
+#: the packages whose modules must import each other without a cycle
+ACYCLIC = ("bpromp_jax", "envs")
+
+
+def module_name(path: Path, root: Path = ROOT) -> str:
+    """``bpromp_jax/strategies/_base.py`` -> ``bpromp_jax.strategies._base`` (a package's
+    ``__init__.py`` is the package)."""
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph(root: Path = ROOT, packages: tuple[str, ...] = ACYCLIC) -> dict[str, set[str]]:
+    """module -> the modules of ``packages`` it imports, read from every module's AST.
+
+    Every import counts: at module level, inside functions and under ``if TYPE_CHECKING:``
+    (an annotation-only import still ties the two modules' designs together). ``from a import
+    b`` is an edge to the module ``a.b`` where there is one, else to ``a`` (an object of its
+    ``__init__``); importing ``a.b`` is an edge to ``a.b`` alone, not to the package ``a``
+    that Python runs first (every submodule would otherwise close a loop through
+    ``a/__init__``). Relative imports resolve against the importing module.
+    """
+    files = [p for package in packages for p in sorted((root / package).rglob("*.py"))]
+    paths = {module_name(p, root): p for p in files}
+    graph: dict[str, set[str]] = {}
+    for name, path in paths.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        targets = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                targets |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join([*anchor, *([base] if base else [])])
+                for a in node.names:
+                    targets.add(f"{base}.{a.name}" if f"{base}.{a.name}" in paths else base)
+        graph[name] = {t for t in targets if t in paths and t != name}
+    return graph
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                out.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(out)
+
+
+def test_the_modules_import_each_other_without_a_cycle():
+    assert import_cycles(import_graph()) == []
+
+
+@pytest.mark.parametrize(
+    "files",
+    [
+        {"a.py": "from pkg import b\n", "b.py": "def f():\n    from pkg.a import x\n"},
+        {
+            "a.py": "import typing\nif typing.TYPE_CHECKING:\n    from pkg.b import B\n",
+            "b.py": "from pkg import c\n",
+            "c.py": "import pkg.a\n",
+        },
+        {"a.py": "from . import b\n", "b.py": "from .a import x\n"},
+        {"sub/__init__.py": "from pkg.sub.m import x\n", "sub/m.py": "from pkg.sub import y\n"},
+    ],
+)
+def test_the_cycle_check_sees_a_cycle(tmp_path, files):
+    """The check can fail: a cycle through a function-level, an annotation-only, a relative or
+    a package ``__init__`` import is found."""
+    (tmp_path / "pkg" / "sub").mkdir(parents=True)
+    (tmp_path / "pkg" / "__init__.py").write_text("")
+    for name, text in files.items():
+        (tmp_path / "pkg" / name).write_text(text)
+    assert len(import_cycles(import_graph(tmp_path, ("pkg",)))) == 1
+
+
+def test_the_cycle_check_lets_a_layered_package_pass(tmp_path):
+    (tmp_path / "pkg").mkdir()
+    for name, text in {
+        "__init__.py": "from pkg.a import x\n",
+        "a.py": "from pkg import b\nimport pkg.b\n",  # no edge to pkg/__init__, which imports a
+        "b.py": "import numpy\n",
+    }.items():
+        (tmp_path / "pkg" / name).write_text(text)
+    assert import_cycles(import_graph(tmp_path, ("pkg",))) == []
