@@ -229,7 +229,8 @@ class ExperimentConfig:
 
     def to_dict(self) -> dict:
         """The configuration as JSON-ready values (tuples as lists; ``density_weight`` and
-        ``batch`` left out at their defaults, so older records compare equal)."""
+        ``batch`` left out at their defaults, so a record written without them compares
+        equal)."""
         d = {**dataclasses.asdict(self), "strategies": list(self.strategies)}
         d["predictions"] = list(self.predictions)
         d["eval_at"] = None if self.eval_at is None else list(self.eval_at)
@@ -590,15 +591,16 @@ class RunState:
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> RunState:
-        """The state :meth:`arrays` stored (checkpoints of older releases are upgraded)."""
+        """The state :meth:`arrays` stored; a checkpoint without a field gets its empty value
+        (part times NaN, one prediction rule, trajectory errors NaN, no further metrics)."""
         arrays = dict(arrays)
-        if "seconds" not in arrays:  # a checkpoint of a release that did not time the parts
+        if "seconds" not in arrays:
             arrays["seconds"] = np.full((arrays["cost"].shape[2], 2), np.nan)
-        if arrays["cost"].ndim == 4:  # a release with one prediction rule (the mixture mean)
+        if arrays["cost"].ndim == 4:  # no prediction-rule axis: the mixture mean's costs
             arrays["cost"] = arrays["cost"][:, :, :, None]
         if "trajectory_error" not in arrays:
             arrays["trajectory_error"] = np.full(arrays["cost"].shape, np.nan)
-        if "task_metrics" not in arrays:  # a release without further offline metrics
+        if "task_metrics" not in arrays:
             arrays["task_metrics"] = np.zeros((*arrays["cost"].shape, 0))
         kw = {f.name: arrays[f.name] for f in dataclasses.fields(cls)}
         kw["completed"] = int(kw["completed"])

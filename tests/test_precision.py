@@ -115,8 +115,8 @@ def test_score_samples_far_from_the_data_stays_finite_like_scikit_learn():
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_pickling_keeps_the_precision_of_a_fitted_model(dtype):
     """pickle.loads(pickle.dumps(model)) (and deepcopy) computes as the original, in its
-    precision: a float64 BayesianProMP and BayesianGaussianMixture stay float64 (their JAX
-    arrays used to come back float32 in a process without x64, the entropies ~1e-5 apart)."""
+    precision: a float64 BayesianProMP and BayesianGaussianMixture stay float64 (JAX arrays
+    unpickled plainly in a process without x64 come back float32, the entropies ~1e-5 apart)."""
     import copy
     import pickle
 
