@@ -49,9 +49,8 @@ Backends
     ``"hybrid"``: both at once. A batch is split (``cpu_share``, or the caller's ``on_cpu``
     mask): the MJX part is dispatched first (JAX dispatch is asynchronous) and MuJoCo C
     pours the rest on the host's threads meanwhile, so a GPU host can pour at up to the sum
-    of the two rates (one H200 host: 21.6 + 20.0 pours/s, measured apart; the overlap on a
-    GPU is not measured yet). Each environment's counts are
-    exactly those of its backend (MJX float32 with caps, or MuJoCo C); the caps are
+    of the two rates (the measured rates: ``benchmarks/RESULTS.md``). Each environment's
+    counts are exactly those of its backend (MJX float32 with caps, or MuJoCo C); the caps are
     custom numerics, which MuJoCo C ignores.
 """
 
@@ -80,10 +79,8 @@ MJX_IMPLS = (None, "jax", "warp")
 CONTROL_DT = 0.02
 DURATION = 6.0
 # Physics presets of the evaluation pours (envs/physics.py). "default" is the physics the
-# databases were recorded with; the others trade fidelity for speed, measured by
-# benchmarks/physics_variants.py (envs/SCENE.md, "Cheaper physics"): on 24 database pours,
-# |in_mug - default| averages 0.7-0.9 (fast) and 1.2 (faster) balls against a chaos floor of
-# 0.6-0.8 (the default physics with commands moved by 1e-5 rad).
+# databases were recorded with; the others trade fidelity for speed (envs/SCENE.md, "Cheaper
+# physics": their counts and speeds, measured by benchmarks/physics_variants.py).
 PHYSICS_PRESETS = physics_config.PRESETS
 #: PouringEnv keywords that name a PhysicsConfig field under the scene's MJCF name
 _CAP_KEYWORDS = {"max_geom_pairs": "mjx_geom_pairs", "max_contact_points": "mjx_contact_points"}
@@ -370,10 +367,11 @@ class PouringEnv:
         ``physics.freeze_parked`` and ``n_active`` given, the particles from ``n_active`` on
         collide with nothing and float where they are parked (gravity compensated); the
         model's sizes, and so its states, are those of ``self.model`` either way. MuJoCo's
-        midphase is off unless ``physics.mujoco_flags`` has ``("midphase", "enable")``: on
-        this scene its bounding-volume trees cost more than they save, and the pours are the
-        same (envs/SCENE.md, "Midphase off"). ``self.model``, which MJX is given, has it as
-        MuJoCo's default (MJX has no midphase; MuJoCo Warp refuses the flag)."""
+        midphase is off unless ``physics.mujoco_flags`` has ``("midphase", "enable")``: it
+        only skips geom pairs that cannot touch, so the pours are the same without it, and on
+        this scene it does not pay for itself (envs/SCENE.md, "Midphase off", has the
+        measurements). ``self.model``, which MJX is given, has it as MuJoCo's default (MJX has
+        no midphase; MuJoCo Warp refuses the flag)."""
         frozen = (
             int(n_active)
             if self.physics.freeze_parked and n_active is not None and n_active < self.n_particles
@@ -521,7 +519,7 @@ class PouringEnv:
 
 
 #: (B, T) tilts, (B,) grasp heights -> (B, T, 6) commands; jitted: the demonstrator calls
-#: it every control step, and op-by-op dispatch of the vmapped kinematics cost ~25 ms each.
+#: it every control step, where op-by-op dispatch of the vmapped kinematics would dominate.
 _tilt_to_pose6_batch = jax.jit(jax.vmap(kinematics.tilt_to_pose6))
 
 
