@@ -338,7 +338,7 @@ _COMMANDS = {
 
 def _use_compilation_cache() -> None:
     """JAX's persistent compilation cache, so that each call of the console script does not
-    compile the BGMM again (about 2x faster from the second call). ``JAX_COMPILATION_CACHE_DIR``
+    compile the BGMM again (docs/session.md has the measured times). ``JAX_COMPILATION_CACHE_DIR``
     wins if set; otherwise ``$XDG_CACHE_HOME/bpromp-jax/jax`` (default ``~/.cache``)."""
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return  # JAX read it at import
