@@ -1,5 +1,6 @@
-"""benchmarks/gpu/reproduce.sh: the slice protocol of a long run on a time-limited device,
-run here with the MuJoCo C backend at its smallest."""
+"""benchmarks/gpu/: the slice protocol of a long run in time-limited jobs on an offline GPU node
+(reproduce.sh, run here with the MuJoCo C backend at its smallest) and warp-lang sent over
+consecutive jobs (pack_warp.sh, split_warp.py, setup_warp.sh)."""
 
 from __future__ import annotations
 
@@ -19,19 +20,19 @@ ARGS = ["1d", "--strategies", "random", "--repetitions", "1", "--iterations", "1
 ARGS += ["--test-contexts", "1"]
 
 
-def device_tree(tmp_path) -> Path:
-    """A working tree for the device scripts: the code (linked), none of the folders a
-    device call carries (.whl, .warpA, ...) that this checkout may hold."""
+def node_tree(tmp_path) -> Path:
+    """A working tree for the GPU node's scripts: the code (linked), none of the folders a job
+    carries (.whl, .warpA, ...) that this checkout may hold."""
     tree = tmp_path / "tree"
-    if not tree.exists():  # one tree per test, also for a test's later calls
+    if not tree.exists():  # one tree per test, also for a test's later jobs
         tree.mkdir()
         for name in ("benchmarks", "bpromp_jax", "envs", "pyproject.toml"):
             (tree / name).symlink_to(ROOT / name)
     return tree
 
 
-def device_env(tmp_path, **extra) -> dict[str, str]:
-    """This environment with the scripts' machine-wide folders (/tmp/site, /tmp/warp,
+def node_env(tmp_path, **extra) -> dict[str, str]:
+    """This environment with the scripts' node-wide folders (/tmp/site, /tmp/warp,
     /tmp/site_warp) moved under ``tmp_path``, the repository importable."""
     return dict(
         os.environ,
@@ -45,7 +46,7 @@ def device_env(tmp_path, **extra) -> dict[str, str]:
 
 
 def slice_(tmp_path, slice_s: int):
-    env = device_env(
+    env = node_env(
         tmp_path,
         BACKEND="cpu",
         RUN_DIR=str(tmp_path / "run"),
@@ -55,7 +56,7 @@ def slice_(tmp_path, slice_s: int):
     )
     return subprocess.run(
         ["bash", "benchmarks/gpu/reproduce.sh", *ARGS],
-        cwd=device_tree(tmp_path),
+        cwd=node_tree(tmp_path),
         env=env,
         capture_output=True,
         text=True,
@@ -73,23 +74,23 @@ def test_slices_run_to_completion_and_pack_one_file(tmp_path):
     # a slice far too short for the compile: the time limit is reported as such, status 0
     first = slice_(tmp_path, 2)
     assert first.returncode == 0, first.stderr[-2000:]
-    assert "slice ended (time limit); call again" in first.stdout
+    assert "slice ended (time limit); run the same job again" in first.stdout
     done = slice_(tmp_path, 400)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip().endswith("complete")
     assert {"config.json", "results.npz", "checkpoint.npz", "curves.png"} <= packed(tmp_path)
     with np.load(tmp_path / "run" / "results.npz") as z:
         assert int(z["completed"]) == 2 and np.all(np.isfinite(z["cost"]))
-    # a completed run called again resumes and stays complete (the protocol's last call)
+    # a completed run's job run again resumes and stays complete (the protocol's last job)
     again = slice_(tmp_path, 400)
     assert again.returncode == 0 and again.stdout.strip().endswith("complete"), again.stderr
 
 
 def test_a_failing_run_is_reported_as_a_failure(tmp_path):
-    env = device_env(tmp_path, RUN_DIR=str(tmp_path / "run"), OUT=str(tmp_path / "out"))
+    env = node_env(tmp_path, RUN_DIR=str(tmp_path / "run"), OUT=str(tmp_path / "out"))
     proc = subprocess.run(
         ["bash", "benchmarks/gpu/reproduce.sh", "1d", "--strategies", "bogus"],
-        cwd=device_tree(tmp_path),
+        cwd=node_tree(tmp_path),
         env=env,
         capture_output=True,
         text=True,
@@ -155,7 +156,7 @@ def test_split_warp_fits_every_call_and_keeps_every_byte(n_data, n_rest, room, f
     parts = {k: v for _, files in folders for k, v in files.items()}
     assert b"".join(parts[f"warp.so.xz.part{k}"] for k in range(len(parts) - 1)) == data
     assert parts["warp_rest.tar.xz"] == rest
-    # no call more than needed: every folder but the last is too full to take the rest
+    # no job more than needed: every folder but the last is too full to take the rest
     for i, (_, files) in enumerate(folders[:-1]):
         budget = room - (first_extra if i == 0 else 0)
         assert budget - sum(map(len, files.values())) < n_rest
@@ -177,7 +178,7 @@ def _source_setup_warp(cwd: Path, stage: Path, site: Path):
     )
 
 
-def test_warp_parts_assemble_over_consecutive_calls_and_are_checked(tmp_path):
+def test_warp_parts_assemble_over_consecutive_jobs_and_are_checked(tmp_path):
     payload = np.random.default_rng(0).bytes(200_000)
     src = tmp_path / "src"
     src.mkdir()
@@ -185,19 +186,19 @@ def test_warp_parts_assemble_over_consecutive_calls_and_are_checked(tmp_path):
     stage, site = tmp_path / "stage", tmp_path / "site"
     stage.mkdir()
     (stage / "warp.so.xz.part9").write_bytes(b"left by an earlier pack")  # not listed: ignored
-    calls = []
-    for folder in (".warpA", ".warpB", ".warpC"):  # each call carries one folder
-        call = tmp_path / f"call{folder}"
-        call.mkdir()
-        (src / folder).rename(call / folder)
-        calls.append(call)
-    first = _source_setup_warp(calls[0], stage, site)
-    assert "carry .warpB in the next call" in first.stderr
+    jobs = []
+    for folder in (".warpA", ".warpB", ".warpC"):  # each job carries one folder
+        job = tmp_path / f"job{folder}"
+        job.mkdir()
+        (src / folder).rename(job / folder)
+        jobs.append(job)
+    first = _source_setup_warp(jobs[0], stage, site)
+    assert "carry .warpB in the next job" in first.stderr
     assert str(site) not in first.stdout
-    second = _source_setup_warp(calls[1], stage, site)
-    assert "carry .warpC in the next call" in second.stderr
+    second = _source_setup_warp(jobs[1], stage, site)
+    assert "carry .warpC in the next job" in second.stderr
     assert str(site) not in second.stdout
-    third = _source_setup_warp(calls[2], stage, site)
+    third = _source_setup_warp(jobs[2], stage, site)
     assert "warp installed" in third.stdout, third.stderr
     assert f"PYTHONPATH={site}" in third.stdout
     assert (site / "warp" / "bin" / "warp.so").read_bytes() == payload
@@ -207,7 +208,7 @@ def test_warp_parts_assemble_over_consecutive_calls_and_are_checked(tmp_path):
     bad = tmp_path / "bad"
     bad.mkdir()
     _fake_warp_parts(bad, payload)
-    part = bad / ".warpB" / "warp.so.xz.part1"  # all folders in one call
+    part = bad / ".warpB" / "warp.so.xz.part1"  # all folders in one job
     data = bytearray(part.read_bytes())
     data[len(data) // 2] ^= 0xFF  # one flipped byte inside the compressed payload
     part.write_bytes(bytes(data))
@@ -250,7 +251,7 @@ def test_measure_records_every_part_when_one_times_out_and_one_is_skipped(tmp_pa
     fake = tmp_path / "nowarp" / "warp"
     fake.mkdir(parents=True)
     (fake / "__init__.py").write_text("raise ImportError('no warp-lang here')\n")
-    env = device_env(
+    env = node_env(
         tmp_path,
         TINY="1",
         LIMIT_S="1",
@@ -261,7 +262,7 @@ def test_measure_records_every_part_when_one_times_out_and_one_is_skipped(tmp_pa
     env["PYTHONPATH"] = f"{tmp_path / 'nowarp'}{os.pathsep}{ROOT}"
     proc = subprocess.run(
         ["bash", "benchmarks/gpu/measure.sh"],
-        cwd=device_tree(tmp_path),
+        cwd=node_tree(tmp_path),
         env=env,
         capture_output=True,
         text=True,

@@ -5,7 +5,7 @@
 #   mjx_warp  the same with MuJoCo Warp (impl="warp"; one part per CUDA graph mode of
 #             GRAPH_MODES and broad phase of BROADPHASES, default MJX's and MuJoCo Warp's
 #             choices), once warp-lang is installed
-#             (benchmarks/gpu/setup_warp.sh: .warpA, .warpB, ... in consecutive calls; before
+#             (benchmarks/gpu/setup_warp.sh: .warpA, .warpB, ... in consecutive jobs; before
 #             that the part is recorded as skipped, and everything else is measured);
 #   support1  mjx_jax's pours with a frictionless table and floor (--support-condim 1: their
 #             contacts join the capped condim-1 group, 507 instead of 1,307 constraint rows);
@@ -13,7 +13,7 @@
 #             warp-lang is installed;
 #   profile   where an MJX (JAX) step spends its time (benchmarks/profile_mjx.py);
 #   demonstrator  the closed-loop demonstrator over MJX (JAX implementation), the 2-D database's
-#             400 contexts in one call, against the MuJoCo C demonstrator on DEMO_COMPARE of
+#             400 contexts in one jitted call, against the MuJoCo C demonstrator on DEMO_COMPARE of
 #             them, evenly spread (benchmarks/bench_demonstrator.py).
 # Each part runs under its own time limit; a part that fails is recorded with its exit status
 # and the end of its log, and the others still run. The parts' reports and the device are
@@ -51,7 +51,7 @@ part() {  # part NAME LIMIT_S COMMAND...: its report in $parts_dir/NAME.json
 
 have_warp() {  # have_warp NAME: true with warp-lang importable, else NAME is recorded as skipped
   "$py" -c "import warp" 2> /dev/null && return 0
-  echo "warp-lang is not installed (carry .warpA, .warpB, ... in consecutive calls: benchmarks/gpu/pack_warp.sh)" \
+  echo "warp-lang is not installed (carry .warpA, .warpB, ... in consecutive jobs: benchmarks/gpu/pack_warp.sh)" \
     > "$parts_dir/$1.skipped"
   return 1
 }

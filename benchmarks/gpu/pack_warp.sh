@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
-# Packs warp-lang (MJX's Warp implementation) for a device whose calls carry at most 64 MiB
-# (the working tree, tracked and untracked-not-ignored files, plus the carried folders): the
+# Packs warp-lang (MJX's Warp implementation) for an offline GPU node whose jobs carry at most
+# 64 MiB (the working tree, tracked and untracked-not-ignored files, plus the carried folders): the
 # ~150 MB wheel without its CPU compiler (warp-clang.so), examples and tests, warp.so
 # xz-compressed (~81 MB), split over folders .warpA, .warpB, ... that travel with consecutive
-# calls of a warm machine. Each folder is sized to fit beside the tree at packing time (less
+# jobs on one node. Each folder is sized to fit beside the tree at packing time (less
 # MARGIN_MB, default 4, for results written meanwhile); .warpA also beside .whl (the MuJoCo
-# wheels of the first call). .warpA/warp_parts lists every folder's files. On the device,
-# `source benchmarks/gpu/setup_warp.sh` in each call; the call that completes the set installs it.
+# wheels of the first job). .warpA/warp_parts lists every folder's files. On the node,
+# `source benchmarks/gpu/setup_warp.sh` in each job; the job that completes the set installs it.
 # Usage: bash benchmarks/gpu/pack_warp.sh [VERSION]   (default: the warp-lang that the installed
 # mujoco-mjx[warp] pins; PYTHON names the interpreter that has it, default .venv/bin/python;
-# LIMIT_MB the device's carry limit in MiB, default 64)
+# LIMIT_MB a job's upload limit in MiB, default 64)
 set -euo pipefail
 version=${1:-$("${PYTHON:-.venv/bin/python}" -c "
 from importlib.metadata import requires

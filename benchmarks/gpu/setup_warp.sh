@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Device side of pack_warp.sh: collects the carried folders (.warpA in one call, .warpB in the
-# next, ...; /tmp survives between calls of a warm machine) and, once every file that
+# GPU node side of pack_warp.sh: collects the carried folders (.warpA in one job, .warpB in the
+# next, ...; /tmp survives between consecutive jobs on the node) and, once every file that
 # .warpA/warp_parts lists is there, unpacks warp into the site folder, checks warp.so's sha256
 # and puts it on PYTHONPATH (then `PouringEnv(..., impl="warp")` and `bench_sim.py --impl warp`
 # can run).
@@ -17,7 +17,7 @@ elif [ -f "$stage/warp_parts" ]; then
     [ -f "$stage/$name" ] || echo "$folder"
   done < "$stage/warp_parts" | head -n 1)
   if [ -n "$missing" ]; then
-    echo "setup_warp.sh: part(s) collected; carry $missing in the next call" >&2
+    echo "setup_warp.sh: part(s) collected; carry $missing in the next job" >&2
   else
     mkdir -p "$site" && tar -xJf "$stage/warp_rest.tar.xz" -C "$site" \
       && awk '$2 ~ /^warp\.so\.xz\.part/ {print $2}' "$stage/warp_parts" \

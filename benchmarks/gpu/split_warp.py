@@ -26,7 +26,7 @@ def split(data: bytes, rest: bytes, room: int, first_extra: int) -> list[tuple[s
     ``warp.so.xz.part<k>`` and ``rest`` whole as ``warp_rest.tar.xz``: each folder at most
     ``room`` bytes, the first at most ``room - first_extra`` (it travels beside ``.whl``)."""
     if room - first_extra < 1 or len(rest) > room:
-        raise ValueError(f"no room: {room} bytes per call, {first_extra} taken in the first")
+        raise ValueError(f"no room: {room} bytes per job, {first_extra} taken in the first")
     folders, offset, part = [], 0, 0
     for letter in string.ascii_uppercase:
         budget = room - (first_extra if letter == "A" else 0)
@@ -40,7 +40,7 @@ def split(data: bytes, rest: bytes, room: int, first_extra: int) -> list[tuple[s
         folders.append((f".warp{letter}", files))
         if offset >= len(data) and not rest:
             return folders
-    raise ValueError("more than 26 folders: raise the room per call")
+    raise ValueError("more than 26 folders: raise the room per job")
 
 
 def main(argv: list[str]) -> None:
@@ -64,7 +64,7 @@ def main(argv: list[str]) -> None:
     digest = hashlib.sha256((work / "warp.so").read_bytes()).hexdigest()
     (Path(".warpA") / "warp_so.sha256").write_text(digest + "\n")
     (Path(".warpA") / "warp_parts").write_text("\n".join(listing) + "\n")
-    print(f"tree {tree / 2**20:.1f} MiB, .whl {whl / 2**20:.1f} MiB; one call per folder:")
+    print(f"tree {tree / 2**20:.1f} MiB, .whl {whl / 2**20:.1f} MiB; one job per folder:")
     for folder, files in folders:
         print(f"  {folder}: {sum(map(len, files.values())) / 2**20:.1f} MiB")
 
