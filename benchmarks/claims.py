@@ -44,6 +44,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bpromp_jax.results import feasible_mask, feasible_mean, load_results, metric_table, run_arms
+
 #: the subsets of test contexts every claim is tested on
 SUBSETS = ("all", "feasible")
 #: bootstrap of the paired effect: resamples, interval, seed (fixed: the same table every time)
@@ -207,23 +209,12 @@ def holm(p_values: list[float]) -> list[float]:
 def arm_index(results: dict, name: str, rule: int) -> tuple[int, int] | None:
     """(strategy index, rule index) of the arm of ``name`` (a strategy as :func:`fitted_names`
     gives it) under rule index ``rule``, or None when the run does not pour it so."""
-    from benchmarks.active_learning import arms
-
     rules = [str(p) for p in results["predictions"]]
-    for label, s, p in arms(results):
+    for label, s, p in run_arms(results):
         head, _, arm_rule = label.partition("/")
         if head == name and (not arm_rule or arm_rule == rules[rule]):
             return s, p
     return None
-
-
-def feasible_mask(results: dict) -> np.ndarray:
-    """(R, M) whether each repetition's test context is feasible (no unavoidable cost)."""
-    cost = np.asarray(results["cost"])
-    unavoidable = results.get("unavoidable_cost")
-    if unavoidable is None:
-        return np.ones((cost.shape[1], cost.shape[-1]), bool)
-    return np.asarray(unavoidable) == 0
 
 
 def per_repetition(
@@ -232,8 +223,6 @@ def per_repetition(
     """(R, I) the metric of ``strategy``'s arm under rule index ``rule``, averaged over the
     test contexts of ``subset`` ("all" or "feasible"; NaN at stages that were not poured);
     None when the run has no such arm."""
-    from benchmarks.active_learning import feasible_mean
-
     found = arm_index(results, strategy, rule)
     if found is None:
         return None
@@ -442,18 +431,12 @@ def markdown(evaluations: list[dict], columns: list[str] | None = None) -> str:
     return "\n".join(lines)
 
 
-def _arms(results: dict) -> list[tuple[str, int, int]]:
-    from benchmarks.active_learning import arms
-
-    return arms(results)
-
-
 def _poured(results: dict) -> list[int]:
     """Evaluation indices at which every arm was poured at every repetition (some rule)."""
     cost = np.asarray(results["cost"], float)
     return [
         e for e in range(cost.shape[2])
-        if all(np.isfinite(cost[s, :, e, p]).all() for _, s, p in _arms(results))
+        if all(np.isfinite(cost[s, :, e, p]).all() for _, s, p in run_arms(results))
     ]  # fmt: skip
 
 
@@ -465,11 +448,9 @@ def best_configuration(results: dict, subset: str = "all", alpha: float = 0.05) 
     n_demos = np.asarray(results["n_demos"])
     stages = [e for e in _poured(results) if n_demos[e] >= 3]
     per_arm = {}
-    for label, s, p in _arms(results):
+    for label, s, p in run_arms(results):
         values = np.asarray(results["cost"], float)[s, :, :, p][:, stages]  # (R, stages, M)
         if subset == "feasible":
-            from benchmarks.active_learning import feasible_mean
-
             per_arm[label] = np.nanmean(feasible_mean(values, feasible_mask(results)), axis=1)
         else:
             per_arm[label] = values.mean(axis=(1, 2))
@@ -521,7 +502,7 @@ def metric_correlations(results: dict, subset: str = "feasible") -> dict:
     out = {}
     for name, values in metrics.items():
         xs, ys = [], []
-        for _, s, p in _arms(results):
+        for _, s, p in run_arms(results):
             for e in _poured(results):
                 xs.append(values[s, :, e, p][mask])
                 ys.append(cost[s, :, e, p][mask])
@@ -530,42 +511,6 @@ def metric_correlations(results: dict, subset: str = "feasible") -> dict:
         rho = spearmanr(x[ok], y[ok]).statistic if ok.sum() > 2 else float("nan")
         out[name] = {"spearman": float(rho), "samples": int(ok.sum())}
     return out
-
-
-def metric_table(results: dict, metric: str = "cost", subset: str = "all") -> str:
-    """Mean (std over repetitions) of ``metric`` per (strategy, rule) at every poured stage;
-    ``subset`` "all", "feasible", "infeasible" (test contexts by their unavoidable cost) or
-    "minus_demonstrator" (the cost minus the demonstrator's at the same context)."""
-    from benchmarks.active_learning import feasible_mean
-
-    values = np.asarray(results[metric], float)  # (S, R, I, P, M)
-    feasible = feasible_mask(results)  # (R, M)
-    if subset == "minus_demonstrator":
-        per = np.mean(values - np.asarray(results["reference_cost"])[:, None, None], axis=-1)
-    elif subset in ("feasible", "infeasible"):
-        keep = feasible if subset == "feasible" else ~feasible
-        if not keep.any():
-            return ""
-        per = np.moveaxis(feasible_mean(np.moveaxis(values, 1, 0), keep), 0, 1)
-    else:
-        per = np.mean(values, axis=-1)  # (S, R, I, P)
-    n_demos = np.asarray(results["n_demos"]).tolist()
-    arms = _arms(results)
-    done = [
-        e
-        for e in range(len(n_demos))
-        if all(np.isfinite(per[s, :, e, p]).any() for _, s, p in arms)
-    ]
-    lines = ["| strategy | " + " | ".join(str(n_demos[e]) for e in done) + " |"]
-    lines.append("| --- | " + " | ".join("---" for _ in done) + " |")
-    digits = 2 if metric == "cost" else 3
-    for label, s, p in arms:
-        cells = [
-            f"{np.nanmean(per[s, :, e, p]):.{digits}f} ({np.nanstd(per[s, :, e, p]):.{digits}f})"
-            for e in done
-        ]
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
 
 
 def border_share(results: dict) -> dict:
@@ -605,7 +550,7 @@ def compare_runs(
         raise ValueError("the runs have different seeds: their repetitions are not paired")
     if not np.array_equal(a["test_contexts"], b["test_contexts"]):
         raise ValueError("the runs have different test contexts")
-    arms_a, labels_b = _arms(a), {label: (s, p) for label, s, p in _arms(b)}
+    arms_a, labels_b = run_arms(a), {label: (s, p) for label, s, p in run_arms(b)}
     if versus is not None:
         names = [str(s) for s in b["strategies"]]
         if versus not in names:
@@ -698,11 +643,11 @@ def load_blocks(run: Path, partial: bool = False) -> tuple[Path, list[dict]]:
         done = [f for f in folders if f not in missing]
         if not done:
             raise SystemExit(f"error: {run}: no block is complete")
-        return run, [experiment.load_results(f / experiment.RESULTS) for f in done]
+        return run, [load_results(f / experiment.RESULTS) for f in done]
     path = run / experiment.RESULTS if run.is_dir() else run
     if not path.is_file():
         raise SystemExit(f"error: {path} not found (is the run complete?)")
-    return path, [experiment.load_results(path)]
+    return path, [load_results(path)]
 
 
 def _load(run: Path) -> tuple[Path, dict]:
