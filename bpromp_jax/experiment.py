@@ -19,7 +19,8 @@ The state (:class:`RunState`, NumPy) is checkpointed atomically after every eval
 :func:`run` with ``resume=True`` continues from the checkpoint to the same final results
 as an uninterrupted run (every random draw derives from the seed and the evaluation index).
 The library knows nothing about the simulator: ``task.evaluate`` and ``task.demonstrate``
-are callbacks (``benchmarks/active_learning.py`` wires in ``envs.pouring``).
+are callbacks (``envs.pouring_task`` builds the pouring task's); :mod:`bpromp_jax.results`
+reads a finished run back.
 
 An *arm* is a strategy spec ``name[@beta_0][/rule]`` (:func:`parse_strategy`): the strategy, the
 mean-precision prior of its BGMM (a number or ``auto``; default the run's) and the one prediction
@@ -35,6 +36,10 @@ import dataclasses
 import functools
 import itertools
 import json
+import os
+import pickle
+import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -46,10 +51,12 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from numpy.typing import ArrayLike
 
-from bpromp_jax import acquisition, entropy, io, predictive
+from bpromp_jax import acquisition, entropy, io, predictive, watchdog
+from bpromp_jax import results as run_results
 from bpromp_jax.acquisition import BORDER_FRACTION
+from bpromp_jax.results import load_results as load_results
 from bpromp_jax.strategies import make_strategy
-from bpromp_jax.validation import check_box, check_int
+from bpromp_jax.validation import check_box, check_density_weight, check_int, check_seed
 
 Array = jax.Array
 
@@ -185,8 +192,11 @@ class ExperimentConfig:
             raise ValueError(f"n_initial must be >= 2 (K = N - 1 >= 1), got {self.n_initial}")
         if self.n_iterations < 0:
             raise ValueError(f"n_iterations must be >= 0, got {self.n_iterations}")
+        check_seed(self.seed)
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
+        if self.density_weight is not None:
+            check_density_weight(self.density_weight)
         if self.max_components < 1:
             raise ValueError("max_components must be >= 1")
         check_int("batch", self.batch, 1)
@@ -277,6 +287,8 @@ class Task:
         task_metrics: ``(repetitions (B,), test indices (B,), weights (B, D_w)) -> (B, Q)``,
             further offline metrics (e.g. the pouring task's peak-tilt errors), or None.
         task_metric_names: the Q names of ``task_metrics``' columns.
+        strategy_options: keyword arguments the task gives ``make_strategy``, keyed by
+            strategy name (e.g. the lookahead's ProMP basis); ``run``'s own take precedence.
         metadata: anything JSON-serialisable to store with the results.
     """
 
@@ -293,6 +305,7 @@ class Task:
     trajectory_error: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None
     task_metrics: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None
     task_metric_names: tuple[str, ...] = ()
+    strategy_options: dict = dataclasses.field(default_factory=dict)
     metadata: dict = dataclasses.field(default_factory=dict)
 
     def per_repetition(self, n_repetitions: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -738,11 +751,9 @@ def advance(
         raise FloatingPointError(f"non-finite predicted weights at evaluation {e}")
     # one (strategy, rule) arm per rule an arm is poured with for the BGMM strategies, one for
     # the others: their prediction does not depend on the rule, so it is poured once and shared
-    arms = [
-        (s, p)
-        for s, st in enumerate(strategies)
-        for p in (config.rules_of(s) if uses_predictions(st) else (0,))
-    ]
+    labels = [s if isinstance(s, str) else s.name for s in config.strategies]
+    with_rules = [uses_predictions(st) for st in strategies]
+    arms = [(a.strategy, a.rule) for a in run_results.arms(labels, config.predictions, with_rules)]
     weights = np.stack([predicted[s, :, p] for s, p in arms])  # (A, R, M, D_w)
     flat = weights.reshape(-1, weights.shape[-1])  # batch order (arm, repetition, test context)
     test_rep = np.tile(np.repeat(np.arange(n_r), m), len(arms))
@@ -839,27 +850,153 @@ def run(
     devices: Sequence[jax.Device] | None = None,
     progress: bool = True,
     strategy_options: dict | None = None,
+    stall_timeout: float | None = None,
 ) -> RunState:
     """Run (or resume) an experiment, checkpointing into ``out_dir`` after every evaluation.
 
     Args:
+        task: the :class:`Task`, or a callable that builds it (called once in the process that
+            runs the evaluations, after the checks of ``out_dir``).
         out_dir: gets ``config.json``, ``checkpoint.npz`` and, when complete, ``results.npz``.
         resume: continue from ``out_dir/checkpoint.npz`` (its configuration must equal this
             one); without it an existing checkpoint is an error (nothing is overwritten).
         stop_after: stop after this many evaluations in this call (to split long runs; the
             run then resumes like an interrupted one).
         devices: shard repetitions across these devices (default: all of ``jax.devices()``).
-        strategy_options: per-strategy keyword arguments for ``make_strategy``.
+        strategy_options: per-strategy keyword arguments for ``make_strategy``, over the
+            task's own (``Task.strategy_options``).
+        stall_timeout: > 0: run in a child process (:mod:`bpromp_jax.watchdog`; ``task`` a
+            picklable callable, ``devices`` None), killed and restarted from the checkpoint when
+            no evaluation finishes for this many seconds; an exception it raises is raised
+            here (its class where this process can import it). None or 0: in this process.
     Returns:
         the final (or, with ``stop_after``, the partial) :class:`RunState`.
     Raises:
         bpromp_jax.io.FolderInUse: another process is running in ``out_dir``.
+        FileExistsError, OSError, ValueError: :func:`check_run_folder`.
+        ConfigurationMismatch: ``resume`` of a checkpoint another configuration wrote.
     """
-    task.validate(config)
-    strategies = build_strategies(config, task.n_context, strategy_options)
+    check_int("stop_after", stop_after, 1, allow_none=True)
+    stall_s = watchdog.check_stall_timeout(stall_timeout)
     out = Path(out_dir)
+    if stall_s:
+        return _run_supervised(
+            config, task, out, resume, stop_after, devices, progress, strategy_options, stall_s
+        )
     with io.folder_lock(out):  # one process writes a run's folder at a time
+        check_run_folder(out, resume)
+        task = task if isinstance(task, Task) else task()
+        task.validate(config)
+        options = {
+            name: {**task.strategy_options.get(name, {}), **(strategy_options or {}).get(name, {})}
+            for name in {*task.strategy_options, *(strategy_options or {})}
+        }
+        strategies = build_strategies(config, task.n_context, options)
         return _run_locked(config, task, out, strategies, resume, stop_after, devices, progress)
+
+
+def check_run_folder(out_dir: str | Path, resume: bool = False) -> None:
+    """What :func:`run` checks of ``out_dir`` before any work.
+
+    Raises:
+        OSError: the folder cannot be made or written.
+        FileExistsError: it holds a run (a checkpoint or results) and ``resume`` is False, or
+            results without a checkpoint and ``resume`` is True.
+        ValueError: ``resume`` with a checkpoint that cannot be read.
+    """
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out):
+            pass
+    except OSError as e:
+        raise OSError(f"output folder {out} cannot be written: {e}") from None
+    ckpt, results = out / CHECKPOINT, out / RESULTS
+    if (ckpt.exists() or results.exists()) and not resume:
+        raise FileExistsError(
+            f"{out} holds a run: pass resume=True (--resume) to continue it, or use another "
+            "output folder"
+        )
+    if resume and results.exists() and not ckpt.exists():
+        raise FileExistsError(f"{out} holds results but no checkpoint; use another output folder")
+    if resume and ckpt.exists():
+        _read_checkpoint(ckpt)
+
+
+def _read_checkpoint(ckpt: Path) -> tuple[dict, dict]:
+    """(arrays, recorded configuration) of a checkpoint; ValueError naming a damaged one."""
+    try:
+        arrays = io.load_npz(ckpt)
+        return arrays, json.loads(str(arrays.pop("config_json")))
+    except Exception as e:  # a zip, pickle, key or JSON error: not a checkpoint
+        raise ValueError(
+            f"{ckpt} cannot be read ({type(e).__name__}: {e}); it is damaged: move it away "
+            "and run again without resume to start over"
+        ) from None
+
+
+#: JAX settings the watchdog's child takes over from the process that starts it
+_CHILD_JAX_SETTINGS = ("jax_enable_x64", "jax_cpu_enable_async_dispatch")
+
+
+def _run_supervised(
+    config, task, out, resume, stop_after, devices, progress, strategy_options, stall_s
+) -> RunState:
+    """:func:`run` in a child process under :func:`bpromp_jax.watchdog.supervise`."""
+    if devices is not None:
+        raise ValueError("devices cannot be handed to the watchdog's child: pass devices=None")
+    with io.folder_lock(out):  # refuse here, at once, what the child would
+        check_run_folder(out, resume)
+    job = {
+        "config": config,
+        "task": task,
+        "out": str(out),
+        "stop_after": stop_after,
+        "progress": progress,
+        "strategy_options": strategy_options,
+        "jax": {name: jax.config.read(name) for name in _CHILD_JAX_SETTINGS},
+    }
+    try:
+        payload = pickle.dumps(job)
+    except (pickle.PicklingError, AttributeError, TypeError) as e:
+        raise ValueError(
+            "with a stall_timeout the task must be a picklable callable that builds the Task "
+            f"in the child process (e.g. envs.task.PouringTaskOptions): {e}"
+        ) from None
+    with tempfile.TemporaryDirectory(prefix="bpromp-run-") as folder:
+        job_path = Path(folder) / "job.pkl"
+        job_path.write_bytes(payload)
+        # the child imports what this process can (the task's module among them)
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+        code = "import sys; from bpromp_jax.experiment import _run_job; _run_job(sys.argv[1])"
+        cmd = [sys.executable, "-c", code, str(job_path)]
+        status = watchdog.supervise(cmd, out / CHECKPOINT, stall_s, env=env)
+        watchdog.raise_recorded(Path(folder) / "error.json")
+    if status != 0:
+        raise RuntimeError(f"the run's process in {out} ended with exit status {status}")
+    arrays, _ = _read_checkpoint(out / CHECKPOINT)
+    return RunState.from_arrays(arrays)
+
+
+def _run_job(path: str) -> None:
+    """The watchdog's child: the job :func:`_run_supervised` wrote at ``path``, resuming
+    (the parent checked the folder); an exception is recorded beside it for the parent."""
+    job = pickle.loads(Path(path).read_bytes())
+    for name, value in job["jax"].items():
+        jax.config.update(name, value)
+    try:
+        run(
+            job["config"],
+            job["task"],
+            job["out"],
+            resume=True,
+            stop_after=job["stop_after"],
+            progress=job["progress"],
+            strategy_options=job["strategy_options"],
+        )
+    except Exception as e:
+        watchdog.record_exception(Path(path).parent / "error.json", e)
+        raise SystemExit(3) from None
 
 
 def _run_locked(config, task, out, strategies, resume, stop_after, devices, progress) -> RunState:
@@ -874,14 +1011,7 @@ def _run_locked(config, task, out, strategies, resume, stop_after, devices, prog
                 f"{ckpt} exists: pass resume=True (--resume) to continue it, or use another "
                 "output folder"
             )
-        try:
-            arrays = io.load_npz(ckpt)
-            saved = json.loads(str(arrays.pop("config_json")))
-        except Exception as e:  # a zip, pickle, key or JSON error: not a checkpoint
-            raise ValueError(
-                f"{ckpt} cannot be read ({type(e).__name__}: {e}); it is damaged: move it away "
-                "and run again without resume to start over"
-            ) from None
+        arrays, saved = _read_checkpoint(ckpt)
         wanted = json.loads(json.dumps(record))
         if saved != wanted:
             diff = _differences(saved, wanted)
@@ -936,35 +1066,3 @@ def results_arrays(config: ExperimentConfig, task: Task, state: RunState) -> dic
         "bounds": task.bounds,
         "config_json": json.dumps(_config_record(config, task)),
     }
-
-
-def load_results(path: str | Path) -> dict:
-    """A results (or checkpoint) file: arrays plus ``config`` parsed from JSON.
-
-    Files of runs with one prediction rule and no trajectory metric get the rule axis
-    (``cost`` (S, R, I + 1, 1, M), ``predictions`` ["mixture_mean"]) and a NaN
-    ``trajectory_error``; files of runs with one shared test set get it per repetition
-    (``test_contexts`` (R, M, D_c), ``reference_cost`` and ``unavoidable_cost`` (R, M)), and
-    files without further offline metrics an empty ``task_metrics`` (..., 0): every results
-    file reads the same way.
-    """
-    arrays = io.load_npz(path)
-    arrays["config"] = json.loads(str(arrays.pop("config_json")))
-    if arrays["cost"].ndim == 4:
-        arrays["cost"] = arrays["cost"][:, :, :, None]
-        arrays.setdefault("predictions", np.array(["mixture_mean"]))
-    if "trajectory_error" not in arrays:
-        arrays["trajectory_error"] = np.full(arrays["cost"].shape, np.nan)
-    if "eval_at" not in arrays and "n_demos" in arrays:
-        arrays["eval_at"] = arrays["n_demos"]
-    if "task_metrics" not in arrays:
-        arrays["task_metrics"] = np.zeros((*arrays["cost"].shape, 0))
-    arrays.setdefault("task_metric_names", np.array([], dtype=str))
-    # one set of test contexts shared by every repetition (older runs): one per repetition
-    n_r, tests = arrays["cost"].shape[1], arrays.get("test_contexts")
-    if tests is not None and tests.ndim == 2:
-        arrays["test_contexts"] = np.broadcast_to(tests, (n_r, *tests.shape))
-        for name in ("reference_cost", "unavoidable_cost"):
-            if name in arrays:
-                arrays[name] = np.broadcast_to(arrays[name], (n_r, tests.shape[0]))
-    return arrays

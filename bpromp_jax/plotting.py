@@ -6,14 +6,15 @@ Matplotlib only (Agg-safe: no window is opened); every file is written atomicall
 from __future__ import annotations
 
 import io as _io
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from bpromp_jax import io
+from bpromp_jax.results import strategy_name
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -50,7 +51,7 @@ def arm_styles(strategies: Sequence[str]) -> list[tuple[str, str]]:
     the strategy's label and the spec's suffix ("Ours@0.01/top_component")."""
     styles, extra = [], iter(ARM_COLORS * (1 + len(strategies) // len(ARM_COLORS)))
     for spec in strategies:
-        name = spec.partition("/")[0].partition("@")[0]
+        name = strategy_name(spec)
         if spec in COLORS:
             styles.append((LABELS[spec], COLORS[spec]))
         else:
@@ -253,6 +254,35 @@ def describe_context(names: Sequence[str], context: Sequence[float]) -> str:
     return ", ".join(f"{n} = {v:.4g}" for n, v in zip(names, context, strict=True))
 
 
+def draw_request(
+    fig: Figure,
+    ax: Axes,
+    grid: np.ndarray,
+    values: np.ndarray,
+    demos: np.ndarray,
+    query: np.ndarray | None,
+    names: Sequence[str],
+    marginal: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> None:
+    """One Fig. 7 panel on ``ax`` of ``fig``: for D_c = 1 the entropy curve
+    (:func:`draw_entropy_curve`), for D_c = 2 the map (:func:`draw_entropy_map`) with the
+    context marginal's components and a colour bar.
+
+    Args:
+        grid: (G, D_c) contexts (D_c = 2: a full tensor grid); values: (G,) H_lower there.
+        demos: (n, D_c) the demonstrated contexts; query: (D_c,) the next one, or None.
+        names: D_c axis labels.
+        marginal: D_c = 2: (weights (K,), locations (K, 2), scales (K, 2, 2)) of the context
+            marginal's Student-t components, or None.
+    """
+    if len(names) == 1:
+        draw_entropy_curve(ax, grid, values, demos, query, names[0])
+        return
+    parts = [None] * 3 if marginal is None else [np.asarray(m, dtype=float) for m in marginal]
+    im = draw_entropy_map(ax, grid, values, demos, query, *parts, labels=names)
+    fig.colorbar(im, ax=ax, label="H_lower")
+
+
 def plot_next_request(
     model: BayesianProMP,
     grid: np.ndarray,
@@ -279,25 +309,14 @@ def plot_next_request(
 
     demos, dc = model.contexts_, len(names)
     fig = Figure(figsize=(5.2, 4.2) if dc <= 2 else (4.0 * dc, 3.4), layout="constrained")
-    if dc == 1:
-        ax = fig.subplots()
-        draw_entropy_curve(ax, grid, values, demos, query, names[0])
-    elif dc == 2:
-        ax = fig.subplots()
-        with jax.enable_x64(model.model_.schur.dtype == np.float64):  # the fit's precision
-            marginal = jax.device_get(context_marginal(model.model_))
-        im = draw_entropy_map(
-            ax,
-            grid,
-            values,
-            demos,
-            query,
-            np.exp(np.asarray(marginal.log_weights, dtype=float)),
-            np.asarray(marginal.locations, dtype=float),
-            np.asarray(marginal.scales, dtype=float),
-            labels=names,
-        )
-        fig.colorbar(im, ax=ax, label="H_lower")
+    if dc <= 2:
+        marginal = None
+        if dc == 2:
+            with jax.enable_x64(model.model_.schur.dtype == np.float64):  # the fit's precision
+                found = jax.device_get(context_marginal(model.model_))
+            weights = np.exp(np.asarray(found.log_weights, dtype=float))
+            marginal = (weights, found.locations, found.scales)
+        draw_request(fig, fig.subplots(), grid, values, demos, query, names, marginal)
     else:  # no map for D_c > 2: H_lower along each axis through the query
         axes = fig.subplots(1, dc)
         n = round(len(grid) ** (1 / dc))
@@ -314,6 +333,74 @@ def plot_next_request(
             )
     fig.suptitle(f"{len(demos)} demonstrations; next: " + describe_context(names, query))
     return fig
+
+
+def plot_run_requests(
+    results: Mapping[str, Any],
+    names: Sequence[str],
+    strategy: str = "ours",
+    n_panels: int = 3,
+) -> Figure | None:
+    """Fig. 7 of a run (:func:`bpromp_jax.results.load_results`): in repetition 0, the first
+    ``n_panels`` requests of ``strategy`` (else the run's first strategy), each a
+    :func:`draw_request` panel of the BGMM fitted to the demonstrations before it (the entropy
+    maps and context marginals the run keeps). None for D_c > 2 (no map).
+
+    Args:
+        results: ``strategies`` (S,), ``n_demos`` (I,), ``entropy_grid`` (E, D_c),
+            ``entropy_map`` (S, I, E), ``X`` (S, R, N_max, d), ``next_context`` (S, R, I, D_c),
+            ``marginal_weights`` (S, I, K), ``marginal_means`` (S, I, K, D_c),
+            ``marginal_scales`` (S, I, K, D_c, D_c).
+        names: the D_c axis labels.
+    """
+    from matplotlib.figure import Figure
+
+    grid = np.asarray(results["entropy_grid"])
+    dc = grid.shape[1]
+    if dc > 2:
+        return None
+    strategies = [str(s) for s in results["strategies"]]
+    s = strategies.index(strategy) if strategy in strategies else 0
+    n_init = int(results["n_demos"][0])
+    n_panels = min(n_panels, results["mean_entropy"].shape[-1])
+    fig = Figure(figsize=(4.2 * n_panels, 3.6), layout="constrained")
+    for i, ax in enumerate(np.atleast_1d(fig.subplots(1, n_panels))):
+        n = n_init + i
+        marginal = None
+        if dc == 2:
+            marginal = tuple(results[f"marginal_{k}"][s, i] for k in ("weights", "means", "scales"))
+        demos, query = results["X"][s, 0, :n, :dc], results["next_context"][s, 0, i]
+        draw_request(fig, ax, grid, results["entropy_map"][s, i], demos, query, names, marginal)
+        ax.set_title(f"iteration {i + 1}: {n} demonstrations")
+    return fig
+
+
+def save_run_figures(
+    results: Mapping[str, Any], out_dir: str | Path, names: Sequence[str], title: str = ""
+) -> list[Path]:
+    """A run's figures in ``out_dir``: ``curves.{png,pdf}`` (Figs. 4-6,
+    :func:`plot_learning_curves`, titled ``title``) and, for D_c <= 2,
+    ``context_map.{png,pdf}`` (Fig. 7, :func:`plot_run_requests` with axis labels ``names``).
+    Returns the paths written."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig = plot_learning_curves(
+        results["n_demos"],
+        results["mean_entropy"],
+        results["cost"],
+        [str(s) for s in results["strategies"]],
+        title=title,
+        predictions=[str(p) for p in results["predictions"]],
+        trajectory_error=results["trajectory_error"],
+        reference_cost=results.get("reference_cost"),
+    )
+    paths = save_figure(fig, Path(out_dir) / "curves")
+    plt.close(fig)
+    fig = plot_run_requests(results, names)
+    return paths + ([] if fig is None else save_figure(fig, Path(out_dir) / "context_map"))
 
 
 def plot_prediction(

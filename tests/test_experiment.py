@@ -9,7 +9,6 @@ task with the smallest sizes.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import os
@@ -300,6 +299,10 @@ def test_bad_configurations_raise():
         experiment.ExperimentConfig(n_initial=1)
     with pytest.raises(ValueError, match="dtype"):
         experiment.ExperimentConfig(dtype="float16")
+    with pytest.raises(ValueError, match="seed must be at most 2\\^32 - 1"):
+        experiment.ExperimentConfig(seed=2**32)
+    with pytest.raises(ValueError, match="density_weight must be a finite number >= 0"):
+        experiment.ExperimentConfig(density_weight=-1.0)
     with pytest.raises(ValueError, match="repeat"):
         experiment.ExperimentConfig(strategies=("ours", "ours"))
     task = synthetic_task(n_candidates=4)
@@ -360,14 +363,14 @@ def cli(*args):
     "args, match",
     [
         (["--strategies", "ours,bogus"], "unknown strategy"),
-        (["--repetitions", "0"], "--repetitions must be >= 1"),
-        (["--initial", "1"], "--initial must be >= 2"),
+        (["--repetitions", "0"], "n_repetitions must be >= 1"),
+        (["--initial", "1"], "n_initial must be >= 2"),
         (["--data-dir", "/nonexistent/db"], "not found"),
-        (["--backend", "hybrid", "--cpu-share", "1.5"], r"--cpu-share must lie in \[0, 1\]"),
-        (["--prediction", "mixture_mean,median"], r"unknown --prediction \['median'\]"),
-        (["--prediction", "top_component,top_component"], "repeats a rule"),
+        (["--backend", "hybrid", "--cpu-share", "1.5"], r"cpu_share must lie in \[0, 1\]"),
+        (["--prediction", "mixture_mean,median"], "unknown prediction 'median'"),
+        (["--prediction", "top_component,top_component"], "predictions repeat"),
         (["--eval-at", "2,x"], "entry 'x' is not an integer"),
-        (["--eval-at", "2,23"], r"--eval-at: eval_at stages \[23\] lie outside \[2, 22\]"),
+        (["--eval-at", "2,23"], r"eval_at stages \[23\] lie outside \[2, 22\]"),
         (["--eval-at", "5,3"], "strictly increasing"),
         (["--eval-at", "3,3"], "strictly increasing"),
         (["--mean-precision-prior", "-1"], "mean_precision_prior must be a number > 0"),
@@ -381,36 +384,58 @@ def cli(*args):
         (["--strategies", "ours,ours@1"], "fit one strategy at one prior twice"),
         (["--mean-precision-prior", "inf"], "mean_precision_prior must be a number > 0"),
         (["--blocks", "0"], "--blocks must be >= 1"),
-        (["--seed", "-1"], r"--seed must lie in \[0, 4294967295\)"),
-        (["--seed", str(2**64)], "--seed must lie in"),
-        (["--test-seed", "-1"], "--test-seed must lie in"),
-        (["--test-contexts", "500"], "--test-contexts 500: .* do not fit apart"),
-        (["--backend", "hybrid", "--cpu-share", "nan"], "--cpu-share must lie in"),
-        (["--reference-demos", "0"], "--reference-demos must be >= 1"),
+        (["--seed", "-1"], "seed must be an integer >= 0, got -1"),
+        (["--seed", str(2**64)], "seed must be at most 2\\^32 - 1"),
+        (["--test-seed", "-1"], "test_seed must be an integer >= 0"),
+        (["--test-contexts", "500"], "test_contexts 500: .* do not fit apart"),
+        (["--backend", "hybrid", "--cpu-share", "nan"], "cpu_share must lie in"),
+        (["--reference-demos", "0"], "reference_demos must be an integer >= 1"),
         (["--strategies", "ours,ours"], r"strategies repeat: \('ours', 'ours'\)"),
-        (["--initial", "200"], "database holds 100 contexts, fewer than --initial"),
-        (["--stop-after", "-1"], "--stop-after must be >= 1"),
-        (["--density-weight", "-1"], "--density-weight must be a finite number >= 0"),
-        (["--density-weight", "inf"], "--density-weight must be a finite number >= 0"),
-        (["--batch", "0"], "--batch must be >= 1"),
-        (["--backend", "mjx", "--freeze-parked"], "--freeze-parked acts on MuJoCo C pours only"),
+        (["--initial", "200"], "database holds 100 contexts, fewer than the 220"),
+        (["--stop-after", "-1"], "--stop-after must be an integer >= 1"),
+        (["--density-weight", "-1"], "density_weight must be a finite number >= 0"),
+        (["--density-weight", "inf"], "density_weight must be a finite number >= 0"),
+        (["--batch", "0"], "batch must be an integer >= 1"),
+        (["--backend", "mjx", "--freeze-parked"], "freeze_parked acts on MuJoCo C pours only"),
         (
             ["--backend", "mjx", "--one-rollout-per-pour"],
-            "--one-rollout-per-pour acts on MuJoCo C pours only",
+            "one_rollout_per_pour acts on MuJoCo C pours only",
         ),
-        (["--sleep"], "--sleep needs --one-rollout-per-pour"),
+        (["--sleep"], "sleep needs one_rollout_per_pour"),
         (
             ["--backend", "hybrid", "--cpu-share", "0", "--freeze-parked"],
-            "--freeze-parked acts on MuJoCo C pours only; --backend hybrid at this --cpu-share",
+            "freeze_parked acts on MuJoCo C pours only; backend 'hybrid' at this cpu_share",
         ),
-        (["--stall-timeout", "-5"], "--stall-timeout must be >= 0"),
-        (["--stall-timeout", "nan"], "--stall-timeout must be >= 0"),
+        (["--stall-timeout", "-5"], "stall_timeout must be a finite number >= 0"),
+        (["--stall-timeout", "nan"], "stall_timeout must be a finite number >= 0"),
     ],
 )
-def test_cli_rejects_bad_configuration_before_any_work(tmp_path, args, match):
-    with pytest.raises(SystemExit, match=match):
+def test_cli_rejects_bad_configuration_before_any_work(tmp_path, capsys, args, match):
+    """One line on stderr naming the problem (ExperimentConfig's, the task's, the folder's or
+    a command-line option's), exit status 2, nothing run."""
+    with pytest.raises(SystemExit, match=match) as stop:
         cli("--out", str(tmp_path / "o"), *args)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and err[0] == str(stop.value)
     assert not (tmp_path / "o" / "checkpoint.npz").exists()
+
+
+@pytest.mark.parametrize("watchdog", [["--stall-timeout", "0"], []])
+def test_the_script_ends_a_bad_configuration_in_one_line(tmp_path, watchdog):
+    """docs/experiments.md's promise, as typed: ``--quick --mean-precision-prior inf`` (in
+    process or under the watchdog) ends before any work with one line on stderr, status 2."""
+    out = tmp_path / "o"
+    argv = ["--quick", "--mean-precision-prior", "inf", *watchdog, "--out", str(out)]
+    script = ROOT / "benchmarks" / "active_learning.py"
+    done = subprocess.run(
+        [sys.executable, str(script), *argv], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip().splitlines() == [
+        "error: mean_precision_prior must be a number > 0, None or 'auto', got inf"
+    ]
+    assert done.stdout == "" and not out.exists()
 
 
 def test_cli_never_overwrites_or_misreads_a_run(tmp_path):
@@ -472,41 +497,6 @@ def test_cli_tiny_pouring_run_writes_results_and_figures(tmp_path):
     assert json.loads((out / "summary.json").read_text())["_run"]["command"] == "python typed"
 
 
-def test_hybrid_backend_pours_whole_repetitions_with_mujoco_c(monkeypatch, x64):
-    """--backend hybrid: the evaluation batch (strategy, repetition, test context) goes to
-    MuJoCo C exactly for the last round(cpu_share * R) repetitions, for every strategy and test
-    context, so strategies compared within a repetition share their physics."""
-    from benchmarks import active_learning as al
-    from envs import pouring
-
-    np.testing.assert_array_equal(al.cpu_repetitions("cpu", 4, 0.5), [0, 1, 2, 3])
-    assert al.cpu_repetitions("mjx", 4, 0.5).size == 0
-    np.testing.assert_array_equal(al.cpu_repetitions("hybrid", 20, 0.4), np.arange(12, 20))
-    np.testing.assert_array_equal(al.cpu_repetitions("hybrid", 4, 0.0), [])
-    seen = {}
-
-    def fake_rollout(self, contexts, trajectories, on_cpu=None):
-        seen["on_cpu"] = on_cpu
-        return pouring.RolloutResult(*[np.zeros(len(contexts), int)] * 6, None)
-
-    monkeypatch.setattr(pouring.PouringEnv, "rollout", fake_rollout)
-    monkeypatch.setattr(
-        al,
-        "demonstrator_reference",
-        lambda a, env, demo_env, c: {"contexts": c, "cost": np.zeros((1, *c.shape[:-1]))},
-    )
-    a = al.parse_args(["--task", "2d", "--backend", "hybrid", "--repetitions", "4"])
-    a.cpu_share, a.test_contexts, a.test_set = 0.25, 2, "grid"
-    task = al.build_task(a)
-    assert task.metadata["mujoco_c_repetitions"] == [3]
-    n_s, n_r, n_m = 3, 4, 4
-    contexts = np.tile(task.test_contexts, (n_s * n_r, 1))
-    task.evaluate(contexts, np.zeros((len(contexts), al.N_BASIS)))
-    expected = np.zeros((n_s, n_r, n_m), bool)
-    expected[:, 3] = True
-    np.testing.assert_array_equal(seen["on_cpu"], expected.ravel())
-
-
 def test_box_task_searches_the_box_and_asks_the_demonstrator(tmp_path, x64):
     """A task without a database (the 3-D case): every strategy returns a context inside the
     box, and the demonstrator's answer for exactly that context is appended."""
@@ -535,60 +525,37 @@ def test_box_task_searches_the_box_and_asks_the_demonstrator(tmp_path, x64):
     assert np.all(np.abs(nxt[0, :, 0][:, None] - first).min(axis=1) > 0.05)
 
 
-def test_supervisor_restarts_a_hung_run_from_its_checkpoint(tmp_path):
-    """A worker that hangs on its first start (no checkpoint progress) is killed after the
-    stall timeout and started again; the second start finishes."""
-    from benchmarks.active_learning import supervise
+def test_the_script_hands_run_the_stall_timeout_and_a_picklable_task(monkeypatch, tmp_path):
+    """main() gives experiment.run the stall timeout (--stall-timeout, else 2 s per pour of one
+    evaluation, at least 900 s) and the task as picklable options that keep the demonstrator's
+    pours in --out, which the watchdog's child rebuilds."""
+    import pickle
 
-    ckpt, marker = tmp_path / "checkpoint.npz", tmp_path / "started"
-    code = (
-        "import pathlib, sys, time\n"
-        f"m = pathlib.Path({str(marker)!r})\n"
-        "if not m.exists():\n"
-        "    m.write_text('1'); time.sleep(60)\n"
-        f"pathlib.Path({str(ckpt)!r}).write_text('done')\n"
-    )
-    t0 = __import__("time").monotonic()
-    status = supervise([sys.executable, "-c", code], ckpt, stall_s=1.0, poll_s=0.1)
-    assert status == 0 and ckpt.read_text() == "done"
-    assert __import__("time").monotonic() - t0 < 30  # the hung first start was killed
-    assert (
-        supervise(
-            [sys.executable, "-c", "import time; time.sleep(60)"],
-            ckpt,
-            0.5,
-            max_restarts=1,
-            poll_s=0.1,
-        )
-        == 1
-    )
-
-
-def test_the_watchdog_hands_its_child_the_typed_command(monkeypatch, tmp_path):
-    """main() with a stall timeout runs the work in a child through `supervise`; the child's
-    arguments carry the command as typed (what its summary.json records), quoted for a
-    shell."""
     from benchmarks import active_learning as al
+    from envs.task import PouringTaskOptions
 
-    seen = {}
+    seen = []
 
-    def fake_supervise(cmd, checkpoint, stall_s, **kw):
-        seen.update(cmd=cmd)
-        return 0
+    class Stop(Exception):
+        pass
 
-    monkeypatch.setattr(al, "supervise", fake_supervise)
-    argv = ["--task", "1d", "--stall-timeout", "30", "--out", str(tmp_path / "my runs")]
-    al.main(argv)
-    typed = al.command_line(argv)
-    assert typed == (
-        "python benchmarks/active_learning.py --task 1d --stall-timeout 30 "
-        f"--out '{tmp_path / 'my runs'}'"
+    def fake_run(config, task, out, **kw):
+        seen.append((config, task, kw))
+        raise Stop
+
+    monkeypatch.setattr(experiment, "run", fake_run)
+    out = tmp_path / "my runs"
+    for argv, stall in ((["--stall-timeout", "30"], 30.0), (["--task", "2d"], 5760.0)):
+        with pytest.raises(Stop):
+            al.main([*argv, "--out", str(out), "--no-progress"])
+        config, task, kw = seen[-1]
+        assert kw["stall_timeout"] == stall and kw["progress"] is False
+        assert isinstance(task, PouringTaskOptions) and pickle.loads(pickle.dumps(task)) == task
+        assert Path(task.reference_path) == out / "reference.npz"
+        assert config == al.experiment_config(al.parse_args([*argv, "--out", str(out)]))
+    assert al.command_line(["--out", str(out)]) == (
+        f"python benchmarks/active_learning.py --out '{out}'"
     )
-    child = seen["cmd"][2:]  # after the interpreter and the script
-    assert child[-5:] == ["--stall-timeout", "0", "--resume", "--recorded-command", typed]
-    parsed = al.parse_args(child)
-    assert parsed.recorded_command == typed and parsed.stall_timeout == 0 and parsed.resume
-    assert al.parse_args(argv).recorded_command is None
 
 
 def test_the_density_weight_is_recorded_only_where_it_is_set():
@@ -616,99 +583,6 @@ def test_the_runner_passes_the_density_weight_to_ours_density(tmp_path, x64):
     ours = requests("ours", ("ours",))
     np.testing.assert_array_equal(requests("zero", ("ours_density",), density_weight=0.0), ours)
     assert not np.array_equal(requests("heavy", ("ours_density",), density_weight=50.0), ours)
-
-
-def test_freeze_parked_is_recorded_with_the_physics_only_where_set():
-    from benchmarks import active_learning
-
-    plain = active_learning.physics_record(active_learning.parse_args(["--physics", "faster"]))
-    assert plain == {"preset": "faster", "solver": "CG", "iterations": 4, "ls_iterations": 4,
-                     "timestep": 0.004}  # fmt: skip
-    frozen = active_learning.parse_args(["--physics", "faster", "--freeze-parked"])
-    assert active_learning.physics_record(frozen) == {**plain, "freeze_parked": True}
-    args = ["--physics", "faster", "--one-rollout-per-pour", "--sleep"]
-    asleep = active_learning.physics_record(active_learning.parse_args(args))
-    expected = {**plain, "one_rollout_per_pour": True, "mujoco_flags": [["sleep", "enable"]]}
-    assert asleep == expected == json.loads(json.dumps(asleep))  # as config.json holds it
-
-
-def test_the_runner_pours_with_the_physics_options_it_records(monkeypatch):
-    """build_task's evaluation environment gets the preset and every physics option given."""
-    import envs.pouring
-    from benchmarks import active_learning
-
-    class Built(Exception):
-        pass
-
-    built = []
-
-    class Recording(envs.pouring.PouringEnv):
-        def __init__(self, *args, **kw):
-            super().__init__(*args, **kw)
-            built.append(self.physics)
-            raise Built  # the evaluation environment is the first one build_task makes
-
-    monkeypatch.setattr(envs.pouring, "PouringEnv", Recording)
-    flags = ["--freeze-parked", "--one-rollout-per-pour", "--sleep"]
-    with pytest.raises(Built):
-        active_learning.build_task(active_learning.parse_args(["--physics", "faster", *flags]))
-    (physics,) = built
-    assert (physics.solver, physics.timestep) == ("CG", 0.004)
-    assert physics.freeze_parked and physics.one_rollout_per_pour
-    assert physics.mujoco_flags == (("sleep", "enable"),)
-
-
-def test_a_reference_poured_with_other_physics_is_refused(tmp_path):
-    """reference.npz records the physics its demonstrator cost was poured with; a run with
-    other physics refuses it before any pour (a file without the record is taken as it is)."""
-    import json
-
-    from benchmarks import active_learning
-    from bpromp_jax import io
-
-    contexts = np.array([[0.3], [0.7]])
-    base = {"contexts": contexts, "trajectories": np.zeros((3, 2, 3, 1)), "cost": np.zeros((3, 2))}
-    args = active_learning.parse_args(["--physics", "faster", "--out", str(tmp_path)])
-    path = tmp_path / active_learning.REFERENCE
-    default = json.dumps(
-        active_learning.physics_record(active_learning.parse_args([])), sort_keys=True
-    )
-    io.save_npz(path, {**base, "physics_json": default})
-    with pytest.raises(SystemExit, match="was poured with the physics"):
-        active_learning.demonstrator_reference(args, None, None, contexts)
-    io.save_npz(path, base)  # written before the physics was recorded
-    ref = active_learning.demonstrator_reference(args, None, None, contexts)
-    np.testing.assert_array_equal(ref["contexts"], contexts)
-    same = json.dumps(active_learning.physics_record(args), sort_keys=True)
-    io.save_npz(path, {**base, "physics_json": same})
-    np.testing.assert_array_equal(
-        active_learning.demonstrator_reference(args, None, None, contexts)["cost"], np.zeros((3, 2))
-    )
-    one = active_learning.parse_args(["--physics", "faster", "--reference-demos", "1"])
-    one.out = str(tmp_path)
-    with pytest.raises(SystemExit, match="this run needs 1 per test context"):
-        active_learning.demonstrator_reference(one, None, None, contexts)
-
-
-def test_the_watchdog_allows_each_evaluation_its_pours():
-    """The default stall timeout is 2 s per pour of one evaluation (at least 900 s), so that a
-    large evaluation on 2 cores is never taken for a hang: 2-D, 4 strategies x 2 rules of the
-    BGMM ones = 6 arms x 20 repetitions x 16 held-out contexts = 1,920 pours, plus the 3
-    demonstrator pours at each of the 20 x 16 contexts that come before the first checkpoint
-    = 2,880 -> 5,760 s; 3-D on the 2 x 2 x 2 grid with Random and GP only: (2 + 1) x 5 x 8
-    pours + 10 x 2 x 5 demonstrations + 3 x 8 demonstrator pours = 244 -> 900 s; an explicit
-    --stall-timeout wins."""
-    from benchmarks import active_learning
-
-    def allowance(*argv):
-        a = active_learning.parse_args(list(argv))
-        active_learning.check_args(a)
-        return active_learning.pours_per_evaluation(a), active_learning.stall_seconds(a)
-
-    assert allowance("--task", "2d", "--prediction", "mixture_mean,top_component") == (2880, 5760)
-    argv = ["--task", "3d", "--strategies", "random,gp", "--repetitions", "5"]
-    assert allowance(*argv, "--test-set", "grid", "--test-contexts", "2") == (244, 900)
-    assert allowance("--task", "1d", "--stall-timeout", "60")[1] == 60
 
 
 def test_batch_rounds_request_the_believers_picks(tmp_path):
@@ -899,25 +773,6 @@ def test_at_border_is_the_outer_tenth_of_each_axis():
     assert not acquisition.at_border(inside, bounds).any()
 
 
-def test_peak_errors_against_the_mean_of_the_demonstrations():
-    """The task metrics: |peak tilt - mean demonstrated peak| and |time of the peak - mean
-    demonstrated time| (step t ends at (t + 1) dt, so the step index times dt differs by a
-    constant that cancels); the 3-D task reads the tilt back from the TCP poses."""
-    from benchmarks import active_learning as al
-    from envs.pouring import PouringEnv
-
-    t = np.linspace(0.0, 1.0, 51)
-    executed = (1.5 * np.exp(-((t - 0.5) ** 2) / 0.01))[None, :, None]  # peak 1.5 at step 25
-    demos = np.stack([1.6 * np.exp(-((t - c) ** 2) / 0.01) for c in (0.3, 0.8)])[:, None, :, None]
-    errors = al.peak_errors(executed, demos, "1d", dt=0.02)
-    np.testing.assert_allclose(errors[0, 0], 0.1, atol=1e-12)
-    np.testing.assert_allclose(errors[0, 1], abs(25 - (15 + 40) / 2) * 0.02)  # peak steps
-    env = PouringEnv("3d", "cpu")
-    theta = np.linspace(0.0, 2.0, 30)[None]
-    poses = env.tilt_to_command(theta, np.array([0.4]))
-    np.testing.assert_allclose(al.tilt_angles(poses, "3d"), theta, atol=2e-3)  # float32 IK maths
-
-
 def test_cli_per_repetition_test_sets_and_demonstrator_pours(tmp_path):
     """The pouring task with its own held-out set per repetition (distinct, in the interior),
     K = 2 demonstrator pours per test context (the floor is their mean) and the task metrics
@@ -1016,7 +871,9 @@ def test_the_runner_refuses_a_resume_of_another_configuration_in_one_line(monkey
         "--stall-timeout",
         "0",
     ]
-    monkeypatch.setattr(active_learning, "build_task", lambda a: synthetic_task())
+    from envs.task import PouringTaskOptions
+
+    monkeypatch.setattr(PouringTaskOptions, "__call__", lambda self: synthetic_task())
     with jax.enable_x64(True):
         config = active_learning.experiment_config(active_learning.parse_args(base))
         experiment.run(config, synthetic_task(), out, stop_after=1, progress=False)
@@ -1024,65 +881,28 @@ def test_the_runner_refuses_a_resume_of_another_configuration_in_one_line(monkey
         active_learning.main([*base, "--seed", "5", "--resume", "--no-progress"])
 
 
-def test_the_runner_gives_the_lookahead_its_promp_basis():
-    """The lookahead measures the epistemic variance through the runner's ProMP basis: the
-    strategy the run builds has it; a task without a basis leaves the default."""
-    from benchmarks import active_learning
+def test_the_runner_builds_strategies_with_the_tasks_options_under_its_own(monkeypatch, tmp_path):
+    """run() builds the strategies with ``Task.strategy_options`` (e.g. the lookahead's ProMP
+    basis), its own ``strategy_options`` taking precedence key by key."""
+    seen = []
 
-    meta = {"n_steps": 300, "n_basis": active_learning.N_BASIS, "control_dim": 1}
-    config = experiment.ExperimentConfig(
-        strategies=("lookahead@auto/top_component", "ours"), predictions=("top_component",)
-    )
-    options = active_learning.strategy_options(meta)
-    lookahead, ours = experiment.build_strategies(config, 1, options)
-    assert lookahead.basis == (300, 20, 1) and lookahead.mean_precision_prior == "auto"
-    assert ours.mean_precision_prior is None
-    assert (
-        experiment.build_strategies(config, 1, active_learning.strategy_options({}))[0].basis
-        is None
-    )
+    class Stop(Exception):
+        pass
 
+    def spy(config, n_context, options=None):
+        seen.append(options)
+        raise Stop
 
-def _gone(pid: int) -> bool:
-    """Whether process ``pid`` has ended (gone, or a zombie nobody has reaped yet)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except FileNotFoundError:
-        return True
-    return state in ("Z", "X")
-
-
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
-def test_the_watchdogs_child_dies_with_it(tmp_path):
-    """kill -9 of the runner's own process (the watchdog) ends its working child too, so no
-    orphan keeps writing the run's folder."""
-    import signal
-    import time
-
-    script = (
-        "import sys; sys.path.insert(0, {root!r}); from benchmarks import active_learning as al;"
-        "al.supervise([sys.executable, '-c', 'import time; time.sleep(120)'], "
-        "__import__('pathlib').Path({ckpt!r}), stall_s=1000)"
-    ).format(root=str(ROOT), ckpt=str(tmp_path / "checkpoint.npz"))
-    parent = subprocess.Popen([sys.executable, "-c", script])
-    child = None
-    for _ in range(300):  # the sleeping child (not a short-lived helper of an import)
-        found = subprocess.run(["pgrep", "-P", str(parent.pid)], capture_output=True, text=True)
-        for pid in map(int, found.stdout.split()):
-            with contextlib.suppress(FileNotFoundError):
-                if b"time.sleep(120)" in Path(f"/proc/{pid}/cmdline").read_bytes():
-                    child = pid
-        if child is not None:
-            break
-        time.sleep(0.1)
-    assert child is not None, "the watchdog started no child"
-    os.kill(parent.pid, signal.SIGKILL)
-    parent.wait()
-    for _ in range(50):
-        if _gone(child):
-            break
-        time.sleep(0.1)
-    assert _gone(child)
+    monkeypatch.setattr(experiment, "build_strategies", spy)
+    task = synthetic_task()
+    task.strategy_options = {"lookahead": {"basis": (300, 20, 1), "n_subset": 8}}
+    with pytest.raises(Stop):
+        experiment.run(CONFIG, task, tmp_path / "a", progress=False)
+    assert seen[-1] == {"lookahead": {"basis": (300, 20, 1), "n_subset": 8}}
+    own = {"lookahead": {"n_subset": 4}, "gp": {"noise": 0.1}}
+    with pytest.raises(Stop):
+        experiment.run(CONFIG, task, tmp_path / "b", progress=False, strategy_options=own)
+    assert seen[-1] == {"lookahead": {"basis": (300, 20, 1), "n_subset": 4}, "gp": {"noise": 0.1}}
 
 
 def test_a_folder_another_process_runs_in_is_refused(tmp_path, x64):
