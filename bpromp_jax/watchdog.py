@@ -19,8 +19,8 @@ import traceback
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
-#: the default allowance per pour of one evaluation: 4x the ~2 pours/s that 2 MuJoCo C
-#: threads pour (benchmarks/RESULTS.md), so that only a hang, never a large evaluation, trips it
+#: the default allowance per pour of one evaluation: 4x what a pour takes on 2 MuJoCo C threads
+#: (benchmarks/RESULTS.md), so that only a hang, never a large evaluation, trips it
 STALL_S_PER_POUR = 2.0
 #: the least default allowance, s
 STALL_MIN_S = 900.0
