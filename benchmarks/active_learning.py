@@ -8,9 +8,7 @@ metrics and, at ``--eval-at`` stages, the task cost |in_mug - desired| of every 
 trajectory poured at the test contexts. The experiment is :func:`bpromp_jax.experiment.run`
 (its stall watchdog included), the task :class:`envs.task.PouringTaskOptions`, the analysis
 :mod:`bpromp_jax.results`; docs/experiments.md describes the protocol and the outputs in
-``--out``: ``config.json``, ``reference.npz``, ``checkpoint.npz`` (``--resume`` continues it),
-``results.npz``, ``summary.json``, ``curves.{png,pdf}`` (Figs. 4-6), ``context_map.{png,pdf}``
-(Fig. 7).
+``--out`` (``results.npz``, ``summary.json``, the figures of Figs. 4-7, ...).
 
 Examples::
 
@@ -137,10 +135,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def _prior(text: str) -> float | str:
     """--mean-precision-prior: "auto" or a number (checked by ExperimentConfig)."""
-    if text == "auto":
-        return text
     try:
-        return float(text)
+        return text if text == "auto" else float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number > 0 or auto, got {text!r}") from None
 
