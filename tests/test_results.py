@@ -103,7 +103,8 @@ def test_format_table_by_hand():
     info = {"n_demos": list(range(2, 12)), "eval_at": list(range(2, 12))}
     info["a"] = {"cost_mean": [1.0] * 10, "mean_entropy": [2.0] * 10}
     # at most 4 columns: the first, the last and evenly spaced ones between
-    assert results.format_table(info, max_columns=4).splitlines()[1].split() == ["2", "5", "8", "11"]
+    header = results.format_table(info, max_columns=4).splitlines()[1]
+    assert header.split() == ["2", "5", "8", "11"]
 
 
 def test_metric_tables_by_hand():
