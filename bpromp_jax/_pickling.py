@@ -15,17 +15,23 @@ import numpy as np
 
 
 class _HostArray:
-    """A JAX array's values (NumPy, dtype kept) inside a pickled state."""
+    """A JAX array's values (NumPy, dtype kept) inside a pickled state; ``key``: a PRNG key
+    array, stored as its key data."""
 
-    __slots__ = ("values",)
+    __slots__ = ("key", "values")
 
-    def __init__(self, values: np.ndarray):
+    def __init__(self, values: np.ndarray, key: bool = False):
         self.values = values
+        self.key = key
 
 
 def _to_host(tree):
     def host(x):
-        return _HostArray(np.asarray(x)) if isinstance(x, jax.Array) else x
+        if not isinstance(x, jax.Array):
+            return x
+        if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
+            return _HostArray(np.asarray(jax.random.key_data(x)), key=True)
+        return _HostArray(np.asarray(x))
 
     return jax.tree.map(host, tree)
 
@@ -34,6 +40,8 @@ def _to_device(tree):
     def rebuild(x):
         if not isinstance(x, _HostArray):
             return x
+        if x.key:
+            return jax.random.wrap_key_data(jnp.asarray(x.values))
         with jax.enable_x64(x.values.dtype.itemsize == 8 and x.values.dtype.kind in "fiuc"):
             return jnp.asarray(x.values, dtype=x.values.dtype)
 

@@ -107,6 +107,7 @@ class ModelFit(NamedTuple):
         mean_precision_prior: () the beta_0 it was fitted with (the chosen one under "auto").
         full_lower_bounds: (G,) under "auto", the full lower bound of each grid value's fit
             (:func:`bpromp_jax.bgmm.fit_full_lower_bound`); (1,) that of the one fit otherwise.
+        priors: the fit's :class:`bpromp_jax.bgmm.BGMMPriors` (beta_0 the one fitted with).
     """
 
     state: bgmm.BGMMState
@@ -116,6 +117,7 @@ class ModelFit(NamedTuple):
     lower_bounds: Array
     mean_precision_prior: Array
     full_lower_bounds: Array
+    priors: bgmm.BGMMPriors
 
 
 class AcquisitionResult(NamedTuple):
@@ -323,7 +325,18 @@ def fit_model(
         beta0 = priors.mean_precision
         bounds = bgmm.fit_full_lower_bound(X, result.state, priors, sample_mask, config.bgmm)[None]
     model = predictive.conditional_model(result.state, config.bgmm, config.n_context)
-    return model, ModelFit(*result, mean_precision_prior=beta0, full_lower_bounds=bounds)
+    fitted = ModelFit(
+        *result,
+        mean_precision_prior=beta0,
+        full_lower_bounds=bounds,
+        priors=priors._replace(mean_precision=jnp.asarray(beta0, priors.mean_precision.dtype)),
+    )
+    return model, fitted
+
+
+#: :func:`fit_model`, compiled per configuration (``config`` static): the one compiled fit the
+#: BGMM strategies and :class:`bpromp_jax.BayesianProMP` call.
+fit_model_compiled = jax.jit(fit_model, static_argnames=("config",))
 
 
 @functools.partial(jax.jit, static_argnames=("config",))

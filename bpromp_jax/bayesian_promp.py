@@ -9,6 +9,7 @@ prior standard deviations 0.1 on contexts and 1 on weights, scikit-learn's other
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Sequence
 from numbers import Integral, Real
@@ -18,14 +19,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from numpy.typing import ArrayLike
-from sklearn.base import BaseEstimator, clone
+from sklearn.base import BaseEstimator
 from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted
 
-from bpromp_jax import acquisition, bgmm, entropy, predictive, promp
+from bpromp_jax import acquisition, bgmm, entropy, predictive, promp, strategies
 from bpromp_jax._pickling import PreservesPrecision
 from bpromp_jax.mixture import BayesianGaussianMixture
+from bpromp_jax.strategies import Ours, Strategy
 from bpromp_jax.validation import (
     AUTO,
     check_box,
@@ -84,25 +86,32 @@ def _seed(random_state) -> int:
     return int(check_random_state(random_state).randint(np.iinfo(np.int32).max))
 
 
+def _is_key(random_state) -> bool:
+    return isinstance(random_state, jax.Array) and jnp.issubdtype(
+        random_state.dtype, jax.dtypes.prng_key
+    )
+
+
+def _key(random_state) -> jax.Array:
+    """A JAX key from ``random_state``: an int seeds ``jax.random.key``, a key is itself, a
+    RandomState or None draws a seed."""
+    if _is_key(random_state):
+        return random_state
+    if isinstance(random_state, Integral):
+        return jax.random.key(int(random_state))
+    return jax.random.key(_seed(random_state))
+
+
+def _bucket(n: int) -> int:
+    """Padded row count of a fit: the next power of two, at least 8 (one compiled fit serves
+    every N up to it)."""
+    return max(8, 1 << (int(n) - 1).bit_length())
+
+
 @functools.partial(jax.jit, static_argnames=("prediction",))
 def _moments(model, cond, prediction="mixture_mean"):
     """Weight moments for conditionals ``cond`` (batched over contexts)."""
     return jax.vmap(lambda c: predictive.weight_moments(model, c, prediction=prediction))(cond)
-
-
-_full_bound = jax.jit(bgmm.fit_full_lower_bound, static_argnames="config")
-
-
-def _full_lower_bound(mixture: BayesianGaussianMixture, X: np.ndarray) -> float:
-    """:func:`bpromp_jax.bgmm.fit_full_lower_bound` of a fitted mixture on its data X (N, d),
-    rows padded to a power of two (one compiled bound serves many N)."""
-    n = X.shape[0]
-    n_pad = max(8, 1 << (n - 1).bit_length())
-    Xp = np.zeros((n_pad, X.shape[1]), X.dtype)
-    Xp[:n] = X
-    mask = jnp.arange(n_pad) < n
-    state, priors = mixture._slot_state, mixture.priors_
-    return float(_full_bound(jnp.asarray(Xp), state, priors, mask, config=mixture.config_))
 
 
 def _is_float32(a) -> bool:
@@ -136,7 +145,7 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
 
     Parameters:
         n_basis: RBFs per dimension (paper: 20).
-        n_components: K; None for the paper's rule K = min(5, N - 1).
+        n_components: K_max of the rule K = min(K_max, N - 1); None for the paper's 5.
         n_steps: T to align list inputs to (None: the longest demonstration).
         normalize_basis: normalise the RBF features (the paper does not say; default False).
         ridge: ridge term of the weight least squares (Eq. 2).
@@ -151,18 +160,36 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
             weight pi_k(c) alone, mean mu_k(c), Eq. 9); docs/method.md, Sec. 8.
         mean_precision_prior: the BGMM's mean-precision prior beta_0: a number > 0, None
             (scikit-learn's default, 1) or ``"auto"``: one fit per value of
-            :data:`bpromp_jax.bgmm.MEAN_PRECISION_GRID` and the fit of the largest full
-            evidence lower bound is kept (docs/method.md, Sec. 13).
-        random_state: seeds the BGMM initialisation and sampling.
+            :data:`bpromp_jax.bgmm.MEAN_PRECISION_GRID` (vmapped) and the fit of the largest
+            full evidence lower bound is kept (docs/method.md, Sec. 13).
+        strategy: how ``next_context`` / ``next_contexts`` choose: a registered name
+            (:data:`bpromp_jax.strategies.STRATEGIES`; default ``"entropy"``, the paper's
+            argmax of H_lower, Algorithm 1), an import path ``"package.module:Class"``, a
+            strategy class, or a strategy object (:class:`bpromp_jax.strategies.Strategy`). A
+            registered BGMM strategy takes this estimator's BGMM settings, ``alpha`` and
+            ``prediction``; a class or object keeps its own.
+        random_state: seeds the BGMM initialisation, the strategy's draws and sampling: an
+            int, a ``jax.random.key``, a RandomState or None. The fit uses
+            ``k_fit, k_select = jax.random.split(key)`` as the experiment runner does for one
+            repetition (:func:`bpromp_jax.experiment.model_step`), so the same demonstrations
+            and key give the runner's request.
         **BGMM settings** ``weight_concentration_prior_type``, ``max_iter``, ``tol``, ``n_init``,
         ``init_params`` are passed to :class:`bpromp_jax.BayesianGaussianMixture`.
 
+    The fit, the requests and the entropies run through the strategy's padded, compiled
+    functions, the ones the experiment runner evaluates: ``fit`` is
+    :func:`bpromp_jax.acquisition.fit_model` and ``strategy.fit`` on the demonstrations padded
+    to a power of two (at least 8 rows), ``next_context`` is ``strategy.select`` (grid) or
+    ``strategy.select_in_box`` (box), ``next_contexts`` ``strategy.select_batch`` /
+    ``select_batch_in_box``.
+
     Fitted attributes: ``basis_`` (:class:`bpromp_jax.promp.RBFBasis`), ``mixture_`` (the
     fitted :class:`bpromp_jax.BayesianGaussianMixture` over ``[c, w]``, contexts first),
-    ``model_`` (:class:`bpromp_jax.predictive.ConditionalModel`), ``weights_`` (N, M*D),
-    ``contexts_`` (N, D_c), ``n_context_``, ``n_steps_``, ``n_dims_``,
-    ``mean_precision_prior_`` (the beta_0 fitted with: the chosen one under ``"auto"``, 1.0
-    for None).
+    ``model_`` (:class:`bpromp_jax.predictive.ConditionalModel`), ``model_fit_``
+    (:class:`bpromp_jax.acquisition.ModelFit`), ``strategy_`` (the strategy object) and
+    ``strategy_model_`` (its model), ``weights_`` (N, M*D), ``contexts_`` (N, D_c),
+    ``n_context_``, ``n_steps_``, ``n_dims_``, ``mean_precision_prior_`` (the beta_0 fitted
+    with: the chosen one under ``"auto"``, 1.0 for None).
     """
 
     # checked by ``fit`` before any work (scikit-learn's parameter validation)
@@ -182,6 +209,7 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
             StrOptions({AUTO}),
             None,
         ],
+        "strategy": [str, type, Strategy],
         **{
             name: BayesianGaussianMixture._parameter_constraints[name]
             for name in (
@@ -190,9 +218,9 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
                 "tol",
                 "n_init",
                 "init_params",
-                "random_state",
             )
         },
+        "random_state": ["random_state", jax.Array],
     }
 
     def __init__(
@@ -209,6 +237,7 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         alpha: float = 0.5,
         prediction: str = "mixture_mean",
         mean_precision_prior: float | str | None = None,
+        strategy: str | type | Strategy = "entropy",
         weight_concentration_prior_type: str = "dirichlet_process",
         max_iter: int = 100,
         tol: float = 1e-3,
@@ -227,6 +256,7 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         self.alpha = alpha
         self.prediction = prediction
         self.mean_precision_prior = mean_precision_prior
+        self.strategy = strategy
         self.weight_concentration_prior_type = weight_concentration_prior_type
         self.max_iter = max_iter
         self.tol = tol
@@ -328,63 +358,94 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         w = np.asarray(promp.fit_weights(basis, jnp.asarray(tr, dtype), self.ridge), dtype=dtype)
         return self._fit_joint(c, w, basis, n_steps, n_dims, dtype)
 
+    def _max_components(self) -> int:
+        return _PAPER_MAX_COMPONENTS if self.n_components is None else int(self.n_components)
+
+    def _bgmm_config(self) -> bgmm.BGMMConfig:
+        return bgmm.BGMMConfig(
+            weight_concentration_prior_type=self.weight_concentration_prior_type,
+            tol=float(self.tol),
+            max_iter=int(self.max_iter),
+            n_init=int(self.n_init),
+            init_params=self.init_params,
+        )
+
+    def _acquisition_config(self, n_context: int) -> acquisition.AcquisitionConfig:
+        """This estimator's BGMM (and entropy) settings."""
+        return acquisition.AcquisitionConfig(
+            n_context=n_context,
+            max_components=self._max_components(),
+            bgmm=self._bgmm_config(),
+            alpha=float(self.alpha),
+            mean_precision_prior=self.mean_precision_prior,
+        )
+
+    def _strategy(self, n_context: int) -> Strategy:
+        """The strategy object: a registered name with this estimator's settings (those it
+        takes), else :func:`bpromp_jax.strategies.resolve_strategy` of ``strategy``."""
+        spec = self.strategy
+        if isinstance(spec, str) and not strategies.is_import_path(spec):
+            takes = strategies.strategy_options(spec)
+            settings = {
+                "max_components": self._max_components(),
+                "bgmm": self._bgmm_config(),
+                "alpha": float(self.alpha),
+                "prediction": self.prediction,
+                "mean_precision_prior": self.mean_precision_prior,
+            }
+            options = {k: v for k, v in settings.items() if k in takes}
+            return strategies.make_strategy(spec, n_context, **options)
+        return strategies.resolve_strategy(spec, n_context)
+
     def _fit_joint(self, c, w, basis, n_steps, n_dims, dtype):
-        """The mixture over rows [c, w] (N, D_c + D_w) and everything derived from it."""
+        """The strategy's fit and the BGMM over rows [c, w] (N, D_c + D_w), padded."""
         n = c.shape[0]
         dc, dw = c.shape[1], w.shape[1]
-        k = (
-            self.n_components
-            if self.n_components is not None
-            else min(_PAPER_MAX_COMPONENTS, n - 1)
+        strategy = self._strategy(dc)
+        config = strategy.acquisition_config or self._acquisition_config(dc)
+        prior = jnp.asarray(
+            paper_covariance_prior(dc, dw, self.context_std, self.weight_std), dtype
         )
-        if not 1 <= k <= n:
-            raise ValueError(f"n_components must be in [1, N = {n}], got {k}")
-        prior = paper_covariance_prior(dc, dw, self.context_std, self.weight_std)
-        X = np.concatenate([c.astype(dtype), w], axis=1)
-        auto = self.mean_precision_prior == AUTO
-        random_state = self.random_state
-        if auto and not isinstance(random_state, Integral):  # one draw: the same start for all
-            random_state = _seed(random_state)
+        X = np.zeros((_bucket(n), dc + dw), dtype)
+        X[:n] = np.concatenate([c.astype(dtype), w], axis=1)
+        X = jnp.asarray(X)
+        key = _key(self.random_state)
+        k_fit, _ = jax.random.split(key)
+        n_demos = jnp.asarray(n, jnp.int32)
+        # the BGMM (as the runner measures it) and the strategy's own model: for a BGMM
+        # strategy the same compiled fit on the same key (run twice, compiled once)
+        model, model_fit = acquisition.fit_model_compiled(k_fit, X, n_demos, prior, config=config)
+        self.strategy_ = strategy
+        self.strategy_model_ = strategy.fit(k_fit, X, n_demos, prior)
+        self.key_, self.data_, self.covariance_prior_ = key, X, prior
+        self.model_fit_ = model_fit
+        return self._set_derived(c, w, basis, n_steps, n_dims, model, config)
 
-        def fit_mixture(beta0):
-            mixture = BayesianGaussianMixture(
-                n_components=k,
-                covariance_type="full",
-                covariance_prior=prior,
-                weight_concentration_prior_type=self.weight_concentration_prior_type,
-                mean_precision_prior=beta0,
-                max_iter=self.max_iter,
-                tol=self.tol,
-                n_init=self.n_init,
-                init_params=self.init_params,
-                random_state=random_state,
-            )
-            # K_max slots, the last max(0, K_max - K) masked: one compiled fit and one compiled
-            # predictive serve every N (the paper's K = min(5, N - 1) changes with N)
-            mixture._component_slots = max(_PAPER_MAX_COMPONENTS, k)
-            return mixture.fit(X)
-
-        if auto:
-            # one fit per grid value (one compiled fit serves them all, beta_0 being data),
-            # the fit of the largest full lower bound kept (docs/method.md, Sec. 13)
-            grid = bgmm.MEAN_PRECISION_GRID
-            fits = [fit_mixture(beta0) for beta0 in grid]
-            bounds = np.array([_full_lower_bound(m, X) for m in fits])
-            best = int(bgmm.best_mean_precision_index(jnp.asarray(bounds), grid))
-            self.mixture_, self.mean_precision_prior_ = fits[best], grid[best]
-        else:
-            self.mixture_ = fit_mixture(self.mean_precision_prior)
-            beta0 = self.mean_precision_prior
-            self.mean_precision_prior_ = 1.0 if beta0 is None else float(beta0)
-        return self._set_derived(c, w, basis, n_steps, n_dims)
-
-    def _set_derived(self, c, w, basis, n_steps, n_dims) -> BayesianProMP:
-        """The fitted attributes that follow from ``mixture_`` and the data (a fit, or
-        :meth:`load`)."""
+    def _set_derived(self, c, w, basis, n_steps, n_dims, model, config) -> BayesianProMP:
+        """The fitted attributes that follow from the fit (``model_fit_``) and the data (a
+        fit, or :meth:`load`)."""
+        fit = self.model_fit_
+        n = c.shape[0]
+        beta0 = float(fit.mean_precision_prior)
+        self.mixture_ = BayesianGaussianMixture.from_fit(
+            bgmm.FitResult(*fit[:5]),
+            fit.priors,
+            n_features=c.shape[1] + w.shape[1],
+            dtype=c.dtype,
+            n_components=min(config.max_components, max(n - 1, 1)),
+            covariance_type="full",
+            covariance_prior=np.asarray(fit.priors.covariance),
+            weight_concentration_prior_type=config.bgmm.weight_concentration_prior_type,
+            mean_precision_prior=beta0,
+            max_iter=config.bgmm.max_iter,
+            tol=config.bgmm.tol,
+            n_init=config.bgmm.n_init,
+            init_params=config.bgmm.init_params,
+            random_state=self.random_state if not _is_key(self.random_state) else None,
+        )
+        self.mean_precision_prior_ = beta0
         self.basis_ = basis
-        self.model_ = predictive.conditional_model(
-            self.mixture_._slot_state, self.mixture_.config_, n_context=c.shape[1]
-        )
+        self.model_ = model
         self.geometry_ = entropy.pair_geometry(self.model_)
         self.contexts_ = c
         self.weights_ = w
@@ -504,43 +565,49 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         )
         return np.asarray(h, dtype=float)
 
-    @_in_model_precision
-    def next_context(
-        self,
-        grid: ArrayLike | None = None,
-        bounds: ArrayLike | None = None,
-        exclude: ArrayLike | None = None,
-        n_starts: int = 32,
-        n_steps: int = 100,
-        random_state: int | np.random.RandomState | None = None,
-        density_weight: float = 0.0,
-    ) -> np.ndarray:
-        """The context to demonstrate next: argmax of H_lower over ``grid`` (G, D_c), or by
-        continuous search in ``bounds`` (D_c, 2) (default: ``context_bounds``).
+    def _search_strategy(self, n_starts, search_steps, density_weight) -> Strategy:
+        """The fitted strategy, its box search or information density set by the call's
+        options (only the entropy strategies, ``"entropy"`` and ``"ours_density"``, take
+        them)."""
+        options = {
+            k: v for k, v in (("n_starts", n_starts), ("n_steps", search_steps)) if v is not None
+        }
+        strategy = self.strategy_
+        if not options and density_weight is None:
+            return strategy
+        if not isinstance(strategy, strategies.Ours):
+            raise ValueError(
+                "n_starts, search_steps and density_weight set the entropy strategy's search; "
+                f"strategy {strategy.name!r} has settings of its own"
+            )
+        if "n_starts" in options:
+            check_int("n_starts", options["n_starts"], 1)
+        if "n_steps" in options:
+            check_int("search_steps", options["n_steps"], 0)
+        if density_weight is not None:
+            lam = check_density_weight(density_weight)
+            if isinstance(strategy, strategies.OursDensity) or lam > 0:
+                fields = {f.name: getattr(strategy, f.name) for f in dataclasses.fields(Ours)}
+                strategy = strategies.OursDensity(**fields, density_weight=lam)
+        return dataclasses.replace(strategy, **options)
 
-        ``exclude`` (G,) bool marks grid points not to propose (e.g. already demonstrated).
-        ``density_weight`` lambda > 0 (beyond the paper) maximises the information density
-        H_lower(c) + lambda log p(c) instead, p the density of the demonstrated contexts
-        (docs/method.md, Sec. 11); 0 is the paper's acquisition.
-        """
-        check_is_fitted(self)
-        check_int("n_starts", n_starts, 1)
-        check_int("n_steps", n_steps, 0)
-        lam = check_density_weight(density_weight)
-        if grid is not None:
-            g, _ = self._conditioned(grid)
-            ex = None
-            if exclude is not None:
-                ex = np.asarray(exclude, dtype=bool)
-                if ex.shape != (g.shape[0],):
-                    raise ValueError(f"exclude must have shape ({g.shape[0]},), got {ex.shape}")
-                if np.all(ex):
-                    raise ValueError("every grid point is excluded")
-                ex = jnp.asarray(ex)
-            # lambda = 0: H_lower alone, the paper's acquisition (select_from_grid's score)
-            scores = acquisition.information_density(self.model_, g, lam, float(self.alpha))
-            context = g[acquisition.argmax_grid(scores, ex)]
-            return np.asarray(context, dtype=float)
+    def _keys(self, random_state) -> tuple[jax.Array, jax.Array]:
+        """(the round's key, the selection's key): the fit's, or from ``random_state``."""
+        key = self.key_ if random_state is None else _key(random_state)
+        return key, jax.random.split(key)[1]
+
+    def _grid(self, grid, exclude) -> tuple[jax.Array, jax.Array]:
+        g = jnp.asarray(self._check_contexts(grid, self.n_context_), self._dtype())
+        if exclude is None:
+            return g, jnp.zeros(g.shape[0], bool)
+        ex = np.asarray(exclude, dtype=bool)
+        if ex.shape != (g.shape[0],):
+            raise ValueError(f"exclude must have shape ({g.shape[0]},), got {ex.shape}")
+        if np.all(ex):
+            raise ValueError("every grid point is excluded")
+        return g, jnp.asarray(ex)
+
+    def _box(self, bounds) -> jax.Array:
         b = self._bounds(self.n_context_) if bounds is None else check_box(bounds, self.n_context_)
         if b is None:
             raise ValueError("next_context needs a grid, bounds, or the context_bounds parameter")
@@ -552,16 +619,39 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
                 f"bounds {b.tolist()} reach outside context_bounds {declared.tolist()}: the "
                 "context found there could not be predicted"
             )
-        seed = _seed(self.random_state if random_state is None else random_state)
-        context, _ = acquisition.continuous_search(
-            jax.random.key(seed),
-            self.model_,
-            jnp.asarray(b, self._dtype()),
-            n_starts=int(n_starts),
-            n_steps=int(n_steps),
-            alpha=float(self.alpha),
-            density_weight=lam,
-        )
+        return jnp.asarray(b, self._dtype())
+
+    @_in_model_precision
+    def next_context(
+        self,
+        grid: ArrayLike | None = None,
+        bounds: ArrayLike | None = None,
+        exclude: ArrayLike | None = None,
+        n_starts: int | None = None,
+        search_steps: int | None = None,
+        random_state: int | np.random.RandomState | jax.Array | None = None,
+        density_weight: float | None = None,
+    ) -> np.ndarray:
+        """The context to demonstrate next, by the strategy: ``strategy.select`` over ``grid``
+        (G, D_c), or ``strategy.select_in_box`` in ``bounds`` (D_c, 2) (default:
+        ``context_bounds``); (D_c,).
+
+        For the paper's entropy strategy that is the argmax of H_lower over the grid, or, in a
+        box, the best of 512 uniform contexts polished by projected gradient ascent from it and
+        ``n_starts`` (32) random starts for ``search_steps`` (100) steps. ``exclude`` (G,) bool
+        marks grid points not to propose (e.g. already demonstrated). ``density_weight``
+        lambda > 0 (beyond the paper) maximises the information density
+        H_lower(c) + lambda log p(c) instead, p the density of the demonstrated contexts
+        (docs/method.md, Sec. 11). ``random_state`` None uses the fit's selection key (the
+        runner's request for the fit's ``random_state``).
+        """
+        strategy = self._search_strategy(n_starts, search_steps, density_weight)
+        _, key = self._keys(random_state)
+        if grid is not None:
+            g, ex = self._grid(grid, exclude)
+            index, _ = strategy.select(key, self.strategy_model_, g, ex)
+            return np.asarray(g[index], dtype=float)
+        context = strategy.select_in_box(key, self.strategy_model_, self._box(bounds))
         return np.asarray(context, dtype=float)
 
     @_in_model_precision
@@ -571,57 +661,35 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         grid: ArrayLike | None = None,
         bounds: ArrayLike | None = None,
         exclude: ArrayLike | None = None,
-        n_starts: int = 32,
-        n_steps: int = 100,
-        random_state: int | np.random.RandomState | None = None,
-        density_weight: float = 0.0,
+        n_starts: int | None = None,
+        search_steps: int | None = None,
+        random_state: int | np.random.RandomState | jax.Array | None = None,
+        density_weight: float | None = None,
     ) -> np.ndarray:
         """``q`` contexts for one round of demonstrations (beyond the paper); (q, D_c).
 
-        The kriging-believer rule (docs/method.md, Sec. 12): :meth:`next_context`, then the
-        predicted weights there are believed as a pseudo-demonstration, the mixture is refitted
-        and the next context chosen, ``q`` times. On a ``grid`` the contexts are distinct grid
-        points (chosen ones are excluded from later rounds); ``q = 1`` is :meth:`next_context`.
-        ``density_weight`` as for :meth:`next_context`. This estimator is left as it is.
+        The strategy's ``select_batch`` (grid) or ``select_batch_in_box`` (box): the
+        kriging-believer rule (docs/method.md, Sec. 12), :meth:`next_context`, then the
+        predicted weights there are believed as a pseudo-demonstration, the model is refitted
+        and the next context chosen, ``q`` times, in one compiled call. On a ``grid`` the
+        contexts are distinct grid points; ``q = 1`` is :meth:`next_context`. Options as for
+        :meth:`next_context`; ``random_state`` None uses the fit's key. This estimator is
+        left as it is.
         """
-        check_is_fitted(self)
         check_int("q", q, 1)
-        check_density_weight(density_weight)
-        ex = None
+        strategy = self._search_strategy(n_starts, search_steps, density_weight)
+        key, _ = self._keys(random_state)
+        n = jnp.asarray(len(self.contexts_), jnp.int32)
+        X, prior = self.data_, self.covariance_prior_
         if grid is not None:
-            g = self._check_contexts(grid, self.n_context_)
-            ex = np.zeros(len(g), bool) if exclude is None else np.array(exclude, dtype=bool)
-            if ex.shape == (len(g),) and q > int(np.sum(~ex)):
-                raise ValueError(f"q = {q} exceeds the {int(np.sum(~ex))} grid points not excluded")
-        dtype = self._dtype()
-        believer, c, w = self, self.contexts_, self.weights_
-        picks = []
-        for j in range(int(q)):
-            if j:
-                row = np.asarray(picks[-1], dtype=dtype)[None]
-                mom = _moments(
-                    believer.model_,
-                    predictive.conditional(believer.model_, jnp.asarray(row)),
-                    predictive.check_prediction(self.prediction),
-                )
-                c = np.concatenate([c, row])
-                w = np.concatenate([w, np.asarray(mom.mean, dtype=dtype)])
-                believer = clone(self)._fit_joint(
-                    c, w, self.basis_, self.n_steps_, self.n_dims_, dtype
-                )
-            context = believer.next_context(
-                grid=grid,
-                bounds=bounds,
-                exclude=ex,
-                n_starts=n_starts,
-                n_steps=n_steps,
-                random_state=random_state,
-                density_weight=density_weight,
-            )
-            if ex is not None:
-                ex[int(np.argmin(np.abs(g - context).sum(axis=1)))] = True
-            picks.append(context)
-        return np.stack(picks)
+            g, ex = self._grid(grid, exclude)
+            allowed = int(np.sum(~np.asarray(ex)))
+            if q > allowed:
+                raise ValueError(f"q = {q} exceeds the {allowed} grid points not excluded")
+            picks = strategy.select_batch(key, X, n, prior, g, ex, int(q))
+            return np.asarray(g[picks], dtype=float)
+        contexts = strategy.select_batch_in_box(key, X, n, prior, self._box(bounds), int(q))
+        return np.asarray(contexts, dtype=float)
 
     @_in_model_precision
     def condition_via_points(

@@ -134,6 +134,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="the BGMM's mean-precision prior: a number > 0, or 'auto' to choose it from "
         "1e-4 ... 1 by the full evidence lower bound at each fit (default: scikit-learn's 1)",
     )
+    p.add_argument(
+        "--strategy",
+        default=None,
+        metavar="NAME",
+        help="how `next` chooses: a registered name (entropy, the paper's, the default; random, "
+        "gp, conkey19, ours_density, lookahead) or an import path package.module:Class of a "
+        "strategy of your own (docs/api.md)",
+    )
 
     p = sub.add_parser("add", help="add a demonstration from a CSV or NPY file")
     p.add_argument("session", type=Path)
@@ -148,7 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=("grid", "continuous"), default="grid")
     p.add_argument("--grid-size", type=int, default=None, help="grid points per axis")
     p.add_argument("--seed", type=int, default=None, help="default: the session's")
-    p.add_argument("--starts", type=int, default=32, help="random starts (continuous)")
+    p.add_argument(
+        "--starts", type=int, default=None, help="random starts (continuous; default 32)"
+    )
     p.add_argument("--no-plot", action="store_true", help="do not write figures/next_<N>.png")
     p.add_argument(
         "--count",
@@ -216,7 +226,11 @@ def _init(a: argparse.Namespace) -> None:
         min_samples=a.min_samples,
         **{
             k: v
-            for k, v in (("mean_precision_prior", a.mean_precision_prior), ("ridge", a.ridge))
+            for k, v in (
+                ("mean_precision_prior", a.mean_precision_prior),
+                ("ridge", a.ridge),
+                ("strategy", a.strategy),
+            )
             if v is not None
         },
     )

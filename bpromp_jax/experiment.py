@@ -55,7 +55,7 @@ from bpromp_jax import acquisition, entropy, io, predictive, watchdog
 from bpromp_jax import results as run_results
 from bpromp_jax.acquisition import BORDER_FRACTION
 from bpromp_jax.results import load_results as load_results
-from bpromp_jax.strategies import make_strategy
+from bpromp_jax.strategies import Strategy, make_strategy
 from bpromp_jax.validation import check_box, check_density_weight, check_int, check_seed
 
 Array = jax.Array
@@ -71,11 +71,24 @@ class ConfigurationMismatch(ValueError):
     """A checkpoint written by another configuration than the run resuming it."""
 
 
+def _record(strategy: str | Strategy) -> str:
+    """An arm in the run's record: a spec as given, a strategy object as its import path and
+    settings, ``module:Class(field=value, ...)``, so a resume checks them."""
+    from bpromp_jax.strategies import strategy_label
+
+    if isinstance(strategy, str):
+        return strategy
+    fields = repr(strategy)[len(type(strategy).__qualname__) :]
+    return f"{strategy_label(strategy)}{fields if dataclasses.is_dataclass(strategy) else ''}"
+
+
 class StrategySpec(NamedTuple):
     """A parsed arm ``name[@beta_0][/rule]`` (:func:`parse_strategy`).
 
     Attributes:
-        name: a key of :data:`bpromp_jax.strategies.STRATEGIES`.
+        name: a key of :data:`bpromp_jax.strategies.STRATEGIES`, or a strategy's import path
+            ``package.module:Class`` (:func:`bpromp_jax.strategies.strategy_label` of an
+            object).
         mean_precision_prior: the BGMM's beta_0 (a float or ``"auto"``), or None for the run's.
         rule: the one prediction rule the arm is poured with, or None for every rule of the run.
     """
@@ -91,20 +104,28 @@ def resolved_prior(own: float | str | None, run: float | str | None) -> float | 
     return 1.0 if prior is None else prior
 
 
-def parse_strategy(spec: str) -> StrategySpec:
+def parse_strategy(spec: str | Strategy) -> StrategySpec:
     """``"ours"``, ``"ours@0.01"``, ``"random@auto/top_component"`` -> :class:`StrategySpec`.
 
-    ValueError for an unknown strategy or rule, a prior that is not a number > 0 or ``auto``,
-    and a prior or rule on a strategy without a BGMM (GP, Conkey19).
+    An import path ``"package.module:Class"`` or a strategy object is an arm at its own
+    settings, poured with every rule of the run. ValueError for an unknown strategy or rule, a
+    prior that is not a number > 0 or ``auto``, and a prior or rule on a strategy without a
+    BGMM (GP, Conkey19).
     """
-    from bpromp_jax.strategies import STRATEGIES
+    from bpromp_jax.strategies import canonical_name, is_import_path, strategy_label
 
+    if isinstance(spec, Strategy):
+        return StrategySpec(strategy_label(spec))
     if not isinstance(spec, str) or not spec:
-        raise ValueError(f"a strategy spec must be a non-empty string, got {spec!r}")
+        raise ValueError(f"a strategy spec must be a non-empty string or a strategy, got {spec!r}")
+    if is_import_path(spec):
+        return StrategySpec(spec)
     head, _, rule = spec.partition("/")
     name, at, prior_text = head.partition("@")
-    if name not in STRATEGIES:
-        raise ValueError(f"unknown strategy {name!r} in {spec!r}; choose from {sorted(STRATEGIES)}")
+    try:
+        name = canonical_name(name)
+    except ValueError as e:
+        raise ValueError(f"{e} (in {spec!r})") from None
     prior: float | str | None = None
     if at:
         if prior_text == "auto":
@@ -120,7 +141,7 @@ def parse_strategy(spec: str) -> StrategySpec:
                 )
     if rule:
         predictive.check_prediction(rule)
-    if (at or rule) and not uses_predictions(make_strategy(name, 1)):
+    if (at or rule) and not make_strategy(name, 1).predicts_by_rule:
         raise ValueError(f"{spec!r}: strategy {name!r} has no BGMM, so no prior or rule to set")
     return StrategySpec(name, prior, rule or None)
 
@@ -132,7 +153,8 @@ class ExperimentConfig:
     Attributes:
         strategies: arms, ``name[@beta_0][/rule]`` (:func:`parse_strategy`; a name of
             :func:`bpromp_jax.strategies.make_strategy` alone is the strategy at the run's
-            prior, poured with every rule).
+            prior, poured with every rule), import paths ``package.module:Class`` or strategy
+            objects (:class:`bpromp_jax.strategies.Strategy`, at their own settings).
         n_repetitions: R independent repetitions (different initial demonstrations).
         n_initial: demonstrations at random contexts before the first request (paper: 2).
         n_iterations: requested demonstrations (paper: 20).
@@ -156,7 +178,7 @@ class ExperimentConfig:
             Sec. 12); 1: one request at a time.
     """
 
-    strategies: tuple[str, ...] = ("ours", "random", "gp", "conkey19")
+    strategies: tuple[str | Strategy, ...] = ("ours", "random", "gp", "conkey19")
     n_repetitions: int = 20
     n_initial: int = 2
     n_iterations: int = 20
@@ -178,6 +200,8 @@ class ExperimentConfig:
             raise ValueError("at least one strategy is needed")
         if len(set(self.strategies)) != len(self.strategies):
             raise ValueError(f"strategies repeat: {self.strategies}")
+        if len(set(self.labels)) != len(self.labels):
+            raise ValueError(f"two arms share a name {self.labels}: give each strategy its own")
         specs = [parse_strategy(spec) for spec in self.strategies]
         fitted = [(p.name, resolved_prior(p.mean_precision_prior, self.mean_precision_prior))
                   for p in specs]  # fmt: skip
@@ -218,6 +242,12 @@ class ExperimentConfig:
         for prior in (self.mean_precision_prior, *(p.mean_precision_prior for p in specs)):
             acquisition.AcquisitionConfig(1, mean_precision_prior=prior)
 
+    @property
+    def labels(self) -> list[str]:
+        """The arms' names in results and figures: specs as given, a strategy object's
+        ``name``."""
+        return [s if isinstance(s, str) else s.name for s in self.strategies]
+
     def rules_of(self, s: int) -> tuple[int, ...]:
         """Indices into ``predictions`` of the rules arm ``s`` is poured with."""
         rule = parse_strategy(self.strategies[s]).rule
@@ -241,7 +271,7 @@ class ExperimentConfig:
         """The configuration as JSON-ready values (tuples as lists; ``density_weight`` and
         ``batch`` left out at their defaults, so a record written without them compares
         equal)."""
-        d = {**dataclasses.asdict(self), "strategies": list(self.strategies)}
+        d = {**dataclasses.asdict(self), "strategies": [_record(s) for s in self.strategies]}
         d["predictions"] = list(self.predictions)
         d["eval_at"] = None if self.eval_at is None else list(self.eval_at)
         if d["density_weight"] is None:  # records of runs without it stay as they were
@@ -456,11 +486,9 @@ class StepOutput(NamedTuple):
     batch_contexts: Array | None = None
 
 
-def uses_predictions(strategy: Any) -> bool:
-    """Whether ``strategy`` predicts by a selectable rule (the BGMM strategies)."""
-    return dataclasses.is_dataclass(strategy) and any(
-        f.name == "prediction" for f in dataclasses.fields(strategy)
-    )
+def uses_predictions(strategy: Strategy) -> bool:
+    """Whether ``strategy`` predicts by a selectable rule (``Strategy.predicts_by_rule``)."""
+    return bool(strategy.predicts_by_rule)
 
 
 @functools.partial(jax.jit, static_argnames=("strategies", "acq", "predictions", "batch"))
@@ -514,10 +542,7 @@ def model_step(
             model = strategy.fit(k_fit, x, n_demos, covariance_prior)
             if uses_predictions(strategy):  # every rule from the same fit
                 predicted = jnp.stack(
-                    [
-                        dataclasses.replace(strategy, prediction=rule).predict(model, tests)
-                        for rule in predictions
-                    ]
+                    [strategy.with_prediction(rule).predict(model, tests) for rule in predictions]
                 )
             else:
                 own = strategy.predict(model, tests)
@@ -543,8 +568,8 @@ def model_step(
                 nxt = candidates[index]
             # the BGMM on the same demonstrations, for every strategy (same fit key as Ours);
             # Ours and Random fitted exactly this model already
-            if getattr(strategy, "acquisition_config", None) == acq:
-                bgmm_model = model
+            if strategy.acquisition_config == acq:
+                bgmm_model = strategy.conditional_model(model)
             else:
                 bgmm_model, _ = acquisition.fit_model(k_fit, x, n_demos, covariance_prior, acq)
             values = entropy.epistemic_entropy(
@@ -809,19 +834,31 @@ def advance(
 def build_strategies(
     config: ExperimentConfig, n_context: int, strategy_options: dict | None = None
 ) -> tuple:
-    """The strategy objects of the run's arms: ``make_strategy`` with ``strategy_options``
-    (keyed by strategy name), the arm's prior (else the run's) and the run's density weight."""
+    """The strategy objects of the run's arms.
+
+    A registered name: ``make_strategy`` with ``strategy_options`` (keyed by strategy name),
+    the arm's prior (else the run's) and the run's density weight, where the strategy takes
+    them. An import path: the class built with ``n_context`` and its ``strategy_options``. A
+    strategy object: itself.
+    """
+    from bpromp_jax.strategies import is_import_path, resolve_strategy
+    from bpromp_jax.strategies import strategy_options as takes
+
     opts = strategy_options or {}
     strategies = []
-    for text in config.strategies:
-        spec = parse_strategy(text)
-        strategy = make_strategy(spec.name, n_context, **opts.get(spec.name, {}))
+    for given in config.strategies:
+        spec = parse_strategy(given)
+        if not isinstance(given, str) or is_import_path(given):
+            options = {} if not isinstance(given, str) else dict(opts.get(spec.name, {}))
+            strategies.append(resolve_strategy(given, n_context, **options))
+            continue
+        options = dict(opts.get(spec.name, {}))
         prior = spec.mean_precision_prior or config.mean_precision_prior
-        if uses_predictions(strategy) and prior is not None:
-            strategy = dataclasses.replace(strategy, mean_precision_prior=prior)
-        if hasattr(strategy, "density_weight") and config.density_weight is not None:
-            strategy = dataclasses.replace(strategy, density_weight=config.density_weight)
-        strategies.append(strategy)
+        if prior is not None and "mean_precision_prior" in takes(spec.name):
+            options["mean_precision_prior"] = prior
+        if config.density_weight is not None and "density_weight" in takes(spec.name):
+            options["density_weight"] = config.density_weight
+        strategies.append(make_strategy(spec.name, n_context, **options))
     return tuple(strategies)
 
 
@@ -1040,7 +1077,7 @@ def _run_locked(config, task, out, strategies, resume, stop_after, devices, prog
             bar.set_postfix(
                 {
                     s: f"{np.mean(last[i, :, config.rules_of(i)[0]]):.2f}"
-                    for i, s in enumerate(config.strategies)
+                    for i, s in enumerate(config.labels)
                 }
             )
     bar.close()
@@ -1055,7 +1092,7 @@ def results_arrays(config: ExperimentConfig, task: Task, state: RunState) -> dic
     tests, costs = task.per_repetition(config.n_repetitions)
     return {
         **state.arrays(),
-        "strategies": np.array(config.strategies),
+        "strategies": np.array(config.labels),
         "predictions": np.array(config.predictions),
         "eval_at": np.array(config.stages),
         "n_demos": config.n_initial + np.arange(config.n_iterations + 1),

@@ -300,6 +300,45 @@ class BayesianGaussianMixture(PreservesPrecision, DensityMixin, BaseEstimator):
             )
         return self.predict(X)
 
+    @classmethod
+    def from_fit(
+        cls,
+        fit: bgmm.FitResult,
+        priors: bgmm.BGMMPriors,
+        n_features: int,
+        dtype: np.dtype | type = np.float64,
+        **params,
+    ) -> BayesianGaussianMixture:
+        """The fitted estimator of a functional-core fit (:func:`bpromp_jax.bgmm.fit` or
+        :func:`bpromp_jax.acquisition.fit_model`), without refitting.
+
+        Args:
+            fit: the fit; ``fit.state`` may hold more component slots than
+                ``params["n_components"]`` (the first ``n_components`` are the fitted ones,
+                the others masked), as a fit with a component mask does.
+            priors: the priors it was fitted under.
+            n_features: d. dtype: the precision of the fitted attributes.
+            **params: the constructor's parameters (``n_components`` the unmasked slots).
+        """
+        mixture = cls(**params)
+        mixture.n_features_in_ = int(n_features)
+        fit = jax.device_get(fit)
+        slots = len(fit.state.means)
+        mixture._component_slots = slots if slots > mixture.n_components else None
+        config = mixture._config(mixture.n_init)
+        with _precision(dtype):
+            result = fit._replace(state=_first_components(fit.state, mixture.n_components, config))
+            mixture._set_fitted(result, jax.device_get(priors), config, np.dtype(dtype))
+        mixture._slot_state = fit.state
+        return mixture
+
+    @property
+    def slot_state(self) -> bgmm.BGMMState:
+        """The fit's :class:`~bpromp_jax.bgmm.BGMMState` over every component slot, masked
+        ones included (``state_`` holds the ``n_components`` fitted ones)."""
+        check_is_fitted(self)
+        return self._slot_state
+
     def _initial_responsibilities(self, X: np.ndarray) -> np.ndarray | None:
         """Hook: initial responsibilities (n_samples, n_components), or None for ``init_params``.
 

@@ -1,18 +1,20 @@
 """Saving a fitted :class:`bpromp_jax.BayesianProMP` without pickle.
 
 One ``.npz`` file (written atomically, :mod:`bpromp_jax.io`): the demonstrations' contexts and
-ProMP weights, the mixture's variational posterior over every component slot
-(:class:`bpromp_jax.bgmm.BGMMState`) and its priors (:class:`bpromp_jax.bgmm.BGMMPriors`) as
-arrays in the model's precision, and one JSON entry with the format version, the estimator's
-and the mixture's parameters and the fit's scalars. Loading rebuilds the fitted estimator from
-them, in the precision it was fitted in, without refitting: its predictions, entropies and
-requests equal the saved model's. A file of another format version, or not written by
+ProMP weights, the padded data and key of the fit, the BGMM fit
+(:class:`bpromp_jax.acquisition.ModelFit`: the variational posterior over every component
+slot and its priors), the conditional model p(w | c) and the strategy's model, as arrays in
+the model's precision, and one JSON entry with the format version and the estimator's
+parameters (its ``strategy`` a registered name or an import path). Loading rebuilds the fitted
+estimator from them, in the precision it was fitted in, without refitting: its predictions,
+entropies and requests equal the saved model's. A file of another format version, or not written by
 :func:`save_model`, is refused with a ValueError. (Pickling a fitted model also works and keeps
 its precision; unlike this format it ties the file to the library's classes.)
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from typing import Any, TypeVar
@@ -23,13 +25,13 @@ import numpy as np
 from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 
-from bpromp_jax import bgmm, io, promp
+from bpromp_jax import acquisition, io, promp
 
 #: the estimator class a file is loaded into (``BayesianProMP``, which imports this module)
 Model = TypeVar("Model", bound=BaseEstimator)
 
 #: the format :func:`save_model` writes and :func:`load_model` reads
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 _KIND = "bpromp_jax.BayesianProMP"
 
 
@@ -41,41 +43,66 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def _leaves(prefix: str, tree: Any) -> dict[str, np.ndarray]:
+    """``{prefix.i: leaf}`` of a pytree (PRNG keys as their key data)."""
+    out = {}
+    for i, leaf in enumerate(jax.tree.leaves(tree)):
+        if jnp.issubdtype(leaf.dtype, jax.dtypes.prng_key):
+            leaf = jax.random.key_data(leaf)
+            out[f"{prefix}.key.{i}"] = np.asarray(leaf)
+        else:
+            out[f"{prefix}.{i}"] = np.asarray(leaf)
+    return out
+
+
+def _unflatten(prefix: str, arrays, like: Any) -> Any:
+    """The pytree of structure ``like`` (arrays or shape structs) from :func:`_leaves`'s."""
+    leaves, treedef = jax.tree.flatten(like)
+    values = []
+    for i, _ in enumerate(leaves):
+        if f"{prefix}.key.{i}" in arrays:
+            values.append(jax.random.wrap_key_data(jnp.asarray(arrays[f"{prefix}.key.{i}"])))
+        else:
+            values.append(jnp.asarray(arrays[f"{prefix}.{i}"]))
+    return jax.tree.unflatten(treedef, values)
+
+
 def save_model(model: BaseEstimator, path: str | os.PathLike, extra: dict | None = None) -> None:
     """Write the fitted ``model`` to ``path`` (a ``.npz``; see the module docstring), with
     ``extra`` (JSON-ready) stored beside it for :func:`saved_extra`.
 
     Raises:
         sklearn.exceptions.NotFittedError: the model is not fitted.
-        ValueError: a ``random_state`` that is not an int or None (it cannot be written).
+        ValueError: a ``random_state`` that is not an int or None, or a ``strategy`` that is
+            not a registered name or an import path (they cannot be written as JSON).
     """
     check_is_fitted(model)
     params = model.get_params(deep=False)
     if params["random_state"] is not None and not isinstance(params["random_state"], int):
         raise ValueError("only an int or None random_state can be saved; set one before fitting")
-    mixture = model.mixture_
+    if not isinstance(params["strategy"], str):
+        raise ValueError(
+            "only a strategy given by name or import path ('package.module:Class') can be saved"
+        )
     meta = {
         "kind": _KIND,
         "format_version": FORMAT_VERSION,
         "params": {k: _jsonable(v) for k, v in params.items()},
-        "mixture_params": {k: _jsonable(v) for k, v in mixture.get_params(deep=False).items()},
-        "component_slots": mixture._component_slots,
-        "n_features_in": int(mixture.n_features_in_),
-        "n_iter": int(mixture.n_iter_),
-        "converged": bool(mixture.converged_),
-        "lower_bound": float(mixture.lower_bound_),
-        "lower_bounds": [float(v) for v in mixture.lower_bounds_],
         "n_steps": int(model.n_steps_),
         "n_dims": int(model.n_dims_),
-        "mean_precision_prior": float(model.mean_precision_prior_),
         "dtype": np.dtype(model._dtype()).name,
         "extra": dict(extra or {}),
     }
-    arrays = {"contexts": model.contexts_, "weights": model.weights_}
-    for name, value in mixture._slot_state._asdict().items():
-        arrays[f"state.{name}"] = np.asarray(value)
-    for name, value in mixture.priors_._asdict().items():
-        arrays[f"priors.{name}"] = np.asarray(value)
+    arrays = {
+        "contexts": model.contexts_,
+        "weights": model.weights_,
+        "data": np.asarray(model.data_),
+        "covariance_prior": np.asarray(model.covariance_prior_),
+        "key": np.asarray(jax.random.key_data(model.key_)),
+        **_leaves("fit", model.model_fit_),
+        **_leaves("model", model.model_),
+        **_leaves("strategy", model.strategy_model_),
+    }
     io.save_npz(path, {**arrays, "meta_json": json.dumps(meta)})
 
 
@@ -109,38 +136,32 @@ def load_model(path: str | os.PathLike, cls: type[Model]) -> Model:
         ValueError: the file cannot be read, was not written by :func:`save_model`, or has
             another format version.
     """
-    from bpromp_jax.mixture import BayesianGaussianMixture, _first_components
-
     meta, arrays = _meta(path)
     dtype = np.dtype(meta["dtype"])
     model = cls(**meta["params"])
-    mixture = BayesianGaussianMixture(**meta["mixture_params"])
-    mixture._component_slots = meta["component_slots"]
-    mixture.n_features_in_ = meta["n_features_in"]
     with jax.enable_x64(dtype == np.float64):
-        slot_state = bgmm.BGMMState(
-            **{f: jnp.asarray(arrays[f"state.{f}"]) for f in bgmm.BGMMState._fields}
-        )
-        priors = bgmm.BGMMPriors(
-            **{f: jnp.asarray(arrays[f"priors.{f}"]) for f in bgmm.BGMMPriors._fields}
-        )
-        config = mixture._config(mixture.n_init)
-        bounds = np.full(mixture.max_iter, np.nan)
-        bounds[: len(meta["lower_bounds"])] = meta["lower_bounds"]
-        result = bgmm.FitResult(
-            state=_first_components(slot_state, mixture.n_components, config),
-            lower_bound=jnp.asarray(meta["lower_bound"], dtype),
-            n_iter=jnp.asarray(meta["n_iter"]),
-            converged=jnp.asarray(meta["converged"]),
-            lower_bounds=jnp.asarray(bounds, dtype),
-        )
-        mixture._set_fitted(result, priors, config, dtype)
-        mixture._slot_state = slot_state
-        model.mixture_ = mixture
-        model.mean_precision_prior_ = meta["mean_precision_prior"]
         contexts, weights = arrays["contexts"].astype(dtype), arrays["weights"].astype(dtype)
+        dc = contexts.shape[1]
+        strategy = model._strategy(dc)
+        config = strategy.acquisition_config or model._acquisition_config(dc)
+        X = jnp.asarray(arrays["data"])
+        prior = jnp.asarray(arrays["covariance_prior"])
+        key = jax.random.wrap_key_data(jnp.asarray(arrays["key"]))
+        n = jnp.asarray(len(contexts), jnp.int32)
+        k_fit, _ = jax.random.split(key)
+        # the structures of the saved pytrees, traced (no fit runs)
+        like_model, like_fit = jax.eval_shape(
+            functools.partial(acquisition.fit_model, config=config), k_fit, X, n, prior
+        )
+        like_strategy = jax.eval_shape(strategy.fit, k_fit, X, n, prior)
+        model.model_fit_ = _unflatten("fit", arrays, like_fit)
+        model.strategy_, model.key_, model.data_, model.covariance_prior_ = strategy, key, X, prior
+        model.strategy_model_ = _unflatten("strategy", arrays, like_strategy)
+        conditional = _unflatten("model", arrays, like_model)
         basis = promp.rbf_basis(
             meta["n_steps"], model.n_basis, meta["n_dims"], normalize=model.normalize_basis,
             dtype=dtype,
         )  # fmt: skip
-        return model._set_derived(contexts, weights, basis, meta["n_steps"], meta["n_dims"])
+        return model._set_derived(
+            contexts, weights, basis, meta["n_steps"], meta["n_dims"], conditional, config
+        )

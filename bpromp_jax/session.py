@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 from sklearn.utils import check_array
 
-from bpromp_jax import io, plotting, promp, saving
+from bpromp_jax import io, plotting, promp, saving, strategies
 from bpromp_jax.acquisition import box_grid
 from bpromp_jax.bayesian_promp import BayesianProMP
 from bpromp_jax.plotting import describe_context
@@ -188,6 +188,8 @@ def _check_settings(s: dict, strict: bool) -> dict:
     dims = _names("dimension", s["dim_names"], strict)
     bounds = _check_bounds(s["bounds"], len(names))
     _check_estimator_params(s["estimator_params"])
+    if "strategy" in s["estimator_params"]:  # it must build for these contexts
+        strategies.resolve_strategy(s["estimator_params"]["strategy"], len(names))
     out = {
         "context_names": names,
         "bounds": bounds.tolist(),
@@ -292,6 +294,12 @@ def _check_estimator_params(params: Any) -> None:
     unknown = sorted(set(params) - allowed)
     if unknown:
         raise ValueError(f"unknown estimator parameter(s) {unknown}; allowed: {sorted(allowed)}")
+    strategy = params.get("strategy", "entropy")
+    if not isinstance(strategy, str):
+        raise ValueError(
+            "a session stores its strategy by registered name or import path "
+            f"('package.module:Class'), got {strategy!r}"
+        )
     BayesianProMP(**params)._validate_params()  # InvalidParameterError is a ValueError
 
 
@@ -930,7 +938,7 @@ class TeachingSession:
         method: str = "grid",
         grid_size: int | None = None,
         seed: int | None = None,
-        n_starts: int = 32,
+        n_starts: int | None = None,
         plot: bool = True,
         count: int = 1,
         density_weight: float = 0.0,
@@ -947,8 +955,9 @@ class TeachingSession:
         more: 1-D slices through the query).
 
         Args:
-            method: "grid" (a grid point) or "continuous" (projected gradient ascent from
-                ``n_starts`` random starts, :func:`bpromp_jax.acquisition.continuous_search`).
+            method: "grid" (a grid point) or "continuous" (the strategy's search in the box;
+                for the entropy strategy the best of 512 uniform contexts polished by projected
+                gradient ascent from it and ``n_starts`` random starts, None: 32).
             grid_size: points per axis of the grid (None: the session's).
             seed: None for the session's.
             density_weight: lambda > 0 asks by the information density H_lower(c) + lambda
@@ -965,7 +974,8 @@ class TeachingSession:
         """
         if method not in ("grid", "continuous"):
             raise ValueError(f"method must be 'grid' or 'continuous', got {method!r}")
-        check_int("n_starts", n_starts, 1)
+        if n_starts is not None:
+            check_int("n_starts", n_starts, 1)
         check_int("count", count, 1)
         lam = check_density_weight(density_weight)
         seed = self._seed(seed)
@@ -974,14 +984,19 @@ class TeachingSession:
         demos = self._load()
         model = self._fit(demos, seed)
         values, metrics = self._metrics(model, grid)
+        ask = model.next_contexts if count > 1 else lambda _, **kw: model.next_context(**kw)[None]
         if method == "grid":
-            found = model.next_contexts(count, grid=grid, density_weight=lam)
+            found = ask(count, grid=grid, density_weight=lam or None)
             # the grid points themselves in float64 (the model computes in float32, whose
             # rounding could step outside the box)
             contexts = grid[[int(np.argmin(np.sum((grid - f) ** 2, axis=1))) for f in found]]
         else:
-            found = model.next_contexts(
-                count, bounds=self.bounds, n_starts=n_starts, random_state=seed, density_weight=lam
+            found = ask(
+                count,
+                bounds=self.bounds,
+                n_starts=n_starts,
+                random_state=seed,
+                density_weight=lam or None,
             )
             contexts = np.clip(found, self.bounds[:, 0], self.bounds[:, 1])
         context = contexts[0]

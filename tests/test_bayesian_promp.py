@@ -80,7 +80,7 @@ def test_entropy_and_next_context(x64):
     np.testing.assert_allclose(
         model.next_context(grid=grid, exclude=exclude), grid[np.argsort(h)[-2]]
     )
-    best = model.next_context(n_starts=8, n_steps=100)
+    best = model.next_context(n_starts=8, search_steps=100)
     assert 0.05 <= best[0] <= 1.0
     assert model.epistemic_entropy(best[None])[0] >= h.max() - 1e-9
     assert np.all(model.epistemic_entropy(grid, bound="upper") >= h - 1e-9)
@@ -187,11 +187,19 @@ def test_a_context_too_far_from_the_data_raises_instead_of_nan(fitted):
         m32.epistemic_entropy([[1e20]])
 
 
+class _FromResponsibilities(BayesianGaussianMixture):
+    """The estimator started from given responsibilities (``resp0_``)."""
+
+    def _initial_responsibilities(self, X):
+        return self.resp0_
+
+
 def test_one_compiled_fit_serves_every_number_of_demonstrations():
-    """K = min(5, N - 1) changes with N, yet N = 3..6 (one row bucket) compile one fit: the
-    mixture is fitted in 5 slots, the last 5 - K masked; its fitted attributes hold the K
-    components and equal an unpadded fit of the same estimator (no slots)."""
-    from bpromp_jax import mixture as mixture_module
+    """K = min(5, N - 1) changes with N, yet N = 3..6 (one row bucket of 8) compile one fit
+    (``acquisition.fit_model_compiled``): the mixture is fitted in 5 slots, the last 5 - K
+    masked; its fitted attributes hold the K components and equal an unpadded fit of the
+    mixture estimator (no slots, no padding) started from the same k-means responsibilities."""
+    from bpromp_jax import acquisition, kmeans
 
     rng = np.random.default_rng(3)
     c = rng.uniform(0.05, 1.0, (6, 1))
@@ -199,17 +207,24 @@ def test_one_compiled_fit_serves_every_number_of_demonstrations():
         size=(6, 30, 1)
     )
     BayesianProMP(random_state=0).fit(c[:3], tr[:3])
-    compiled = mixture_module._fit._cache_size()
+    compiled = acquisition.fit_model_compiled._cache_size()
     models = {n: BayesianProMP(random_state=0).fit(c[:n], tr[:n]) for n in (4, 5, 6)}
-    assert mixture_module._fit._cache_size() == compiled
+    assert acquisition.fit_model_compiled._cache_size() == compiled
     grid = np.linspace(0.05, 1.0, 7)[:, None]
     for n, model in models.items():
         k = min(5, n - 1)
         fitted = model.mixture_
         assert fitted.means_.shape[0] == k and fitted.weights_.shape == (k,)
-        ref = type(fitted)(**fitted.get_params()).fit(
-            np.concatenate([c[:n], model.weights_], axis=1)
-        )
+        with jax.enable_x64(True):  # the fit's k-means start: its key, on the padded rows
+            k_fit = jax.random.split(model.key_)[0]
+            rows = np.arange(len(model.data_)) < n
+            resp = kmeans.initial_responsibilities(
+                jax.random.split(k_fit, 1)[0], model.data_, jax.numpy.asarray(rows),
+                jax.numpy.arange(5) < k,
+            )  # fmt: skip
+        ref = _FromResponsibilities(**fitted.get_params())
+        ref.resp0_ = np.asarray(resp)[:n, :k]
+        ref.fit(np.concatenate([c[:n], model.weights_], axis=1))
         for name in ("means_", "weights_", "covariances_", "mean_precision_", "lower_bound_"):
             np.testing.assert_allclose(
                 getattr(fitted, name), getattr(ref, name), rtol=1e-6, atol=1e-8, err_msg=name
@@ -246,7 +261,7 @@ def test_next_contexts_are_distinct_believed_requests():
         model.next_contexts(0, grid=grid)
     # in the box: q = 1 is the continuous next_context, q = 3 stays inside the box
     box = [[0.05, 1.0]]
-    kw = dict(bounds=box, n_starts=4, n_steps=30, random_state=2)
+    kw = dict(bounds=box, n_starts=4, search_steps=30, random_state=2)
     np.testing.assert_allclose(model.next_contexts(1, **kw)[0], model.next_context(**kw))
     in_box = model.next_contexts(3, **kw)
     assert in_box.shape == (3, 1) and np.all((in_box >= 0.05) & (in_box <= 1.0))

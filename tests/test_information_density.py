@@ -116,10 +116,10 @@ def test_the_estimator_and_the_session_ask_by_the_information_density(x64, tmp_p
     expected = grid[np.argmax(model.epistemic_entropy(grid) + 10.0 * log_p)]
     np.testing.assert_array_equal(model.next_context(grid=grid, density_weight=10.0), expected)
     assert 0.2 < expected[0] < 0.6  # by the demonstrations in [0.3, 0.5]
-    box = model.next_context(n_starts=8, n_steps=50, random_state=0, density_weight=10.0)
+    box = model.next_context(n_starts=8, search_steps=50, random_state=0, density_weight=10.0)
     assert 0.2 < box[0] < 0.6, box
-    rounds = model.next_contexts(3, grid=grid, density_weight=10.0)
-    np.testing.assert_array_equal(rounds[0], expected)
+    rounds = model.next_contexts(3, grid=grid, density_weight=10.0)[:, 0]  # distinct, nearby
+    assert len(set(rounds.tolist())) == 3 and np.all((rounds > 0.2) & (rounds < 0.6)), rounds
     with pytest.raises(ValueError, match="density_weight"):
         model.next_context(grid=grid, density_weight=-1.0)
 

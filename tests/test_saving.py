@@ -59,9 +59,9 @@ def test_other_files_are_refused_clearly(tmp_path):
     arrays = io.load_npz(path)
     meta = json.loads(str(arrays.pop("meta_json")))
     io.save_npz(
-        tmp_path / "v2.npz", {**arrays, "meta_json": json.dumps({**meta, "format_version": 2})}
+        tmp_path / "v2.npz", {**arrays, "meta_json": json.dumps({**meta, "format_version": 1})}
     )
-    with pytest.raises(ValueError, match="format version 2; this bpromp-jax reads version 1"):
+    with pytest.raises(ValueError, match="format version 1; this bpromp-jax reads version 2"):
         BayesianProMP.load(tmp_path / "v2.npz")
     io.save_npz(tmp_path / "other.npz", {"x": np.zeros(3)})
     with pytest.raises(ValueError, match="not a saved BayesianProMP"):
@@ -74,4 +74,4 @@ def test_other_files_are_refused_clearly(tmp_path):
     seeded = BayesianProMP(n_basis=4, random_state=np.random.RandomState(0))
     with pytest.raises(ValueError, match="random_state"):
         seeded.fit(*_demos(np.float64)).save(tmp_path / "rs.npz")
-    assert saving.FORMAT_VERSION == 1
+    assert saving.FORMAT_VERSION == 2

@@ -573,8 +573,8 @@ def test_next_count_prints_a_round_of_distinct_contexts(tmp_path, capsys):
     entry = s.history()[-1]
     assert [tuple(c) for c in entry["next_contexts"]] == rows
     assert tuple(entry["next_context"]) == rows[0]
-    single = TeachingSession.open(s.path).next(plot=False)
-    np.testing.assert_array_equal(single, rows[0])  # the round starts where one request goes
+    again = TeachingSession.open(s.path).next(plot=False, count=3)  # the same round again
+    np.testing.assert_array_equal(again, np.asarray(rows))
     assert np.all(np.isin(np.asarray(rows), s.grid()))  # grid points, not rounded copies
     rc, _, err = run_cli(capsys, "next", s.path, "--count", 0, "--no-plot")
     assert rc == 1 and "count" in err and len(err.strip().splitlines()) == 1
@@ -596,8 +596,8 @@ def test_next_count_prints_a_round_of_distinct_contexts(tmp_path, capsys):
     box = np.array([[float(v) for v in line.split()] for line in out.strip().splitlines()])
     lo, hi = np.asarray(BOUNDS, float).reshape(-1, 2).T
     assert box.shape == (3, 2) and np.all((box >= lo) & (box <= hi)), box
-    one = TeachingSession.open(s.path).next(method="continuous", n_starts=4, plot=False)
-    np.testing.assert_allclose(one, box[0], rtol=1e-6)
+    again = TeachingSession.open(s.path).next(method="continuous", n_starts=4, plot=False, count=3)
+    np.testing.assert_allclose(again, box, rtol=1e-6)  # the same round again
 
 
 def test_add_refuses_what_is_not_real_numbers(tmp_path):

@@ -10,7 +10,7 @@ from scipy import stats
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel
 
-from bpromp_jax import entropy, strategies
+from bpromp_jax import acquisition, entropy, strategies
 from bpromp_jax.bayesian_promp import paper_covariance_prior
 from tests.helpers import paper_like_data
 
@@ -85,7 +85,7 @@ def test_jit_vmap_over_repetitions_equals_one_by_one(x64, name):
 
     # The compiled fit: shared by the BGMM strategies (keyed on its settings), else per class.
     bgmm_based = name in ("ours", "random", "ours_density")
-    fit = strategies.bgmm_fit if bgmm_based else type(strategy)._fit
+    fit = acquisition.fit_model_compiled if bgmm_based else type(strategy)._fit
     before = fit._cache_size()
     singles = [
         _one(strategy, keys[r], X[r], sizes[r], prior, grid, exclude[r], bounds) for r in range(3)

@@ -27,6 +27,8 @@ Interface (:class:`Strategy`)::
     select_in_box(key, model, bounds (D_c, 2)) -> context (D_c,)
     select_batch(key, X, n_demos, covariance_prior, candidates, exclude, q) -> (q,) indices
     select_batch_in_box(key, X, n_demos, covariance_prior, bounds, q) -> (q, D_c) contexts
+    with_prediction(rule) -> the strategy predicting by ``rule``   (predicts_by_rule: bool)
+    acquisition_config, conditional_model(model)               (the BGMM a model holds)
 
 Only the first ``n_demos`` rows of ``X`` are demonstrations; the rest is padding and may hold
 anything (NaN included): every strategy masks it, so one compiled function serves every
@@ -37,14 +39,17 @@ returns an excluded candidate provided at least one is allowed. The methods chec
 trace time) but not values: call :func:`check_inputs` on concrete inputs first for clear errors
 (empty candidate sets, wrong context dimension, NaN, n_demos out of range).
 
-Build strategies with :func:`make_strategy` (names in :data:`STRATEGIES`).
+Build strategies with :func:`make_strategy` (names in :data:`STRATEGIES`; ``"entropy"`` names the
+paper's ``"ours"``) or :func:`resolve_strategy` (a name, an import path
+``package.module:Class``, a class or an object). Write one of your own by subclassing
+:class:`StrategyBase` (docs/api.md, "A strategy of your own").
 
 One module per family: ``_base`` (the interface), ``bayesian`` (Ours, OursDensity, Random),
 ``lookahead``, ``gp``, ``conkey19``, ``registry`` (names) and ``validation`` (checks of
 concrete inputs).
 """
 
-from bpromp_jax.strategies._base import Strategy, uniform_in_box
+from bpromp_jax.strategies._base import Strategy, StrategyBase, argmax_allowed, uniform_in_box
 from bpromp_jax.strategies.bayesian import Ours, OursDensity, Random, bgmm_fit, bgmm_predict
 from bpromp_jax.strategies.conkey19 import (
     Conkey19,
@@ -58,7 +63,16 @@ from bpromp_jax.strategies.conkey19 import (
 )
 from bpromp_jax.strategies.gp import GP, GPModel, gp_fit, gp_predict, se_kernel
 from bpromp_jax.strategies.lookahead import Lookahead, LookaheadModel, epistemic_variance
-from bpromp_jax.strategies.registry import STRATEGIES, make_strategy
+from bpromp_jax.strategies.registry import (
+    ALIASES,
+    STRATEGIES,
+    canonical_name,
+    is_import_path,
+    make_strategy,
+    resolve_strategy,
+    strategy_label,
+    strategy_options,
+)
 from bpromp_jax.strategies.validation import (
     check_inputs,
     validate_bounds,
@@ -68,6 +82,7 @@ from bpromp_jax.strategies.validation import (
 )
 
 __all__ = [
+    "ALIASES",
     "GP",
     "STRATEGIES",
     "Conkey19",
@@ -79,8 +94,11 @@ __all__ = [
     "OursDensity",
     "Random",
     "Strategy",
+    "StrategyBase",
+    "argmax_allowed",
     "bgmm_fit",
     "bgmm_predict",
+    "canonical_name",
     "check_inputs",
     "conkey_distances",
     "conkey_fit",
@@ -89,9 +107,13 @@ __all__ = [
     "epistemic_variance",
     "gp_fit",
     "gp_predict",
+    "is_import_path",
     "mahalanobis_threshold",
     "make_strategy",
+    "resolve_strategy",
     "se_kernel",
+    "strategy_label",
+    "strategy_options",
     "threshold_from_distances",
     "uniform_in_box",
     "validate_bounds",

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import functools
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from bpromp_jax import acquisition
+from bpromp_jax.predictive import ConditionalModel
 from bpromp_jax.strategies.validation import (
     validate_bounds,
     validate_candidates,
@@ -25,10 +26,34 @@ _method_jit = functools.partial(jax.jit, static_argnums=0)  # ``self`` (static c
 
 @runtime_checkable
 class Strategy(Protocol):
-    """What the experiment runner relies on (see the module docstring for shapes)."""
+    """Everything the experiment runner, :class:`bpromp_jax.BayesianProMP` and a teaching
+    session call on a strategy (shapes in the package docstring).
+
+    Write one by subclassing :class:`StrategyBase` (it supplies the box search, the batch
+    requests and the defaults of the attributes below) and implementing ``fit``, ``predict``
+    and ``select``; docs/api.md shows one. A strategy must be hashable (a frozen dataclass): it
+    is a static argument of the runner's compiled step.
+
+    Attributes:
+        name: the strategy's name in results and figures.
+        n_context: D_c.
+        acquisition_config: None, or the settings of :func:`bpromp_jax.acquisition.fit_model`
+            when ``fit``'s model holds that function's model (the BGMM's p(w | c), returned by
+            ``conditional_model``): the runner and the estimator then reuse it instead of
+            fitting the BGMM a second time.
+        predicts_by_rule: whether ``with_prediction(rule).predict`` depends on ``rule`` (one of
+            :data:`bpromp_jax.predictive.PREDICTIONS`); False: one prediction.
+    """
 
     name: str
     n_context: int
+    acquisition_config: acquisition.AcquisitionConfig | None
+    predicts_by_rule: bool
+
+    def conditional_model(self, model: Any) -> ConditionalModel:
+        """The BGMM's p(w | c) that ``model`` holds (called when ``acquisition_config`` is
+        set)."""
+        ...
 
     def fit(self, key: Array, X: Array, n_demos: Array, covariance_prior: Array) -> Any:
         """The strategy's model (a pytree) fitted to the first ``n_demos`` rows of the padded
@@ -37,6 +62,10 @@ class Strategy(Protocol):
 
     def predict(self, model: Any, contexts: Array) -> Array:
         """Predicted weights (B, D_w) at contexts (B, D_c)."""
+        ...
+
+    def with_prediction(self, rule: str) -> Strategy:
+        """This strategy predicting by ``rule`` (itself when ``predicts_by_rule`` is False)."""
         ...
 
     def select(
@@ -50,17 +79,40 @@ class Strategy(Protocol):
         """The next context (D_c,) inside the box ``bounds`` (D_c, 2)."""
         ...
 
+    def select_batch(
+        self,
+        key: Array,
+        X: Array,
+        n_demos: Array,
+        covariance_prior: Array,
+        candidates: Array,
+        exclude: Array,
+        q: int,
+    ) -> Array:
+        """``q`` distinct candidate indices (q,) for one round of demonstrations."""
+        ...
+
+    def select_batch_in_box(
+        self, key: Array, X: Array, n_demos: Array, covariance_prior: Array, bounds: Array, q: int
+    ) -> Array:
+        """``q`` contexts (q, D_c) in the box for one round of demonstrations."""
+        ...
+
 
 # ----------------------------------------------------------------------------------------------
 # Shared helpers
 # ----------------------------------------------------------------------------------------------
 
 
-def _pick(scores: Array, exclude: Array) -> Array:
-    """Argmax of ``scores`` over non-excluded candidates (NaN never wins); () int32."""
+def argmax_allowed(scores: Array, exclude: Array) -> Array:
+    """Argmax of ``scores`` (G,) over the candidates not in ``exclude`` (G,) bool (NaN never
+    wins); () int32."""
     return acquisition.argmax_grid(jnp.where(jnp.isnan(scores), -jnp.inf, scores), exclude).astype(
         jnp.int32
     )
+
+
+_pick = argmax_allowed
 
 
 def _all_concrete(*arrays) -> bool:
@@ -127,64 +179,40 @@ def _check_shapes(
         raise ValueError(f"bounds must have shape ({n_context}, 2), got {bounds.shape}")
 
 
-class _Interface:
-    """The public methods: validate, coerce, call the jitted ``_fit`` ... methods.
+class StrategyBase:
+    """The base of every strategy: defaults, the box search and the batch requests.
 
-    Concrete (non-traced) inputs are validated with :func:`check_inputs`'s checks first, so
-    eager calls fail early with a clear ValueError; traced inputs get the static shape checks
-    only. Coercion (``n_demos`` to an int32 array, ``exclude`` to bool, floats elsewhere) keeps one
-    compiled function per shape whatever Python or NumPy types the caller passes.
+    A subclass implements ``fit``, ``predict`` and ``select`` (:class:`Strategy`); it gets
+    ``select_in_box`` (the best of ``n_box_samples`` uniform contexts by ``select``),
+    ``select_batch`` and ``select_batch_in_box`` (the kriging believer, docs/method.md Sec. 12)
+    and the attributes ``acquisition_config = None`` and ``predicts_by_rule = False``. Make it
+    a frozen dataclass with a ``name`` (ClassVar) and an ``n_context`` field.
     """
 
     n_context: int
+    #: No BGMM model to share (see :class:`Strategy`).
+    acquisition_config: ClassVar[acquisition.AcquisitionConfig | None] = None
+    #: One prediction, whatever the rule.
+    predicts_by_rule: ClassVar[bool] = False
+    #: Uniform contexts the default ``select_in_box`` scores with ``select``.
+    n_box_samples: int = 512
 
-    def fit(self, key: Array, X: Array, n_demos: Array, covariance_prior: Array) -> Any:
-        """The model of the first ``n_demos`` rows of ``X`` (N_max, D_c + D_w); a pytree.
+    def with_prediction(self, rule: str) -> StrategyBase:
+        """Itself: the prediction does not depend on a rule."""
+        return self
 
-        Args:
-            key: PRNG key (used by Ours/Random's k-means and Conkey19's threshold samples).
-            X: (N_max, D_c + D_w) joint rows [c, w]; rows past ``n_demos`` are padding.
-            n_demos: () int in [2, N_max].
-            covariance_prior: (d, d) the BGMM's covariance prior (docs/method.md, Sec. 2; also
-                Conkey19's prior covariance; unused by GP).
-        """
-        if _all_concrete(X, n_demos, covariance_prior):
-            validate_data(X, n_demos, self.n_context, covariance_prior)
-        X = _float(X)
-        prior = jnp.asarray(covariance_prior, X.dtype)
-        _check_shapes(self.n_context, X=X, covariance_prior=prior)
-        return self._fit(key, X, jnp.asarray(n_demos, jnp.int32), prior)
-
-    def predict(self, model: Any, contexts: Array) -> Array:
-        """Mean weights E[w | c] at contexts (M, D_c); (M, D_w)."""
-        if _all_concrete(contexts):
-            validate_contexts(contexts, self.n_context)
-        contexts = _float(contexts)
-        _check_shapes(self.n_context, contexts=contexts)
-        return self._predict(model, contexts)
-
-    def select(
-        self, key: Array, model: Any, candidates: Array, exclude: Array
-    ) -> tuple[Array, Array]:
-        """The next context among candidates (G, D_c), never an ``exclude``d (G,) one.
-
-        Returns:
-            index () int32 and the raw acquisition scores (G,).
-        """
-        if _all_concrete(candidates, exclude):
-            validate_candidates(candidates, self.n_context, exclude)
-        candidates = _float(candidates)
-        exclude = jnp.asarray(exclude, bool)
-        _check_shapes(self.n_context, candidates=candidates, exclude=exclude)
-        return self._select(key, model, candidates, exclude)
+    def conditional_model(self, model: Any) -> ConditionalModel:
+        """``model`` itself (a strategy with an ``acquisition_config`` fits the BGMM's
+        :class:`~bpromp_jax.predictive.ConditionalModel`)."""
+        return model
 
     def select_in_box(self, key: Array, model: Any, bounds: Array) -> Array:
-        """The next context inside the box ``bounds`` (D_c, 2) [lower, upper]; (D_c,)."""
-        if _all_concrete(bounds):
-            validate_bounds(bounds, self.n_context)
-        bounds = _float(bounds)
-        _check_shapes(self.n_context, bounds=bounds)
-        return self._select_in_box(key, model, bounds)
+        """The best of ``n_box_samples`` uniform contexts in ``bounds`` (D_c, 2) by ``select``;
+        (D_c,)."""
+        k_samples, k_select = jax.random.split(key)
+        samples = uniform_in_box(k_samples, bounds, self.n_box_samples)
+        index, _ = self.select(k_select, model, samples, jnp.zeros(len(samples), bool))
+        return samples[index]
 
     def select_batch(
         self,
@@ -263,6 +291,66 @@ class _Interface:
         )
 
 
+class _Interface(StrategyBase):
+    """The public methods: validate, coerce, call the jitted ``_fit`` ... methods.
+
+    Concrete (non-traced) inputs are validated with :func:`check_inputs`'s checks first, so
+    eager calls fail early with a clear ValueError; traced inputs get the static shape checks
+    only. Coercion (``n_demos`` to an int32 array, ``exclude`` to bool, floats elsewhere) keeps one
+    compiled function per shape whatever Python or NumPy types the caller passes.
+    """
+
+    n_context: int
+
+    def fit(self, key: Array, X: Array, n_demos: Array, covariance_prior: Array) -> Any:
+        """The model of the first ``n_demos`` rows of ``X`` (N_max, D_c + D_w); a pytree.
+
+        Args:
+            key: PRNG key (used by Ours/Random's k-means and Conkey19's threshold samples).
+            X: (N_max, D_c + D_w) joint rows [c, w]; rows past ``n_demos`` are padding.
+            n_demos: () int in [2, N_max].
+            covariance_prior: (d, d) the BGMM's covariance prior (docs/method.md, Sec. 2; also
+                Conkey19's prior covariance; unused by GP).
+        """
+        if _all_concrete(X, n_demos, covariance_prior):
+            validate_data(X, n_demos, self.n_context, covariance_prior)
+        X = _float(X)
+        prior = jnp.asarray(covariance_prior, X.dtype)
+        _check_shapes(self.n_context, X=X, covariance_prior=prior)
+        return self._fit(key, X, jnp.asarray(n_demos, jnp.int32), prior)
+
+    def predict(self, model: Any, contexts: Array) -> Array:
+        """Mean weights E[w | c] at contexts (M, D_c); (M, D_w)."""
+        if _all_concrete(contexts):
+            validate_contexts(contexts, self.n_context)
+        contexts = _float(contexts)
+        _check_shapes(self.n_context, contexts=contexts)
+        return self._predict(model, contexts)
+
+    def select(
+        self, key: Array, model: Any, candidates: Array, exclude: Array
+    ) -> tuple[Array, Array]:
+        """The next context among candidates (G, D_c), never an ``exclude``d (G,) one.
+
+        Returns:
+            index () int32 and the raw acquisition scores (G,).
+        """
+        if _all_concrete(candidates, exclude):
+            validate_candidates(candidates, self.n_context, exclude)
+        candidates = _float(candidates)
+        exclude = jnp.asarray(exclude, bool)
+        _check_shapes(self.n_context, candidates=candidates, exclude=exclude)
+        return self._select(key, model, candidates, exclude)
+
+    def select_in_box(self, key: Array, model: Any, bounds: Array) -> Array:
+        """The next context inside the box ``bounds`` (D_c, 2) [lower, upper]; (D_c,)."""
+        if _all_concrete(bounds):
+            validate_bounds(bounds, self.n_context)
+        bounds = _float(bounds)
+        _check_shapes(self.n_context, bounds=bounds)
+        return self._select_in_box(key, model, bounds)
+
+
 def _believe(strategy, key, X, n_demos, prior, q, pick, picked0):
     """``q`` kriging-believer rounds: fit, ``pick(k_select, model, picked) -> (context (D_c,),
     output, picked)``, add ``[context, predict(context)]`` as a pseudo-demonstration; returns
@@ -273,9 +361,9 @@ def _believe(strategy, key, X, n_demos, prior, q, pick, picked0):
     def round_(carry, k):
         X, n, picked = carry
         k_fit, k_select = jax.random.split(k)
-        model = strategy._fit(k_fit, X, n, prior)
+        model = strategy.fit(k_fit, X, n, prior)
         c, out, picked = pick(k_select, model, picked)
-        row = jnp.concatenate([c, strategy._predict(model, c[None])[0]]).astype(X.dtype)
+        row = jnp.concatenate([c, strategy.predict(model, c[None])[0]]).astype(X.dtype)
         X = jax.lax.dynamic_update_slice(X, row[None], (n, jnp.zeros((), n.dtype)))
         return (X, n + 1, picked), out
 
@@ -285,10 +373,10 @@ def _believe(strategy, key, X, n_demos, prior, q, pick, picked0):
 
 @functools.partial(jax.jit, static_argnums=(0, 7))
 def _believer(strategy, key, X, n_demos, prior, candidates, exclude, q):
-    """The kriging-believer rounds of :meth:`_Interface.select_batch`; (q,) int32."""
+    """The kriging-believer rounds of :meth:`StrategyBase.select_batch`; (q,) int32."""
 
     def pick(k, model, excluded):
-        index, _ = strategy._select(k, model, candidates, excluded)
+        index, _ = strategy.select(k, model, candidates, excluded)
         return candidates[index], index, excluded.at[index].set(True)
 
     return _believe(strategy, key, X, n_demos, prior, q, pick, exclude).astype(jnp.int32)
@@ -296,10 +384,10 @@ def _believer(strategy, key, X, n_demos, prior, candidates, exclude, q):
 
 @functools.partial(jax.jit, static_argnums=(0, 6))
 def _believer_in_box(strategy, key, X, n_demos, prior, bounds, q):
-    """The kriging-believer rounds of :meth:`_Interface.select_batch_in_box`; (q, D_c)."""
+    """The kriging-believer rounds of :meth:`StrategyBase.select_batch_in_box`; (q, D_c)."""
 
     def pick(k, model, picked):
-        c = strategy._select_in_box(k, model, bounds).astype(X.dtype)
+        c = strategy.select_in_box(k, model, bounds).astype(X.dtype)
         return c, c, picked
 
     return _believe(strategy, key, X, n_demos, prior, q, pick, jnp.zeros(()))

@@ -31,7 +31,6 @@ from bpromp_jax.validation import check_density_weight
 # ----------------------------------------------------------------------------------------------
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
 def bgmm_fit(
     key: Array,
     X: Array,
@@ -40,7 +39,7 @@ def bgmm_fit(
     config: acquisition.AcquisitionConfig,
 ) -> ConditionalModel:
     """:func:`bpromp_jax.acquisition.fit_model`'s p(w | c) (BGMM, K = min(K_max, N - 1))."""
-    model, _ = acquisition.fit_model(key, X, n_demos, covariance_prior, config)
+    model, _ = acquisition.fit_model_compiled(key, X, n_demos, covariance_prior, config=config)
     return model
 
 
@@ -89,6 +88,9 @@ class _BGMMStrategy(_Interface):
     mean_precision_prior: float | str | None = None
     mean_precision_grid: tuple[float, ...] = MEAN_PRECISION_GRID
 
+    #: ``predict`` follows ``prediction``.
+    predicts_by_rule: ClassVar[bool] = True
+
     def __post_init__(self):
         _check_n_context(self.n_context)
         _check_count(max_components=self.max_components)
@@ -109,6 +111,10 @@ class _BGMMStrategy(_Interface):
             mean_precision_prior=self.mean_precision_prior,
             mean_precision_grid=self.mean_precision_grid,
         )
+
+    def with_prediction(self, rule: str) -> _BGMMStrategy:
+        """This strategy predicting by ``rule`` (its fit and selection unchanged)."""
+        return dataclasses.replace(self, prediction=rule)
 
     def _fit(self, key, X, n_demos, covariance_prior) -> ConditionalModel:
         # Module-level jit keyed on the BGMM settings: Ours and Random share compiled code.

@@ -245,6 +245,10 @@ class Lookahead(_BGMMStrategy):
         data = jnp.concatenate([X, jnp.full((1, X.shape[1]), jnp.nan, X.dtype)])
         return LookaheadModel(*model, data, n_demos, covariance_prior, key)
 
+    def conditional_model(self, model: ConditionalModel | LookaheadModel) -> ConditionalModel:
+        """The current fit's p(w | c)."""
+        return _as_conditional(model)
+
     def _predict(self, model: ConditionalModel | LookaheadModel, contexts: Array) -> Array:
         return bgmm_predict(
             _as_conditional(model), contexts, dof_margin=self.dof_margin, prediction=self.prediction

@@ -1,0 +1,192 @@
+"""One method from the user's call to the benchmark.
+
+* ``BayesianProMP``'s requests are the runner's: for the same demonstrations and key, the
+  estimator's ``next_context`` / ``next_contexts`` equal :func:`bpromp_jax.experiment.model_step`'s
+  request, on a grid and in the 3-D box, for every registered strategy.
+* A strategy of a user's own (``tests/user_strategy.py``, the code docs/api.md shows) runs in
+  ``experiment.run``, in the estimator and in a teaching session (by import path), and requests
+  what an independent NumPy computation of its rule requests.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from bpromp_jax import BayesianProMP, acquisition, experiment, promp, strategies
+from bpromp_jax.bayesian_promp import paper_covariance_prior
+from bpromp_jax.session import TeachingSession
+from tests.test_experiment import synthetic_task
+from tests.user_strategy import FarthestContext
+
+ROOT = Path(__file__).resolve().parents[1]
+N_BASIS, T = 4, 30
+# small searches keep the compiled programs small; they change nothing of the comparison
+SMALL = {
+    "ours": {"n_box_samples": 64, "n_starts": 2, "n_steps": 5},
+    "ours_density": {"n_box_samples": 64, "n_starts": 2, "n_steps": 5},
+    "lookahead": {"n_top": 2, "n_uniform": 2, "n_target": 16, "n_box_samples": 32},
+    "gp": {"n_box_samples": 64},
+    "conkey19": {"n_box_samples": 64},
+}
+
+
+def _demonstrations(n: int, dc: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(0.0, 1.0, (n, dc))
+    t = np.linspace(0.0, 1.0, T)
+    tr = np.sin(2 * np.pi * t[None, :] * (1.0 + c.sum(axis=1, keepdims=True)))[..., None]
+    return c, tr + 0.01 * rng.standard_normal(tr.shape)
+
+
+def _runner(strategy, root, c, w, n_max, candidates, bounds, q=1):
+    """(the estimator's round key, model_step's request) for one repetition."""
+    n, dc = c.shape
+    X = np.full((1, 1, n_max, dc + w.shape[1]), np.nan)
+    X[0, 0, :n] = np.concatenate([c, w], axis=1)
+    box = candidates is None
+    grid = np.zeros((1, dc)) if box else candidates
+    exclude = np.zeros((1, 1, 0 if box else len(grid)), bool)
+    prior = paper_covariance_prior(dc, w.shape[1])
+    out = experiment.model_step(
+        root,
+        jnp.asarray(0),
+        jnp.arange(1),
+        jnp.asarray(X),
+        jnp.asarray(n),
+        jnp.asarray(exclude),
+        jnp.asarray(grid),
+        jnp.asarray(bounds),
+        jnp.asarray(grid[None, :1]),
+        jnp.asarray(grid[:2]),
+        jnp.asarray(prior),
+        strategies=(strategy,),
+        acq=acquisition.AcquisitionConfig(n_context=dc),
+        batch=q,
+    )
+    # the runner's per-repetition key: fold in evaluation 0, strategy 0, repetition 0
+    key_round = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(root, 0), 0), 0)
+    return key_round, out
+
+
+def _strategy(name, dc):
+    return strategies.make_strategy(name, dc, **SMALL.get(name, {}))
+
+
+def _weights(tr):
+    basis = promp.rbf_basis(T, N_BASIS, 1, dtype=np.float64)
+    return np.asarray(promp.fit_weights(basis, jnp.asarray(tr), 0.0))
+
+
+@pytest.mark.parametrize("name", sorted(strategies.STRATEGIES))
+def test_the_estimator_requests_what_the_runner_requests_on_a_grid(x64, name):
+    c, tr = _demonstrations(6, 1)
+    w = _weights(tr)
+    grid = np.linspace(0.0, 1.0, 41)[:, None]
+    strategy = _strategy(name, 1)
+    key, out = _runner(strategy, jax.random.key(7), c, w, 8, grid, np.array([[0.0, 1.0]]))
+    est = BayesianProMP(n_basis=N_BASIS, random_state=key, strategy=strategy).fit(c, tr)
+    np.testing.assert_array_equal(est.next_context(grid=grid), np.asarray(out.next_context[0, 0]))
+    # and its two-request round (kriging believer), from the same key
+    _, out2 = _runner(strategy, jax.random.key(7), c, w, 8, grid, np.array([[0.0, 1.0]]), q=2)
+    np.testing.assert_array_equal(
+        est.next_contexts(2, grid=grid), np.asarray(out2.batch_contexts[0, 0])
+    )
+
+
+@pytest.mark.parametrize("name", sorted(strategies.STRATEGIES))
+def test_the_estimator_requests_what_the_runner_requests_in_the_3d_box(x64, name):
+    c, tr = _demonstrations(5, 3, seed=1)
+    w = _weights(tr)
+    bounds = np.array([[0.0, 1.0], [0.2, 0.8], [0.0, 0.5]])
+    strategy = _strategy(name, 3)
+    key, out = _runner(strategy, jax.random.key(11), c, w, 8, None, bounds)
+    est = BayesianProMP(n_basis=N_BASIS, random_state=key, strategy=strategy).fit(c, tr)
+    found = est.next_context(bounds=bounds)
+    np.testing.assert_allclose(found, np.asarray(out.next_context[0, 0]), rtol=1e-9, atol=1e-9)
+    assert np.all((found >= bounds[:, 0]) & (found <= bounds[:, 1]))
+
+
+def test_a_named_strategy_takes_the_estimators_settings():
+    est = BayesianProMP(
+        n_basis=N_BASIS, alpha=0.3, prediction="top_component", mean_precision_prior=0.01,
+        n_components=3, strategy="entropy", random_state=0,
+    )  # fmt: skip
+    est.fit(*_demonstrations(6, 1))
+    s = est.strategy_
+    assert isinstance(s, strategies.Ours)
+    assert (s.alpha, s.prediction, s.mean_precision_prior, s.max_components) == (
+        0.3, "top_component", 0.01, 3,
+    )  # fmt: skip
+    assert est.mean_precision_prior_ == 0.01 and est.mixture_.mean_precision_prior_ == 0.01
+
+
+def test_user_docs_show_the_tested_strategy():
+    """docs/api.md's "A strategy of your own" is tests/user_strategy.py's class, verbatim."""
+    docs = (ROOT / "docs" / "api.md").read_text()
+    source = (ROOT / "tests" / "user_strategy.py").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", docs, re.S)
+    cls = source[source.index("@dataclasses.dataclass") :]
+    assert any(cls.strip() in block for block in blocks)
+
+
+def _distances(candidates, demonstrated):
+    """Each candidate's distance to its nearest demonstrated context (NumPy)."""
+    return np.linalg.norm(candidates[:, None] - demonstrated[None], axis=-1).min(axis=1)
+
+
+def test_a_users_strategy_runs_in_the_experiment_runner(tmp_path, x64):
+    config = experiment.ExperimentConfig(
+        strategies=(FarthestContext(1), "random"), n_repetitions=2, n_iterations=3, seed=5
+    )
+    task = synthetic_task()
+    state = experiment.run(config, task, tmp_path / "run", progress=False)
+    results = experiment.load_results(tmp_path / "run" / "results.npz")
+    assert list(results["strategies"]) == ["farthest", "random"]
+    for r in range(2):  # each request is a farthest candidate from those demonstrated
+        for i in range(config.n_iterations):
+            shown = state.X[0, r, : config.n_initial + i, :1]
+            d = _distances(task.candidates, shown)
+            asked = _distances(state.next_context[0, r, i][None], shown)[0]
+            assert asked == pytest.approx(d.max(), abs=1e-12)
+            assert state.next_context[0, r, i] in task.candidates
+    assert np.isfinite(results["cost"][0]).any() and np.isfinite(results["cost"][1]).any()
+
+
+def test_a_users_strategy_serves_the_estimator_and_a_session(tmp_path):
+    c, tr = _demonstrations(4, 1, seed=3)
+    grid = np.linspace(0.0, 1.0, 21)[:, None]
+    est = BayesianProMP(n_basis=N_BASIS, strategy=FarthestContext, random_state=0).fit(c, tr)
+    expected = grid[np.argmax(_distances(grid, c))]
+    np.testing.assert_allclose(est.next_context(grid=grid), expected)
+    session = TeachingSession.create(
+        tmp_path / "s", ["fill"], [[0.0, 1.0]], ["x"], n_basis=N_BASIS, grid_size=21,
+        strategy="tests.user_strategy:FarthestContext",
+    )  # fmt: skip
+    for ci, t in zip(c, tr, strict=True):
+        session.add(ci, t)
+    np.testing.assert_allclose(session.next(plot=False), expected)
+    with pytest.raises(ValueError, match="import"):
+        TeachingSession.create(
+            tmp_path / "t", ["fill"], [[0.0, 1.0]], ["x"], strategy="tests.nowhere:Nothing"
+        )
+
+
+def test_bad_strategies_are_refused_before_any_work():
+    with pytest.raises(ValueError, match="unknown strategy"):
+        experiment.ExperimentConfig(strategies=("entropyy",))
+    with pytest.raises(ValueError, match="not a strategy"):
+        strategies.resolve_strategy(object(), 1)
+    with pytest.raises(ValueError, match="n_context"):
+        strategies.resolve_strategy(FarthestContext(2), 1)
+    with pytest.raises(ValueError, match="share a name"):
+        experiment.ExperimentConfig(strategies=(FarthestContext(1), FarthestContext(2)))
+    with pytest.raises(ValueError, match="settings of its own"):
+        BayesianProMP(n_basis=N_BASIS, strategy="gp", random_state=0).fit(
+            *_demonstrations(4, 1)
+        ).next_context(grid=np.linspace(0, 1, 5)[:, None], density_weight=1.0)
