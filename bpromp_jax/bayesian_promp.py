@@ -672,7 +672,9 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         kriging-believer rule (docs/method.md, Sec. 12), :meth:`next_context`, then the
         predicted weights there are believed as a pseudo-demonstration, the model is refitted
         and the next context chosen, ``q`` times, in one compiled call. On a ``grid`` the
-        contexts are distinct grid points; ``q = 1`` is :meth:`next_context`. Options as for
+        contexts are distinct grid points. Round j fits with ``jax.random.split(key, q)[j]``
+        (the runner's rounds), so the first context of a round can differ from
+        :meth:`next_context`'s, which uses the fit's model. Options as for
         :meth:`next_context`; ``random_state`` None uses the fit's key. This estimator is
         left as it is.
         """

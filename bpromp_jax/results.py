@@ -16,7 +16,6 @@ M test contexts and Q task metrics.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -50,11 +49,12 @@ def strategy_name(spec: str) -> str:
 
 def has_rules(spec: str) -> bool:
     """Whether the registered strategy of ``spec`` predicts by a selectable rule (the BGMM
-    strategies: a ``prediction`` setting); False for a name the registry does not hold."""
-    from bpromp_jax.strategies import STRATEGIES
+    strategies, ``Strategy.predicts_by_rule``); False for a name the registry does not hold."""
+    from bpromp_jax.strategies import ALIASES, STRATEGIES
 
-    cls = STRATEGIES.get(strategy_name(spec))
-    return cls is not None and any(f.name == "prediction" for f in dataclasses.fields(cls))
+    name = strategy_name(spec)
+    cls = STRATEGIES.get(ALIASES.get(name, name))
+    return cls is not None and bool(cls.predicts_by_rule)
 
 
 def arm_labels(spec: str, rules: Sequence[str], with_rules: bool | None = None) -> list[tuple]:
