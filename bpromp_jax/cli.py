@@ -14,7 +14,6 @@ in the session; a malformed command line ends with status 2, also in one line.
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import json
 import os
 import re
@@ -23,17 +22,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
+from bpromp_jax._version import __version__
+
 PROG = "bpromp-jax"
-
-
-def installed_version() -> str:
-    """The installed distribution's version; the source tree's where it is not installed."""
-    try:
-        return importlib.metadata.version("bpromp-jax")
-    except importlib.metadata.PackageNotFoundError:
-        from bpromp_jax._version import __version__
-
-        return __version__
 
 
 #: what argparse takes for a negative number rather than an option: also scientific notation
@@ -86,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Active learning of Bayesian ProMPs with a human demonstrator "
         "(Kulak et al., RA-L 2021). A session is a folder; see docs/session.md.",
     )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {installed_version()}")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("init", help="create a session folder")

@@ -1,16 +1,20 @@
 """``bpromp-jax --version`` and ``init --strategy``."""
 
 import importlib.metadata
+import tomllib
+from pathlib import Path
 
 import bpromp_jax
 from bpromp_jax import cli
 
 
-def test_version_prints_the_installed_release_and_exits_0(capsys):
+def test_version_prints_the_release_and_exits_0(capsys):
     assert cli.main(["--version"]) == 0
-    installed = importlib.metadata.version("bpromp-jax")
-    assert capsys.readouterr().out == f"bpromp-jax {installed}\n"
-    assert installed == bpromp_jax.__version__  # pyproject.toml and the source agree
+    pyproject = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    release = pyproject["project"]["version"]
+    assert capsys.readouterr().out == f"bpromp-jax {release}\n"
+    # the source, pyproject.toml and the installed distribution agree
+    assert bpromp_jax.__version__ == release == importlib.metadata.version("bpromp-jax")
 
 
 def test_init_takes_a_strategy_by_name_or_import_path(tmp_path, capsys):
