@@ -182,6 +182,14 @@ def test_bad_strategies_are_refused_before_any_work():
         experiment.ExperimentConfig(strategies=("entropyy",))
     with pytest.raises(ValueError, match="not a strategy"):
         strategies.resolve_strategy(object(), 1)
+
+    class NoBatch:  # every member of the protocol but select_batch
+        name, n_context, acquisition_config, predicts_by_rule = "x", 1, None, False
+        fit = predict = select = select_in_box = select_batch_in_box = staticmethod(print)
+        with_prediction = conditional_model = staticmethod(print)
+
+    with pytest.raises(ValueError, match=r"it lacks select_batch \("):
+        strategies.resolve_strategy(NoBatch(), 1)
     with pytest.raises(ValueError, match="n_context"):
         strategies.resolve_strategy(FarthestContext(2), 1)
     with pytest.raises(ValueError, match="share a name"):

@@ -50,20 +50,25 @@ def make_strategy(name: str, n_context: int, **options) -> Strategy:
     "conkey19"); unknown names or options raise ValueError.
     """
     name = canonical_name(name)
-    cls = STRATEGIES[name]
-    allowed = {f.name for f in dataclasses.fields(cls)} - {"n_context"}
+    allowed = strategy_options(name)
     unknown = set(options) - allowed
     if unknown:
         raise ValueError(
             f"unknown option(s) {sorted(unknown)} for strategy {name!r}; allowed: {sorted(allowed)}"
         )
-    return cls(n_context=n_context, **options)
+    return STRATEGIES[name](n_context=n_context, **options)
 
 
 def strategy_options(name: str) -> frozenset[str]:
     """The options :func:`make_strategy` takes for the registered strategy ``name``."""
     cls = STRATEGIES[canonical_name(name)]
     return frozenset(f.name for f in dataclasses.fields(cls)) - {"n_context"}
+
+
+#: What :class:`Strategy` asks of an object (its attributes and methods).
+_MEMBERS = tuple(
+    sorted({*Strategy.__annotations__, *(n for n in vars(Strategy) if not n.startswith("_"))})
+)
 
 
 def is_import_path(spec: str) -> bool:
@@ -107,9 +112,9 @@ def resolve_strategy(spec: Any, n_context: int, **options) -> Strategy:
     elif options:
         raise ValueError(f"options {sorted(options)} given for a strategy object {spec!r}")
     if not isinstance(spec, Strategy):
+        missing = [m for m in _MEMBERS if not hasattr(spec, m)]
         raise ValueError(
-            f"{spec!r} is not a strategy: it lacks some of name, n_context, fit, predict, "
-            "select, select_in_box, select_batch, select_batch_in_box (subclass "
+            f"{spec!r} is not a strategy: it lacks {', '.join(missing)} (subclass "
             "bpromp_jax.strategies.StrategyBase)"
         )
     if spec.n_context != n_context:
