@@ -5,6 +5,7 @@ envs/ import each other in a cycle (imports inside functions and under ``if TYPE
 count: ``import_graph``)."""
 
 import ast
+import graphlib
 from pathlib import Path
 
 import pytest
@@ -135,43 +136,17 @@ def import_graph(root: Path = ROOT, packages: tuple[str, ...] = ACYCLIC) -> dict
     return graph
 
 
-def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
-    """The strongly connected components of more than one module (Tarjan), each sorted."""
-    index: dict[str, int] = {}
-    low: dict[str, int] = {}
-    stack: list[str] = []
-    on_stack: set[str] = set()
-    out = []
-
-    def visit(v: str) -> None:
-        index[v] = low[v] = len(index)
-        stack.append(v)
-        on_stack.add(v)
-        for w in sorted(graph.get(v, ())):
-            if w not in index:
-                visit(w)
-                low[v] = min(low[v], low[w])
-            elif w in on_stack:
-                low[v] = min(low[v], index[w])
-        if low[v] == index[v]:
-            component = []
-            while True:
-                w = stack.pop()
-                on_stack.discard(w)
-                component.append(w)
-                if w == v:
-                    break
-            if len(component) > 1:
-                out.append(sorted(component))
-
-    for v in sorted(graph):
-        if v not in index:
-            visit(v)
-    return sorted(out)
+def import_cycle(graph: dict[str, set[str]]) -> list[str]:
+    """One cycle of ``graph`` (its modules in import order, the first repeated last), or []."""
+    try:
+        graphlib.TopologicalSorter(graph).prepare()
+    except graphlib.CycleError as e:
+        return e.args[1]
+    return []
 
 
 def test_the_modules_import_each_other_without_a_cycle():
-    assert import_cycles(import_graph()) == []
+    assert import_cycle(import_graph()) == []
 
 
 @pytest.mark.parametrize(
@@ -189,12 +164,14 @@ def test_the_modules_import_each_other_without_a_cycle():
 )
 def test_the_cycle_check_sees_a_cycle(tmp_path, files):
     """The check can fail: a cycle through a function-level, an annotation-only, a relative or
-    a package ``__init__`` import is found."""
+    a package ``__init__`` import is found, every module of ``files`` in it."""
     (tmp_path / "pkg" / "sub").mkdir(parents=True)
     (tmp_path / "pkg" / "__init__.py").write_text("")
     for name, text in files.items():
         (tmp_path / "pkg" / name).write_text(text)
-    assert len(import_cycles(import_graph(tmp_path, ("pkg",)))) == 1
+    cycle = import_cycle(import_graph(tmp_path, ("pkg",)))
+    assert cycle and cycle[0] == cycle[-1]
+    assert set(cycle) == {module_name(tmp_path / "pkg" / name, tmp_path) for name in files}
 
 
 def test_the_cycle_check_lets_a_layered_package_pass(tmp_path):
@@ -205,4 +182,4 @@ def test_the_cycle_check_lets_a_layered_package_pass(tmp_path):
         "b.py": "import numpy\n",
     }.items():
         (tmp_path / "pkg" / name).write_text(text)
-    assert import_cycles(import_graph(tmp_path, ("pkg",))) == []
+    assert import_cycle(import_graph(tmp_path, ("pkg",))) == []
