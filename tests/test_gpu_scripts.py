@@ -145,7 +145,7 @@ def _split_warp():
     room=st.integers(300, 2000),
     first_extra=st.integers(0, 299),
 )
-def test_split_warp_fits_every_call_and_keeps_every_byte(n_data, n_rest, room, first_extra):
+def test_split_warp_fits_every_job_and_keeps_every_byte(n_data, n_rest, room, first_extra):
     data = bytes(np.random.default_rng(n_data).integers(0, 256, n_data, dtype=np.uint8))
     rest = b"r" * n_rest
     folders = _split_warp().split(data, rest, room, first_extra)
