@@ -776,9 +776,11 @@ def advance(
         raise FloatingPointError(f"non-finite predicted weights at evaluation {e}")
     # one (strategy, rule) arm per rule an arm is poured with for the BGMM strategies, one for
     # the others: their prediction does not depend on the rule, so it is poured once and shared
-    labels = [s if isinstance(s, str) else s.name for s in config.strategies]
     with_rules = [uses_predictions(st) for st in strategies]
-    arms = [(a.strategy, a.rule) for a in run_results.arms(labels, config.predictions, with_rules)]
+    arms = [
+        (a.strategy, a.rule)
+        for a in run_results.arms(config.labels, config.predictions, with_rules)
+    ]
     weights = np.stack([predicted[s, :, p] for s, p in arms])  # (A, R, M, D_w)
     flat = weights.reshape(-1, weights.shape[-1])  # batch order (arm, repetition, test context)
     test_rep = np.tile(np.repeat(np.arange(n_r), m), len(arms))
