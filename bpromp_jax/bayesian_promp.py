@@ -26,7 +26,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from bpromp_jax import acquisition, bgmm, entropy, predictive, promp, strategies
 from bpromp_jax._pickling import PreservesPrecision
-from bpromp_jax.mixture import BayesianGaussianMixture
+from bpromp_jax.mixture import BayesianGaussianMixture, _bucket
 from bpromp_jax.strategies import Ours, Strategy
 from bpromp_jax.validation import (
     AUTO,
@@ -100,12 +100,6 @@ def _key(random_state) -> jax.Array:
     if isinstance(random_state, Integral):
         return jax.random.key(int(random_state))
     return jax.random.key(_seed(random_state))
-
-
-def _bucket(n: int) -> int:
-    """Padded row count of a fit: the next power of two, at least 8 (one compiled fit serves
-    every N up to it)."""
-    return max(8, 1 << (int(n) - 1).bit_length())
 
 
 @functools.partial(jax.jit, static_argnames=("prediction",))
@@ -243,7 +237,7 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         tol: float = 1e-3,
         n_init: int = 1,
         init_params: str = "kmeans",
-        random_state: int | np.random.RandomState | None = None,
+        random_state: int | np.random.RandomState | jax.Array | None = None,
     ):
         self.n_basis = n_basis
         self.n_components = n_components
@@ -547,13 +541,14 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         self,
         context: ArrayLike,
         n_samples: int = 1,
-        random_state: int | np.random.RandomState | None = None,
+        random_state: int | np.random.RandomState | jax.Array | None = None,
     ) -> np.ndarray:
         """Trajectories drawn from p(tau | c) at ONE context (D_c,); (n_samples, T, D)."""
         check_int("n_samples", n_samples, 1)
         cond = self._conditioned_at(context)
-        seed = _seed(self.random_state if random_state is None else random_state)
-        w = predictive.sample_weights(jax.random.key(seed), self.model_, cond, int(n_samples))
+        rs = self.random_state if random_state is None else random_state
+        key = rs if _is_key(rs) else jax.random.key(_seed(rs))
+        w = predictive.sample_weights(key, self.model_, cond, int(n_samples))
         return np.asarray(promp.reconstruct(self.basis_, w), dtype=float)
 
     @_in_model_precision
@@ -575,7 +570,7 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         strategy = self.strategy_
         if not options and density_weight is None:
             return strategy
-        if not isinstance(strategy, strategies.Ours):
+        if not isinstance(strategy, Ours):
             raise ValueError(
                 "n_starts, search_steps and density_weight set the entropy strategy's search; "
                 f"strategy {strategy.name!r} has settings of its own"

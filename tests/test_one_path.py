@@ -198,3 +198,12 @@ def test_bad_strategies_are_refused_before_any_work():
         BayesianProMP(n_basis=N_BASIS, strategy="gp", random_state=0).fit(
             *_demonstrations(4, 1)
         ).next_context(grid=np.linspace(0, 1, 5)[:, None], density_weight=1.0)
+
+
+def test_a_key_as_random_state_seeds_sampling_too():
+    c, tr = _demonstrations(4, 1, seed=2)
+    est = BayesianProMP(n_basis=N_BASIS, random_state=jax.random.key(3)).fit(c, tr)
+    a, b = est.sample(c[0], 4), est.sample(c[0], 4)
+    np.testing.assert_array_equal(a, b)
+    other = est.sample(c[0], 4, random_state=jax.random.key(4))
+    assert a.shape == (4, T, 1) and not np.allclose(a, other)
