@@ -112,7 +112,7 @@ def parse_strategy(spec: str | Strategy) -> StrategySpec:
     prior that is not a number > 0 or ``auto``, and a prior or rule on a strategy without a
     BGMM (GP, Conkey19).
     """
-    from bpromp_jax.strategies import canonical_name, is_import_path, strategy_label
+    from bpromp_jax.strategies import STRATEGIES, canonical_name, is_import_path, strategy_label
 
     if isinstance(spec, Strategy):
         return StrategySpec(strategy_label(spec))
@@ -141,7 +141,7 @@ def parse_strategy(spec: str | Strategy) -> StrategySpec:
                 )
     if rule:
         predictive.check_prediction(rule)
-    if (at or rule) and not make_strategy(name, 1).predicts_by_rule:
+    if (at or rule) and not STRATEGIES[name].predicts_by_rule:
         raise ValueError(f"{spec!r}: strategy {name!r} has no BGMM, so no prior or rule to set")
     return StrategySpec(name, prior, rule or None)
 
@@ -931,7 +931,7 @@ def run(
             for name in {*task.strategy_options, *(strategy_options or {})}
         }
         strategies = build_strategies(config, task.n_context, options)
-        return _run_locked(config, task, out, strategies, resume, stop_after, devices, progress)
+        return _run_locked(config, task, out, strategies, stop_after, devices, progress)
 
 
 def check_run_folder(out_dir: str | Path, resume: bool = False) -> None:
@@ -1038,18 +1038,14 @@ def _run_job(path: str) -> None:
         raise SystemExit(3) from None
 
 
-def _run_locked(config, task, out, strategies, resume, stop_after, devices, progress) -> RunState:
-    """:func:`run` inside the folder's lock."""
+def _run_locked(config, task, out, strategies, stop_after, devices, progress) -> RunState:
+    """:func:`run` inside the folder's lock, after :func:`check_run_folder`: a checkpoint
+    there is resumed."""
     from tqdm.auto import tqdm
 
     record = _config_record(config, task)
     ckpt = out / CHECKPOINT
     if ckpt.exists():
-        if not resume:
-            raise FileExistsError(
-                f"{ckpt} exists: pass resume=True (--resume) to continue it, or use another "
-                "output folder"
-            )
         arrays, saved = _read_checkpoint(ckpt)
         wanted = json.loads(json.dumps(record))
         if saved != wanted:
@@ -1061,7 +1057,6 @@ def _run_locked(config, task, out, strategies, resume, stop_after, devices, prog
         if state.task_metrics.shape[-1] != n_q:  # a checkpoint without the task's metrics
             state.task_metrics = np.full((*state.cost.shape, n_q), np.nan)
     else:
-        out.mkdir(parents=True, exist_ok=True)
         io.save_json(out / CONFIG, record)
         state = initial_state(config, task)
     total = config.n_iterations + 1
