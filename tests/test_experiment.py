@@ -545,14 +545,19 @@ def test_the_script_hands_run_the_stall_timeout_and_a_picklable_task(monkeypatch
 
     monkeypatch.setattr(experiment, "run", fake_run)
     out = tmp_path / "my runs"
-    for argv, stall in ((["--stall-timeout", "30"], 30.0), (["--task", "2d"], 5760.0)):
+    # the paper's protocol (ExperimentConfig's defaults) with both prediction rules
+    paper = experiment.ExperimentConfig(predictions=("mixture_mean", "top_component"))
+    for argv, name, stall in (
+        (["--stall-timeout", "30"], "1d", 30.0),
+        (["--task", "2d"], "2d", 5760.0),
+    ):
         with pytest.raises(Stop):
             al.main([*argv, "--out", str(out), "--no-progress"])
         config, task, kw = seen[-1]
         assert kw["stall_timeout"] == stall and kw["progress"] is False
         assert isinstance(task, PouringTaskOptions) and pickle.loads(pickle.dumps(task)) == task
-        assert Path(task.reference_path) == out / "reference.npz"
-        assert config == al.experiment_config(al.parse_args([*argv, "--out", str(out)]))
+        assert task == PouringTaskOptions(name, reference_path=str(out / "reference.npz"))
+        assert config == paper
     assert al.command_line(["--out", str(out)]) == (
         f"python benchmarks/active_learning.py --out '{out}'"
     )
