@@ -157,19 +157,13 @@ def feasible_mean(values: np.ndarray, feasible: np.ndarray) -> np.ndarray:
         return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
-def _curve(values: np.ndarray, digits: int = 3) -> list:
-    """Mean over repetitions (axis 0) per stage, None where nothing was measured."""
+def _curve(values: np.ndarray, digits: int = 3, statistic=np.nanmean) -> list:
+    """``statistic`` (the mean; ``np.nanstd``: the standard deviation) over repetitions (axis 0)
+    per stage, None where nothing was measured."""
     done = np.any(np.isfinite(values), axis=0)
-    mean = np.full(values.shape[1], np.nan)
-    mean[done] = np.nanmean(values[:, done], axis=0)
-    return [None if not np.isfinite(v) else round(float(v), digits) for v in mean]
-
-
-def _curve_std(values: np.ndarray) -> list:
-    done = np.any(np.isfinite(values), axis=0)
-    std = np.full(values.shape[1], np.nan)
-    std[done] = np.nanstd(values[:, done], axis=0)
-    return [None if not np.isfinite(v) else round(float(v), 3) for v in std]
+    curve = np.full(values.shape[1], np.nan)
+    curve[done] = statistic(values[:, done], axis=0)
+    return [None if not np.isfinite(v) else round(float(v), digits) for v in curve]
 
 
 def summary(results: Mapping[str, Any]) -> dict:
@@ -204,7 +198,7 @@ def summary(results: Mapping[str, Any]) -> dict:
         entry = {
             "mean_entropy": _curve(results["mean_entropy"][s], 4),
             "cost_mean": _curve(per_rep),
-            "cost_std": _curve_std(per_rep),
+            "cost_std": _curve(per_rep, statistic=np.nanstd),
             "trajectory_error": _curve(np.mean(results["trajectory_error"][s, :, :, p], -1), 5),
         }
         for q, name in enumerate(names):
