@@ -86,11 +86,12 @@ def check_positive(name: str, value: Any) -> float:
     return v
 
 
-def check_seed(seed: Any) -> int:
-    """A seed NumPy and scikit-learn accept: an integer in [0, 2^32 - 1]."""
-    seed = check_int("seed", seed, 0)
+def check_seed(seed: Any, name: str = "seed") -> int:
+    """A seed NumPy and scikit-learn accept: an integer in [0, 2^32 - 1]; ValueError naming
+    ``name`` otherwise."""
+    seed = check_int(name, seed, 0)
     if seed > MAX_SEED:
-        raise ValueError(f"seed must be at most 2^32 - 1 = {MAX_SEED}, got {seed}")
+        raise ValueError(f"{name} must be at most 2^32 - 1 = {MAX_SEED}, got {seed}")
     return seed
 
 

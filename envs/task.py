@@ -24,7 +24,7 @@ import numpy as np
 
 from bpromp_jax.experiment import ExperimentConfig, Task
 from bpromp_jax.results import arms
-from bpromp_jax.validation import MAX_SEED, check_int
+from bpromp_jax.validation import check_int, check_seed
 from envs.pouring import BACKENDS, COMMAND_LIMITS, PHYSICS_PRESETS, TASKS, context_bounds
 
 #: RBFs per control dimension of the ProMP the strategies predict (the paper's)
@@ -122,9 +122,7 @@ class PouringTaskOptions:
         for name in ("n_repetitions", "reference_demos", "test_contexts"):
             check_int(name, getattr(self, name), 1, allow_none=name == "test_contexts")
         for name in ("seed", "test_seed"):
-            value = check_int(name, getattr(self, name), 0)
-            if value > MAX_SEED:
-                raise ValueError(f"{name} must lie in [0, 2^32), got {value}")
+            check_seed(getattr(self, name), name)
         if not (math.isfinite(self.cpu_share) and 0.0 <= self.cpu_share <= 1.0):
             raise ValueError(f"cpu_share must lie in [0, 1], got {self.cpu_share}")
         no_c_pours = not len(cpu_repetitions(self.backend, self.n_repetitions, self.cpu_share))

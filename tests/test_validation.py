@@ -58,8 +58,10 @@ def test_integer_positive_and_seed_checks_accept_their_range():
         with pytest.raises(ValueError, match="s must be a positive number"):
             validation.check_positive("s", bad)
     assert validation.check_seed(2**32 - 1) == 2**32 - 1
-    with pytest.raises(ValueError, match="at most 2"):
+    with pytest.raises(ValueError, match=r"^seed must be at most 2"):
         validation.check_seed(2**32)
+    with pytest.raises(ValueError, match=r"^test_seed must be an integer >= 0"):
+        validation.check_seed(-1, "test_seed")
 
 
 def test_entry_points_word_a_reversed_box_the_same_way():
