@@ -215,7 +215,7 @@ class PouringTaskOptions:
         """Pours of one poured evaluation of a run of ``config``: arms x repetitions x test
         contexts, plus the 3-D task's requested demonstrations and the demonstrator's pours at
         the test contexts (which come before the first checkpoint)."""
-        n_arms = len(arms([str(s) for s in config.strategies], config.predictions))
+        n_arms = len(arms(config.labels, config.predictions))
         n_test = self.n_test if self.test_set != "grid" else self.n_test ** int(self.task[0])
         demos = DEMO_POURS * len(config.strategies) * self.n_repetitions if self.task == "3d" else 0
         per_rep = self.test_set == "heldout"
