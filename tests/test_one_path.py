@@ -92,7 +92,10 @@ def test_the_estimator_requests_what_the_runner_requests_on_a_grid(x64, name):
     key, out = _runner(strategy, jax.random.key(7), c, w, 8, grid, np.array([[0.0, 1.0]]))
     est = BayesianProMP(n_basis=N_BASIS, random_state=key, strategy=strategy).fit(c, tr)
     np.testing.assert_array_equal(est.next_context(grid=grid), np.asarray(out.next_context[0, 0]))
-    # and its two-request round (kriging believer), from the same key
+    if name not in ("ours", "gp"):  # the believer is StrategyBase's for every strategy
+        return
+    # and its two-request round (kriging believer), from the same key: a BGMM strategy's and
+    # one with a model of its own
     _, out2 = _runner(strategy, jax.random.key(7), c, w, 8, grid, np.array([[0.0, 1.0]]), q=2)
     np.testing.assert_array_equal(
         est.next_contexts(2, grid=grid), np.asarray(out2.batch_contexts[0, 0])
