@@ -1079,17 +1079,22 @@ def _run_locked(config, task, out, strategies, stop_after, devices, progress) ->
             )
     bar.close()
     if state.completed == total:
-        io.save_npz(out / RESULTS, results_arrays(config, task, state))
+        with_rules = [uses_predictions(st) for st in strategies]
+        io.save_npz(out / RESULTS, results_arrays(config, task, state, with_rules))
     return state
 
 
-def results_arrays(config: ExperimentConfig, task: Task, state: RunState) -> dict:
+def results_arrays(
+    config: ExperimentConfig, task: Task, state: RunState, with_rules: Sequence[bool]
+) -> dict:
     """The results file's arrays (the run's arrays, the axes' values and the config); test
-    contexts (R, M, D_c) and reference and unavoidable costs (R, M) per repetition."""
+    contexts (R, M, D_c) and reference and unavoidable costs (R, M) per repetition;
+    ``predicts_by_rule`` (S,), each strategy's ``Strategy.predicts_by_rule``."""
     tests, costs = task.per_repetition(config.n_repetitions)
     return {
         **state.arrays(),
         "strategies": np.array(config.labels),
+        "predicts_by_rule": np.array(with_rules, bool),
         "predictions": np.array(config.predictions),
         "eval_at": np.array(config.stages),
         "n_demos": config.n_initial + np.arange(config.n_iterations + 1),

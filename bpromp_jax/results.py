@@ -101,8 +101,14 @@ def arms(
 
 
 def run_arms(results: Mapping[str, Any]) -> list[Arm]:
-    """The arms of a results dict (its ``strategies`` and ``predictions``)."""
-    return arms([str(s) for s in results["strategies"]], [str(p) for p in results["predictions"]])
+    """The arms of a results dict (its ``strategies`` and ``predictions``; which strategies
+    predict by a rule from its ``predicts_by_rule``, else by :func:`has_rules`)."""
+    with_rules = results.get("predicts_by_rule")
+    return arms(
+        [str(s) for s in results["strategies"]],
+        [str(p) for p in results["predictions"]],
+        None if with_rules is None else [bool(r) for r in with_rules],
+    )
 
 
 def load_results(path: str | Path) -> dict:

@@ -10,8 +10,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -19,6 +21,7 @@ import numpy as np
 import pytest
 
 from bpromp_jax import BayesianProMP, acquisition, experiment, promp, strategies
+from bpromp_jax import results as run_results
 from bpromp_jax.bayesian_promp import paper_covariance_prior
 from bpromp_jax.session import TeachingSession
 from tests.test_experiment import synthetic_task
@@ -143,14 +146,34 @@ def _distances(candidates, demonstrated):
     return np.linalg.norm(candidates[:, None] - demonstrated[None], axis=-1).min(axis=1)
 
 
+@dataclasses.dataclass(frozen=True)
+class FarthestByRule(FarthestContext):
+    """The same requests; its predictions follow the run's rules (here: all the same)."""
+
+    name: ClassVar[str] = "farthest_by_rule"
+    predicts_by_rule: ClassVar[bool] = True
+
+    def with_prediction(self, rule):
+        return self
+
+
 def test_a_users_strategy_runs_in_the_experiment_runner(tmp_path, x64):
     config = experiment.ExperimentConfig(
-        strategies=(FarthestContext(1), "random"), n_repetitions=2, n_iterations=3, seed=5
+        strategies=(FarthestContext(1), "random", FarthestByRule(1)),
+        n_repetitions=2,
+        n_iterations=3,
+        seed=5,
+        predictions=("mixture_mean", "top_component"),
     )
     task = synthetic_task()
     state = experiment.run(config, task, tmp_path / "run", progress=False)
     results = experiment.load_results(tmp_path / "run" / "results.npz")
-    assert list(results["strategies"]) == ["farthest", "random"]
+    assert list(results["strategies"]) == ["farthest", "random", "farthest_by_rule"]
+    # read back, a strategy of one's own has the arms it was poured with
+    assert [a.label for a in run_results.run_arms(results)] == [
+        "farthest", "random/mixture_mean", "random/top_component",
+        "farthest_by_rule/mixture_mean", "farthest_by_rule/top_component",
+    ]  # fmt: skip
     for r in range(2):  # each request is a farthest candidate from those demonstrated
         for i in range(config.n_iterations):
             shown = state.X[0, r, : config.n_initial + i, :1]
