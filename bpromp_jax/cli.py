@@ -25,6 +25,9 @@ from typing import NoReturn
 from bpromp_jax._version import __version__
 
 PROG = "bpromp-jax"
+#: where ``next`` writes its pictures and ``predict`` its files by default, in the session
+FIGURE_DIR = "figures"
+PREDICTION_DIR = "predictions"
 
 
 #: what argparse takes for a negative number rather than an option: also scientific notation
@@ -70,6 +73,48 @@ def _ridge(text: str) -> float:
     return value
 
 
+#: ``init``'s options that set :class:`BayesianProMP` parameters: (flags, parameter, type,
+#: metavar, help); the defaults are the estimator's own
+_ESTIMATOR_OPTIONS = (
+    (
+        ("--steps",),
+        "n_steps",
+        int,
+        "T",
+        "T, every demonstration is aligned to T samples (default: the longest one)",
+    ),
+    (("--basis",), "n_basis", int, "M", "RBFs per dimension (default: the paper's 20)"),
+    (("--components",), "n_components", int, "K", "BGMM components (default: min(5, N - 1))"),
+    (("--context-std",), "context_std", float, "STD", "prior std of contexts (default: 0.1)"),
+    (("--weight-std",), "weight_std", float, "STD", "prior std of ProMP weights (default: 1)"),
+    (
+        ("--ridge",),
+        "ridge",
+        _ridge,
+        "R",
+        "ridge term of the weight least squares, >= 0 (default: none, Eq. 2 exactly); "
+        "R > 0 fits demonstrations of fewer time steps than basis functions",
+    ),
+    (
+        ("--mean-precision-prior",),
+        "mean_precision_prior",
+        _mean_precision_prior,
+        "BETA0",
+        "the BGMM's mean-precision prior beta_0: a number > 0, or 'auto' to choose it from "
+        "1e-4 ... 1 by the full evidence lower bound at each fit (default: scikit-learn's 1)",
+    ),
+    (
+        ("--strategy",),
+        "strategy",
+        str,
+        "NAME",
+        "how `next` chooses: a registered name (entropy, the paper's, the default; random, "
+        "gp, conkey19, ours_density, lookahead) or an import path package.module:Class of a "
+        "strategy of your own (docs/api.md)",
+    ),
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``bpromp-jax`` parser: subcommands init, add, next, predict, remove and status."""
     parser = _Parser(
@@ -92,46 +137,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="the box of valid contexts: low high for each context, in order",
     )
     p.add_argument("--dims", nargs="+", required=True, metavar="NAME", help="trajectory columns")
-    p.add_argument(
-        "--steps",
-        type=int,
-        default=None,
-        help="T, every demonstration is aligned to T samples (default: the longest one)",
-    )
-    p.add_argument("--basis", type=int, default=20, help="RBFs per dimension (paper: 20)")
-    p.add_argument(
-        "--components", type=int, default=None, help="BGMM components (default min(5, N - 1))"
-    )
-    p.add_argument("--context-std", type=float, default=0.1, help="prior std of contexts")
-    p.add_argument("--weight-std", type=float, default=1.0, help="prior std of ProMP weights")
-    p.add_argument(
-        "--ridge",
-        type=_ridge,
-        default=None,
-        metavar="R",
-        help="ridge term of the weight least squares, >= 0 (default: none, Eq. 2 exactly); "
-        "R > 0 fits demonstrations of fewer time steps than basis functions",
-    )
+    # the estimator's parameters: only those given are stored beside BayesianProMP's defaults
+    for flags, name, kind, metavar, text in _ESTIMATOR_OPTIONS:
+        p.add_argument(*flags, dest=name, type=kind, default=None, metavar=metavar, help=text)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--grid-size", type=int, default=None, help="entropy grid points per axis")
     p.add_argument(
         "--min-samples", type=int, default=2, help="fewest samples a demonstration may have"
-    )
-    p.add_argument(
-        "--mean-precision-prior",
-        type=_mean_precision_prior,
-        default=None,
-        metavar="BETA0",
-        help="the BGMM's mean-precision prior: a number > 0, or 'auto' to choose it from "
-        "1e-4 ... 1 by the full evidence lower bound at each fit (default: scikit-learn's 1)",
-    )
-    p.add_argument(
-        "--strategy",
-        default=None,
-        metavar="NAME",
-        help="how `next` chooses: a registered name (entropy, the paper's, the default; random, "
-        "gp, conkey19, ours_density, lookahead) or an import path package.module:Class of a "
-        "strategy of your own (docs/api.md)",
     )
 
     p = sub.add_parser("add", help="add a demonstration from a CSV or NPY file")
@@ -202,28 +214,16 @@ def build_parser() -> argparse.ArgumentParser:
 def _init(a: argparse.Namespace) -> None:
     from bpromp_jax.session import TeachingSession
 
+    given = {option[1]: getattr(a, option[1]) for option in _ESTIMATOR_OPTIONS}
     s = TeachingSession.create(
         a.session,
         a.contexts,
         a.bounds,
         a.dims,
-        n_steps=a.steps,
-        n_basis=a.basis,
-        n_components=a.components,
-        context_std=a.context_std,
-        weight_std=a.weight_std,
         seed=a.seed,
         grid_size=a.grid_size,
         min_samples=a.min_samples,
-        **{
-            k: v
-            for k, v in (
-                ("mean_precision_prior", a.mean_precision_prior),
-                ("ridge", a.ridge),
-                ("strategy", a.strategy),
-            )
-            if v is not None
-        },
+        **{k: v for k, v in given.items() if v is not None},
     )
     print(f"created session {s.path}: contexts {s.context_names}, dimensions {s.dim_names}")
 
@@ -240,40 +240,67 @@ def _add(a: argparse.Namespace) -> None:
 
 
 def _next(a: argparse.Namespace) -> None:
+    from bpromp_jax import plotting
     from bpromp_jax.plotting import describe_context
     from bpromp_jax.session import TeachingSession
 
     s = TeachingSession.open(a.session)
-    found = s.next(
+    r = s.request(
         method=a.method,
         grid_size=a.grid_size,
         seed=a.seed,
         n_starts=a.starts,
-        plot=not a.no_plot,
         count=a.count,
         density_weight=a.density_weight,
     )
+    context, h = r.contexts[0], r.entry
+    figure = s.path / FIGURE_DIR / f"next_{h['n_demonstrations']:04d}.png"
+    if not a.no_plot:  # the Fig. 7 map of the first context
+        fig = plotting.plot_next_request(
+            r.model, r.grid, r.entropy, context, s.bounds, s.context_names
+        )
+        plotting.save_figure(fig, figure.with_suffix(""), formats=("png",))
     if a.count > 1:  # one line per context, in the order they were chosen
-        for context in found:
-            print(_format(context) if a.quiet else describe_context(s.context_names, context))
+        for c in r.contexts:
+            print(_format(c) if a.quiet else describe_context(s.context_names, c))
         return
-    context = found
     if a.quiet:
         print(_format(context))
         return
-    h = s.history()[-1]
     print(f"next context: {describe_context(s.context_names, context)}")
     print(f"  values: {_format(context)}")
     print(
         f"  {h['n_demonstrations']} demonstrations; H_lower there {h['next_entropy']:.4g}, "
         f"mean over the box {h['mean_entropy']:.4g}"
     )
-    if "figure" in h:
-        print(f"  picture: {s.path / h['figure']}")
+    if not a.no_plot:
+        print(f"  picture: {figure}")
+
+
+def _check_output(session: Path, out: Path, plot: bool, overwrite: bool) -> None:
+    """ValueError unless ``out`` (and its plot) may be written: a ``.csv``, outside the
+    session's own files (inside the session folder only under ``predictions/``), and new
+    unless ``overwrite``."""
+    if out.suffix.lower() != ".csv":
+        raise ValueError(f"the prediction file must end in .csv, got {out}")
+    targets = [out, out.with_suffix(".png")] if plot else [out]
+    own = session.resolve()
+    for t in targets:
+        where = t.resolve()
+        if where.is_relative_to(own) and not where.is_relative_to(own / PREDICTION_DIR):
+            raise ValueError(
+                f"{t} is inside the session folder: predictions go to {own / PREDICTION_DIR} "
+                "or outside the session"
+            )
+        if t.exists() and not overwrite:
+            raise ValueError(f"{t} exists: pass --force to replace it")
 
 
 def _predict(a: argparse.Namespace) -> None:
-    from bpromp_jax.session import PREDICTION_DIR, TeachingSession
+    from bpromp_jax import plotting
+    from bpromp_jax.plotting import describe_context
+    from bpromp_jax.session import TeachingSession
+    from bpromp_jax.trajectory_files import write_prediction_csv
 
     s = TeachingSession.open(a.session)
     context = s.check_context(a.context)  # before the name below is built from it
@@ -282,11 +309,15 @@ def _predict(a: argparse.Namespace) -> None:
         tag = "_".join(repr(float(v)) for v in context)  # full precision: distinct contexts
         rule = "" if a.prediction == "mixture_mean" else f"_{a.prediction}"
         out = s.path / PREDICTION_DIR / f"predict_{tag}{rule}.csv"
-    pred = s.predict(
-        context, out=out, plot=not a.no_plot, prediction=a.prediction, overwrite=a.force
-    )
+    _check_output(s.path, out, not a.no_plot, a.force)  # before the fit
+    pred = s.predict(context, prediction=a.prediction)
+    write_prediction_csv(out, pred, s.dim_names)
     print(f"wrote {out} ({len(pred.mean)} steps)")
     if not a.no_plot:
+        _, demos = s.demonstrations()
+        title = describe_context(s.context_names, context)
+        fig = plotting.plot_prediction(pred, demos, s.dim_names, title)
+        plotting.save_figure(fig, out.with_suffix(""), formats=("png",))
         print(f"wrote {out.with_suffix('.png')}")
 
 

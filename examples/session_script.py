@@ -3,8 +3,9 @@
 A synthetic demonstrator stands in for the human: asked for a context ``c = (c1, c2)`` in the
 box [0.1, 1]^2 (the real-robot pouring task of paper Sec. V-B), it returns a trajectory of a
 random length (the session aligns it), a smooth function of the context plus noise. Each round
-the session fits, asks for the context where its epistemic entropy is largest, and stores the
-answer; the mean epistemic entropy over the box should go down.
+the session fits, asks for the context where its epistemic entropy is largest (the script draws
+the entropy map it chose from, figures/next_<N>.png), and stores the answer; the mean epistemic
+entropy over the box should go down.
 
     .venv/bin/python examples/session_script.py --out outputs/session_example --rounds 6
 """
@@ -17,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bpromp_jax import TeachingSession
+from bpromp_jax import TeachingSession, plotting
+from bpromp_jax.trajectory_files import write_prediction_csv
 
 
 def demonstrate(context: np.ndarray, rng: np.random.Generator, n_dims: int = 2) -> np.ndarray:
@@ -61,15 +63,23 @@ def main(
         session.add(context, demonstrate(context, rng, n_dims))
     entropies = []
     for round_ in range(n_rounds):
-        context = session.next()  # fits, writes figures/next_<N>.png and history.json
-        mean = session.history()[-1]["mean_entropy"]
+        request = session.request()  # fits, asks and records history.json
+        context, mean = request.contexts[0], request.entry["mean_entropy"]
+        # the Fig. 7 map the request was chosen from
+        fig = plotting.plot_next_request(
+            request.model, request.grid, request.entropy, context, session.bounds,
+            session.context_names,
+        )  # fmt: skip
+        plotting.save_figure(fig, out_dir / "figures" / f"next_{len(session):04d}", ("png",))
         entropies.append(mean)
         print(
             f"round {round_ + 1}: {len(session)} demonstrations, mean H_lower {mean:.3f}, "
             f"next context {np.round(context, 3).tolist()}"
         )
         session.add(context, demonstrate(context, rng, n_dims))
-    prediction = session.predict([0.5, 0.5], out=out_dir / "predictions" / "predict_0.5_0.5.csv")
+    prediction = session.predict([0.5, 0.5])  # (T, D) mean and standard deviations
+    csv = out_dir / "predictions" / "predict_0.5_0.5.csv"
+    write_prediction_csv(csv, prediction, session.dim_names)
     print(f"max epistemic std at (0.5, 0.5): {prediction.epistemic_std.max():.4f}")
     print(f"session written to {out_dir}")
     return entropies

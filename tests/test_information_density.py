@@ -129,7 +129,7 @@ def test_the_estimator_and_the_session_ask_by_the_information_density(x64, tmp_p
     s = TeachingSession.create(tmp_path / "s", ["fill"], [[0.05, 1.0]], ["x"], n_steps=30)
     for ci, ti in zip(c, tr, strict=True):
         s.add(ci, ti)
-    asked = s.next(plot=False, density_weight=10.0)
+    asked = s.next(density_weight=10.0)
     assert 0.2 < asked[0] < 0.6 and s.history()[-1]["density_weight"] == 10.0
     assert cli(["next", str(s.path), "--density-weight", "10", "--no-plot", "-q"]) == 0
     assert cli(["next", str(s.path), "--density-weight", "-1", "--no-plot"]) == 1

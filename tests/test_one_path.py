@@ -196,7 +196,7 @@ def test_a_users_strategy_serves_the_estimator_and_a_session(tmp_path):
     )  # fmt: skip
     for ci, t in zip(c, tr, strict=True):
         session.add(ci, t)
-    np.testing.assert_allclose(session.next(plot=False), expected)
+    np.testing.assert_allclose(session.next(), expected)
     with pytest.raises(ValueError, match="import"):
         TeachingSession.create(
             tmp_path / "t", ["fill"], [[0.0, 1.0]], ["x"], strategy="tests.nowhere:Nothing"

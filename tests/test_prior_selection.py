@@ -423,13 +423,13 @@ def test_session_and_console_script_take_auto_and_refuse_bad_values(tmp_path, ca
         == 0
     )
     settings_ = json.loads((path / "session.json").read_text())
-    assert settings_["estimator_params"] == {"mean_precision_prior": "auto"}
+    assert settings_["estimator"]["mean_precision_prior"] == "auto"
     s = TeachingSession.open(path)
     assert s.estimator().mean_precision_prior == "auto"
     c, tr = _demos()
     for ci, ti in zip(c, tr, strict=True):
         s.add(ci, ti)
-    s.next(plot=False)
+    s.next()
     expected = BayesianProMP(mean_precision_prior="auto", n_basis=4, n_steps=30, random_state=0)
     expected = expected.fit(c, tr).mean_precision_prior_
     assert s.history()[-1]["mean_precision_prior"] == expected

@@ -99,7 +99,7 @@ def test_scripted_session_through_the_console_script(tmp_path, capsys):
     proc = run_process(env, *init, "--grid-size", 8, "--seed", 3)
     assert proc.returncode == 0, proc.stderr
     assert "created session" in proc.stdout
-    assert TeachingSession.open(s).settings["n_steps"] == 30
+    assert TeachingSession.open(s).settings["estimator"]["n_steps"] == 30
 
     # two demonstrations of different lengths: CSV with a header (columns swapped), NPY
     demo0 = oracle([0.3, 0.7], 41, seed=0)
@@ -160,11 +160,11 @@ def fitted(tmp_path_factory) -> TeachingSession:
 def test_next_equals_bayesian_promp_next_context(fitted):
     model, _, _ = reference_model(fitted.path)
     grid = fitted.grid()
-    c = fitted.next(plot=False)
+    c = fitted.next()
     assert np.all((c >= 0.1) & (c <= 1.0))
     assert any(np.array_equal(c, g) for g in grid)  # a grid point, exactly
     np.testing.assert_allclose(c, model.next_context(grid=grid), atol=1e-6)
-    c = fitted.next(method="continuous", n_starts=4, plot=False)
+    c = fitted.next(method="continuous", n_starts=4)
     assert np.all((c >= 0.1) & (c <= 1.0))
     np.testing.assert_allclose(
         c, model.next_context(bounds=BOUNDS, n_starts=4, random_state=3), atol=1e-6
@@ -173,10 +173,14 @@ def test_next_equals_bayesian_promp_next_context(fitted):
     assert [h["method"] for h in fitted.history()] == ["continuous"]
 
 
-def test_predict_csv_equals_predict_distribution(fitted, tmp_path):
+def test_predict_csv_equals_predict_distribution(fitted, tmp_path, capsys):
     model, _, _ = reference_model(fitted.path)
     ref = model.predict_distribution([[0.4, 0.6]])
-    pred = fitted.predict([0.4, 0.6], out=tmp_path / "pred.csv")
+    pred = fitted.predict([0.4, 0.6])
+    rc, out, err = run_cli(
+        capsys, "predict", fitted.path, "--context", 0.4, 0.6, "--out", tmp_path / "pred.csv"
+    )
+    assert rc == 0 and "pred.csv" in out and "pred.png" in out, err
     np.testing.assert_array_equal(pred.mean, ref.mean[0])
     np.testing.assert_array_equal(pred.epistemic_std, ref.epistemic_std[0])
     table = np.loadtxt(tmp_path / "pred.csv", delimiter=",", skiprows=1)
@@ -269,7 +273,7 @@ def test_a_hand_edited_session_file_is_refused_in_one_line(tmp_path, capsys):
     settings = json.loads((s.path / "session.json").read_text())
     for edit, match in (
         (lambda d: d.pop("bounds"), "lacks the setting"),
-        (lambda d: d["estimator_params"].update(bogus=1), "unknown estimator parameter"),
+        (lambda d: d["estimator"].update(bogus=1), "unknown estimator parameter"),
     ):
         d = json.loads(json.dumps(settings))
         edit(d)
@@ -320,7 +324,7 @@ def test_a_crash_inside_the_demonstration_write_changes_nothing(tmp_path, monkey
     def crash(*args, **kwargs):
         raise SimulatedCrash
 
-    monkeypatch.setattr(session_module.np, "savez_compressed", crash)
+    monkeypatch.setattr(np, "savez_compressed", crash)
     with pytest.raises(SimulatedCrash):
         s.add([0.5, 0.5], oracle([0.5, 0.5], 28))
     assert folder_digest(s.path) == before
@@ -458,8 +462,11 @@ def test_bad_input_from_python_raises_value_error_and_changes_nothing(one_demo):
         with pytest.raises(ValueError, match=phrase):
             call()
         assert folder_digest(root) == before, i
-    # with allow_duplicate the same demonstration goes in (documented choice)
+    # with allow_duplicate the same demonstration goes in (documented choice); removed again,
+    # since the fixture's session keeps one demonstration for the other cases
     assert s.add(c[0], tr[0], allow_duplicate=True) == 1
+    s.remove(1)
+    assert len(s) == 1
 
 
 def test_demonstrations_are_aligned_by_linear_interpolation(tmp_path):
@@ -573,7 +580,7 @@ def test_next_count_prints_a_round_of_distinct_contexts(tmp_path, capsys):
     entry = s.history()[-1]
     assert [tuple(c) for c in entry["next_contexts"]] == rows
     assert tuple(entry["next_context"]) == rows[0]
-    again = TeachingSession.open(s.path).next(plot=False, count=3)  # the same round again
+    again = TeachingSession.open(s.path).next(count=3)  # the same round again
     np.testing.assert_array_equal(again, np.asarray(rows))
     assert np.all(np.isin(np.asarray(rows), s.grid()))  # grid points, not rounded copies
     rc, _, err = run_cli(capsys, "next", s.path, "--count", 0, "--no-plot")
@@ -596,7 +603,7 @@ def test_next_count_prints_a_round_of_distinct_contexts(tmp_path, capsys):
     box = np.array([[float(v) for v in line.split()] for line in out.strip().splitlines()])
     lo, hi = np.asarray(BOUNDS, float).reshape(-1, 2).T
     assert box.shape == (3, 2) and np.all((box >= lo) & (box <= hi)), box
-    again = TeachingSession.open(s.path).next(method="continuous", n_starts=4, plot=False, count=3)
+    again = TeachingSession.open(s.path).next(method="continuous", n_starts=4, count=3)
     np.testing.assert_allclose(again, box, rtol=1e-6)  # the same round again
 
 
@@ -760,9 +767,10 @@ def test_a_csv_header_is_recognised_by_the_dimension_names(tmp_path):
 def test_hand_edited_settings_are_refused_naming_the_file_and_the_key(tmp_path, capsys):
     s = make_session(tmp_path / "s", 0)
     settings = json.loads((s.path / "session.json").read_text())
+    estimator = settings["estimator"]
     for key, value, match in (
-        ("version", "1", "version must be the integer 1, got '1'"),
-        ("version", 2, "format version 2"),
+        ("version", "2", "version must be an integer, got '2'"),
+        ("version", 3, "format version 3"),
         ("n_steps", "abc", "n_steps must be an integer"),
         ("n_steps", 3, "below n_basis"),
         ("min_samples", 0, "min_samples must be an integer >= 2"),
@@ -770,12 +778,20 @@ def test_hand_edited_settings_are_refused_naming_the_file_and_the_key(tmp_path, 
         ("seed", -1, "seed"),
         ("grid_size", 1, "grid_size"),
         ("context_std", 0, "context_std"),
+        ("max_iter", True, "max_iter must not be a boolean"),
+        ("prediction", "median", "prediction"),
+        ("strategy", "no_such_rule", "no_such_rule"),
         ("dim_names", ["angle\nx", "height"], "dimension names"),
         ("dim_names", ["angle", 7], "dimension names"),
         ("context_names", ["pitcher", "mug,cup"], "context names"),
         ("context_names", [" pitcher", "mug"], "context names"),
     ):
-        (s.path / "session.json").write_text(json.dumps({**settings, key: value}))
+        edited = (
+            {**settings, "estimator": {**estimator, key: value}}
+            if key in estimator
+            else {**settings, key: value}
+        )
+        (s.path / "session.json").write_text(json.dumps(edited))
         with pytest.raises(ValueError, match=match) as err:
             TeachingSession.open(s.path)
         assert "session.json" in str(err.value), err.value
@@ -939,7 +955,9 @@ def test_grid_and_steps_beyond_their_limits_are_refused_naming_the_option(tmp_pa
         assert not (tmp_path / "new").exists()
     settings = json.loads((s.path / "session.json").read_text())
     for key, value, phrase in (("n_steps", 10**7, "MAX_STEPS"), ("grid_size", 10**5, "MAX_GRID")):
-        (s.path / "session.json").write_text(json.dumps({**settings, key: value}))
+        edited = json.loads(json.dumps(settings))
+        (edited["estimator"] if key in edited["estimator"] else edited)[key] = value
+        (s.path / "session.json").write_text(json.dumps(edited))
         with pytest.raises(ValueError, match=phrase) as raised:
             TeachingSession.open(s.path)
         assert "session.json" in str(raised.value) and key in str(raised.value)
@@ -952,8 +970,8 @@ def test_grid_and_steps_beyond_their_limits_are_refused_naming_the_option(tmp_pa
 
 
 def test_init_ridge_is_stored_and_fits_fewer_steps_than_basis_functions(tmp_path, capsys):
-    """`init --ridge R` stores R in estimator_params, so the advice "pass ridge > 0" can be
-    followed: demonstrations of fewer samples than basis functions are then fitted."""
+    """`init --ridge R` stores R among the estimator's parameters, so the advice "pass ridge >
+    0" can be followed: demonstrations of fewer samples than basis functions are then fitted."""
     path = tmp_path / "s"
     rc, _, err = run_cli(
         capsys, "init", path, "--contexts", "pitcher", "mug", "--bounds", 0.1, 1, 0.1, 1,
@@ -962,7 +980,7 @@ def test_init_ridge_is_stored_and_fits_fewer_steps_than_basis_functions(tmp_path
     )  # fmt: skip
     assert rc == 0, err
     s = TeachingSession.open(path)
-    assert s.settings["estimator_params"] == {"ridge": 0.001} and s.ridge == 0.001
+    assert s.settings["estimator"]["ridge"] == 0.001 and s.ridge == 0.001
     assert s.estimator().ridge == 0.001
     for i, c in enumerate([[0.2, 0.3], [0.8, 0.5], [0.5, 0.9]]):
         s.add(c, oracle(c, 4, seed=i))  # 4 samples < 5 basis functions
@@ -1034,3 +1052,88 @@ def test_a_session_keeps_its_fitted_model_until_the_demonstrations_change(tmp_pa
     assert fits == [1, 1, 1]
     TeachingSession.open(s.path).fit(seed=7)
     assert fits == [1, 1, 1]
+
+
+def test_the_estimator_settings_are_the_estimators_own(tmp_path, capsys):
+    """session.json stores every BayesianProMP parameter but the box and the seed (the
+    estimator's defaults where none was given), and each option of `init` that sets one names
+    a parameter of the estimator."""
+    path = tmp_path / "s"
+    rc, _, err = run_cli(capsys, *_init(str(path), "--basis", "7", "--ridge", "0.01"))
+    assert rc == 0, err
+    stored = json.loads((path / "session.json").read_text())["estimator"]
+    params = BayesianProMP().get_params()
+    assert set(stored) == set(params) - {"context_bounds", "random_state"}
+    assert stored == {**{k: params[k] for k in stored}, "n_basis": 7, "ridge": 0.01}
+    assert {option[1] for option in cli._ESTIMATOR_OPTIONS} <= set(stored)
+    got = TeachingSession.open(path).estimator(seed=5).get_params()
+    assert got["n_basis"] == 7 and got["random_state"] == 5
+    np.testing.assert_array_equal(got["context_bounds"], [[0.0, 1.0]])
+
+
+def test_a_version_1_session_file_opens_with_its_estimator(tmp_path):
+    """A session.json of format version 1 (five estimator parameters beside the session's
+    settings, the others in estimator_params) opens with the same estimator; the file is not
+    rewritten."""
+    s = TeachingSession.create(tmp_path / "s", ["pitcher", "mug"], BOUNDS, ["angle", "height"])
+    v1 = {
+        "format": "bpromp-jax-session",
+        "version": 1,
+        "created": "2026-01-01T00:00:00+00:00",
+        "context_names": ["pitcher", "mug"],
+        "bounds": [[0.1, 1.0], [0.1, 1.0]],
+        "dim_names": ["angle", "height"],
+        "n_steps": 30,
+        "min_samples": 3,
+        "n_basis": 5,
+        "n_components": 2,
+        "context_std": 0.2,
+        "weight_std": 2.0,
+        "seed": 4,
+        "grid_size": 8,
+        "estimator_params": {"ridge": 0.001, "mean_precision_prior": "auto"},
+    }
+    text = json.dumps(v1)
+    (s.path / "session.json").write_text(text)
+    opened = TeachingSession.open(s.path)
+    got = opened.estimator().get_params()
+    expected = {"n_steps": 30, "n_basis": 5, "n_components": 2, "context_std": 0.2}
+    expected |= {"weight_std": 2.0, "ridge": 0.001, "mean_precision_prior": "auto"}
+    assert {k: got[k] for k in expected} == expected and got["random_state"] == 4
+    assert got["max_iter"] == BayesianProMP().max_iter  # a default for what v1 left out
+    assert opened.settings["min_samples"] == 3 and opened.grid().shape == (64, 2)
+    assert (s.path / "session.json").read_text() == text
+    (s.path / "session.json").write_text(
+        json.dumps({k: v for k, v in v1.items() if k != "n_basis"})
+    )
+    with pytest.raises(ValueError, match=r"session\.json.*lacks the setting.*n_basis"):
+        TeachingSession.open(s.path)
+
+
+def test_the_demonstration_folder_stands_alone(tmp_path):
+    """DemonstrationFolder (files, index, lock, damage scan) works without a session: ids
+    follow the files, a damaged file is reported with the way out and stops `load`, and
+    `delete` rewrites the index."""
+    from bpromp_jax.session import DemonstrationFolder
+
+    lock = tmp_path / "lock"
+    lock.write_bytes(b"")
+    folder = DemonstrationFolder(tmp_path, ["c"], [[0.0, 1.0]], ["x", "y"], lock_file=lock)
+    assert len(folder) == 0 and folder.scan() == ([], [])
+    with folder.locked():
+        first = folder.store([], np.array([0.25]), np.zeros((5, 2)), "a.csv")
+        second = folder.store(folder.load(), np.array([0.75]), np.ones((3, 2)), "")
+    assert (first, second) == (0, 1) and folder.ids() == [0, 1] and folder.index_is_current()
+    d = folder.load()[0]
+    assert d.id == 0 and d.source == "a.csv" and d.trajectory.shape == (5, 2)
+    np.savez(folder.file_of(1), context=[2.0], trajectory=np.ones((3, 2)))  # outside the box
+    demos, damaged = folder.scan()
+    assert [x.id for x in demos] == [0] and [x.id for x in damaged] == [1]
+    assert "outside the box" in damaged[0].reason and "remove" in damaged[0].reason
+    with pytest.raises(ValueError, match=r"0001\.npz"):
+        folder.load()
+    with folder.locked():
+        folder.delete(1)
+    assert folder.ids() == [0] and folder.index_is_current()
+    with pytest.raises(ValueError, match="no demonstration 7"):
+        folder.delete(7)
