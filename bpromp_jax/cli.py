@@ -245,6 +245,9 @@ def _next(a: argparse.Namespace) -> None:
     from bpromp_jax.session import TeachingSession
 
     s = TeachingSession.open(a.session)
+    folder = s.path / FIGURE_DIR
+    if not a.no_plot and folder.exists() and not folder.is_dir():  # before history.json
+        raise ValueError(f"{folder} is not a folder: the picture cannot go there (or --no-plot)")
     r = s.request(
         method=a.method,
         grid_size=a.grid_size,

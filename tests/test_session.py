@@ -747,6 +747,11 @@ def test_next_checks_history_before_writing(tmp_path):
         assert folder_digest(s.path) == before
         with pytest.raises(ValueError, match=r"history\.json"):
             s.status()
+    # the console script: a figures/ that cannot be made stops `next` before history.json
+    (s.path / "history.json").write_text("[]")
+    (s.path / "figures").write_text("not a folder")
+    assert cli.main(["next", str(s.path)]) == 1
+    assert json.loads((s.path / "history.json").read_text()) == []
 
 
 def test_a_csv_header_is_recognised_by_the_dimension_names(tmp_path):
@@ -797,6 +802,12 @@ def test_hand_edited_settings_are_refused_naming_the_file_and_the_key(tmp_path, 
         assert "session.json" in str(err.value), err.value
         rc, _, err = run_cli(capsys, "status", s.path)
         assert rc == 1 and "session.json" in err and len(err.strip().splitlines()) == 1, err
+    (s.path / "session.json").write_text(json.dumps({**settings, "n_basis": 5}))  # version 1's
+    with pytest.raises(ValueError, match=r"session\.json: holds unknown setting.*n_basis"):
+        TeachingSession.open(s.path)
+    (s.path / "session.json").write_text(json.dumps({**settings, "estimator": [1]}))
+    with pytest.raises(ValueError, match="estimator must be an object"):
+        TeachingSession.open(s.path)
     for names in (["a\nb"], ["a\rb"], ['a"b'], ["a\tb"]):
         with pytest.raises(ValueError, match="names"):
             TeachingSession.create(tmp_path / "n", ["c"], [[0, 1]], names)
@@ -1103,11 +1114,15 @@ def test_a_version_1_session_file_opens_with_its_estimator(tmp_path):
     assert got["max_iter"] == BayesianProMP().max_iter  # a default for what v1 left out
     assert opened.settings["min_samples"] == 3 and opened.grid().shape == (64, 2)
     assert (s.path / "session.json").read_text() == text
-    (s.path / "session.json").write_text(
-        json.dumps({k: v for k, v in v1.items() if k != "n_basis"})
-    )
-    with pytest.raises(ValueError, match=r"session\.json.*lacks the setting.*n_basis"):
-        TeachingSession.open(s.path)
+    for edited, match in (
+        ({k: v for k, v in v1.items() if k not in ("n_basis", "estimator_params")},
+         r"lacks the setting.*estimator_params.*n_basis"),
+        ({**v1, "estimator_params": {"n_basis": 9}}, r"estimator_params holds \['n_basis'\]"),
+        ({**v1, "estimator": {}}, r"holds unknown setting.*estimator"),
+    ):  # fmt: skip
+        (s.path / "session.json").write_text(json.dumps(edited))
+        with pytest.raises(ValueError, match=r"session\.json: " + match):
+            TeachingSession.open(s.path)
 
 
 def test_the_demonstration_folder_stands_alone(tmp_path):
@@ -1123,6 +1138,8 @@ def test_the_demonstration_folder_stands_alone(tmp_path):
     with folder.locked():
         first = folder.store([], np.array([0.25]), np.zeros((5, 2)), "a.csv")
         second = folder.store(folder.load(), np.array([0.75]), np.ones((3, 2)), "")
+        with pytest.raises(ValueError, match="outside the box"):
+            folder.store(folder.load(), np.array([1.5]), np.ones((3, 2)))
     assert (first, second) == (0, 1) and folder.ids() == [0, 1] and folder.index_is_current()
     d = folder.load()[0]
     assert d.id == 0 and d.source == "a.csv" and d.trajectory.shape == (5, 2)

@@ -35,6 +35,8 @@ except ImportError:  # pragma: no cover - Windows: no lock
 
 DEMO_DIR = "demos"
 INDEX_FILE = "index.json"
+#: how a session's damage report says to remove demonstration ``{id}`` of folder ``{root}``
+SESSION_REMEDY = "remove it with `bpromp-jax remove {root} {id}` (TeachingSession.remove({id}))"
 _DEMO_NAME = re.compile(r"^(\d{4}|[1-9]\d{4,})\.npz$")  # exactly the names `store` writes
 
 
@@ -66,6 +68,8 @@ class DemonstrationFolder:
         dim_names: (D,) names of a trajectory's columns.
         lock_file: the file writers ``flock``; it must exist and never be replaced (a session
             locks its session.json, which is never rewritten).
+        remedy: how a damage report says to remove demonstration ``{id}`` (default: the
+            console script's ``remove``).
     """
 
     def __init__(
@@ -75,8 +79,10 @@ class DemonstrationFolder:
         bounds: Any,
         dim_names: Sequence[str],
         lock_file: Path,
+        remedy: str = SESSION_REMEDY,
     ):
         self.root = Path(root)
+        self.remedy = remedy
         self.context_names = list(context_names)
         self.bounds = np.asarray(bounds, dtype=float)
         self.dim_names = list(dim_names)
@@ -137,9 +143,7 @@ class DemonstrationFolder:
         demonstration's id and file, and the command that removes it)."""
         demos, damaged = [], []
         for i, p in self.files():
-            remedy = (
-                f"remove it with `bpromp-jax remove {self.root} {i}` (TeachingSession.remove({i}))"
-            )
+            remedy = self.remedy.format(root=self.root, id=i)
             try:
                 arrays = io.load_npz(p)
                 c = np.asarray(arrays["context"], dtype=float)
@@ -215,16 +219,28 @@ class DemonstrationFolder:
         demos: Sequence[Demonstration],
         context: np.ndarray,
         trajectory: np.ndarray,
-        source: str,
+        source: str = "",
     ) -> int:
-        """Write a new demonstration after ``demos`` (the folder's, loaded under
-        :meth:`locked`, which the caller holds); returns its id.
+        """Write a new demonstration, context (D_c,) and trajectory (T_i, D); returns its id,
+        one more than the largest id present. ``demos`` are the folder's demonstrations
+        (loaded under :meth:`locked`, which the caller holds): the index lists them and the
+        new one.
 
         The demonstration file is written first (atomically: from then on it is stored), the
         index second (so it also repairs an earlier crash); when the index cannot be written
         the demonstration file is removed again and the error raised.
+
+        Raises:
+            ValueError: a demonstration that the loader would report as damaged
+                (:meth:`problem`); nothing is written.
         """
-        record = Demonstration(demos[-1].id + 1 if demos else 0, context, trajectory, now(), source)
+        context = np.asarray(context, dtype=float)
+        trajectory = np.asarray(trajectory, dtype=float)
+        problem = self.problem(context, trajectory)
+        if problem is not None:
+            raise ValueError(f"the demonstration {problem}")
+        new_id = max(self.ids(), default=-1) + 1
+        record = Demonstration(new_id, context, trajectory, now(), str(source))
         file = self.file_of(record.id)
         io.save_npz(
             file, {k: getattr(record, k) for k in ("context", "trajectory", "added", "source")}

@@ -187,7 +187,7 @@ def check_estimator_settings(params: Any) -> dict[str, Any]:
         ValueError: the message names the parameter.
     """
     if not isinstance(params, dict):
-        raise ValueError(f"estimator parameters must be a dict, got {type(params).__name__}")
+        raise ValueError(f"estimator must be an object of BayesianProMP parameters, got {params!r}")
     defaults = estimator_defaults()
     unknown = sorted(set(params) - set(defaults))
     if unknown:
@@ -246,24 +246,28 @@ def check_settings(s: dict, strict: bool) -> dict:
 
 def _upgrade_v1(settings: dict) -> dict:
     """A version-1 session.json in version 2's form (in memory; the file stays as it is)."""
-    out = {k: v for k, v in settings.items() if k not in (*_V1_ESTIMATOR_KEYS, "estimator_params")}
-    params = settings.get("estimator_params", {})
+    params = settings["estimator_params"]
     if not isinstance(params, dict):
         raise ValueError(f"estimator_params must be an object, got {params!r}")
-    lacking = [k for k in _V1_ESTIMATOR_KEYS if k not in settings]
-    if lacking:
-        raise ValueError(f"lacks the setting(s) {lacking}")
+    twice = sorted(set(params) & set(_V1_ESTIMATOR_KEYS))
+    if twice:
+        raise ValueError(
+            f"estimator_params holds {twice}, which version 1 keeps beside it (one value each)"
+        )
+    out = {k: settings[k] for k in SESSION_KEYS}
     out["estimator"] = {**{k: settings[k] for k in _V1_ESTIMATOR_KEYS}, **params}
     return out
 
 
 def read_settings(path: Path) -> dict:
-    """The settings of the session folder ``path``, read from its session.json and checked as
-    :func:`check_settings` checks them (version 1 files are read in version 2's form).
+    """The settings of the session folder ``path``, read from its session.json, checked as
+    :func:`check_settings` checks them and normalised: a version-1 file is read in version
+    2's form (``version`` 2 in memory; the file stays as it is), and parameters the
+    estimator gained since the file was written take their defaults.
 
     Raises:
-        ValueError: not a session folder, an unknown format version, or a bad setting (the
-            message names the file and the key).
+        ValueError: not a session folder, an unknown format version, a key missing or
+            unknown, or a bad setting (the message names the file and the key).
     """
     file = path / SETTINGS_FILE
     try:
@@ -282,15 +286,21 @@ def read_settings(path: Path) -> dict:
             f"{file} has session format version {version}, "
             f"this bpromp-jax reads versions 1 and {VERSION}"
         )
+    keys = {
+        *SESSION_KEYS,
+        *((*_V1_ESTIMATOR_KEYS, "estimator_params") if version == 1 else ("estimator",)),
+    }
     try:
-        if version == 1:
-            settings = _upgrade_v1(settings)
-        missing = sorted({*SESSION_KEYS, "estimator"} - set(settings))
+        missing, unknown = sorted(keys - set(settings)), sorted(set(settings) - keys)
         if missing:
             raise ValueError(f"lacks the setting(s) {missing}")
-        # checked as create checks them, and completed by the defaults of parameters added
-        # to the estimator after the file was written
+        if unknown:
+            raise ValueError(
+                f"holds unknown setting(s) {unknown} (format version {version}: {sorted(keys)})"
+            )
+        if version == 1:
+            settings = _upgrade_v1(settings)
         checked = check_settings(settings, strict=True)
     except (TypeError, ValueError) as err:
         raise ValueError(f"{file}: {err}") from err
-    return {**{k: settings[k] for k in SESSION_KEYS}, **checked}
+    return {**{k: settings[k] for k in SESSION_KEYS}, **checked, "version": VERSION}

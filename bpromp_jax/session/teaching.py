@@ -104,7 +104,8 @@ class TeachingSession:
 
     Attributes:
         path: the session folder.
-        settings: the contents of ``session.json``, checked (do not modify).
+        settings: the contents of ``session.json``, checked and normalised
+            (:func:`~bpromp_jax.session.settings.read_settings`; do not modify).
         folder: its :class:`DemonstrationFolder`.
     """
 
@@ -187,9 +188,10 @@ class TeachingSession:
         if path.exists() and (not path.is_dir() or any(path.iterdir())):
             raise ValueError(f"{path} already exists and is not an empty folder")
         made = [p for p in (*reversed(path.parents), path) if not p.exists()]
+        session = cls(path, settings)
         try:
             (path / DEMO_DIR).mkdir(parents=True, exist_ok=True)
-            io.save_json(path / INDEX_FILE, {"demonstrations": []})
+            session.folder.write_index([])
             io.save_json(path / HISTORY_FILE, [])
             # last: a folder with session.json is a complete session
             io.save_json(path / SETTINGS_FILE, settings)
@@ -201,7 +203,7 @@ class TeachingSession:
                 with contextlib.suppress(OSError):  # only empty folders go
                     folder.rmdir()
             raise
-        return cls(path, settings)
+        return session
 
     @classmethod
     def open(cls, path: str | os.PathLike) -> TeachingSession:
@@ -448,7 +450,7 @@ class TeachingSession:
                         f"the same demonstration is already stored as {self.folder.describe(dup)} "
                         "(allow_duplicate=True, or --allow-duplicate, adds it again)"
                     )
-            return self.folder.store(demos, c, tr, str(source))
+            return self.folder.store(demos, c, tr, source)
 
     def remove(self, demo_id: int) -> None:
         """Delete demonstration ``demo_id`` (its file, readable or damaged) and rewrite the
@@ -653,7 +655,7 @@ class TeachingSession:
         return contexts[0] if count == 1 else contexts
 
     def predict(
-        self, context: Any, seed: int | None = None, prediction: str = "mixture_mean"
+        self, context: Any, *, seed: int | None = None, prediction: str = "mixture_mean"
     ) -> Prediction:
         """The predicted trajectory distribution at ``context`` (D_c,).
 
