@@ -166,6 +166,17 @@ def _one_line(*errors: type[BaseException]):
         raise UsageError(str(e)) from None
 
 
+@contextlib.contextmanager
+def _stopped_by(*errors: type[BaseException]):
+    """``errors`` raised inside (a lost Ray cluster) stop the run in one line, exit status 1;
+    the checkpoint holds every evaluation finished before."""
+    try:
+        yield
+    except errors as e:
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        raise SystemExit(1) from None
+
+
 def experiment_config(a: argparse.Namespace):
     """The :class:`bpromp_jax.experiment.ExperimentConfig` of the command line (ValueError
     naming what is wrong)."""
@@ -263,6 +274,7 @@ def main(argv=None) -> dict:
 
     from benchmarks import provenance
     from bpromp_jax import experiment, io, plotting, results
+    from envs.ray_pours import ClusterLost
     from envs.task import ReferenceMismatch
 
     out = Path(a.out)
@@ -272,7 +284,11 @@ def main(argv=None) -> dict:
     if stall_s is None:  # the allowance for one evaluation's pours
         stall_s = watchdog.allowance(options.pours_per_evaluation(config))
     one_line = _one_line(experiment.ConfigurationMismatch, io.FolderInUse, ReferenceMismatch)
-    with jax.enable_x64(a.precision == "float64"), one_line:
+    with (
+        jax.enable_x64(a.precision == "float64"),
+        one_line,
+        _stopped_by(ClusterLost, experiment.RunProcessEnded),
+    ):
         state = experiment.run(
             config,
             options,

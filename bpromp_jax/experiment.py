@@ -52,6 +52,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from numpy.typing import ArrayLike
 
 from bpromp_jax import acquisition, entropy, io, predictive, watchdog
+from bpromp_jax import progress as run_progress
 from bpromp_jax import results as run_results
 from bpromp_jax.acquisition import BORDER_FRACTION
 from bpromp_jax.results import load_results as load_results
@@ -65,6 +66,11 @@ RESULTS = "results.npz"
 CONFIG = "config.json"
 #: RunState fields that hold wall times (they differ between otherwise identical runs)
 TIMING_FIELDS = ("elapsed", "seconds")
+
+
+class RunProcessEnded(RuntimeError):
+    """The watchdog's child process of a run ended with an error status of its own (killed,
+    or ended by a lost Ray cluster); the checkpoint keeps what it finished."""
 
 
 class ConfigurationMismatch(ValueError):
@@ -320,6 +326,9 @@ class Task:
         strategy_options: keyword arguments the task gives ``make_strategy``, keyed by
             strategy name (e.g. the lookahead's ProMP basis); ``run``'s own take precedence.
         metadata: anything JSON-serialisable to store with the results.
+        demonstration_pours: simulator pours ``demonstrate`` makes per demonstration (for the
+            progress bar of pours; ``evaluate`` pours one per context). The simulator reports
+            finished pours with :func:`bpromp_jax.progress.report`.
     """
 
     bounds: np.ndarray
@@ -337,6 +346,7 @@ class Task:
     task_metric_names: tuple[str, ...] = ()
     strategy_options: dict = dataclasses.field(default_factory=dict)
     metadata: dict = dataclasses.field(default_factory=dict)
+    demonstration_pours: int = 0
 
     def per_repetition(self, n_repetitions: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """The test contexts (R, M, D_c) and the reference and unavoidable costs (R, M) of
@@ -1012,7 +1022,14 @@ def _run_supervised(
         status = watchdog.supervise(cmd, out / CHECKPOINT, stall_s, env=env)
         watchdog.raise_recorded(Path(folder) / "error.json")
     if status != 0:
-        raise RuntimeError(f"the run's process in {out} ended with exit status {status}")
+        done = ""
+        if (out / CHECKPOINT).exists():
+            done = f" after {int(_read_checkpoint(out / CHECKPOINT)[0]['completed'])} evaluations"
+        raise RunProcessEnded(
+            f"the run's process in {out} ended with exit status {status}{done} (a lost Ray "
+            "cluster ends it so); its checkpoint holds every evaluation it finished: run "
+            "again with --resume (resume=True) to continue"
+        )
     arrays, _ = _read_checkpoint(out / CHECKPOINT)
     return RunState.from_arrays(arrays)
 
@@ -1061,10 +1078,18 @@ def _run_locked(config, task, out, strategies, stop_after, devices, progress) ->
         state = initial_state(config, task)
     total = config.n_iterations + 1
     bar = tqdm(total=total, initial=state.completed, desc="evaluations", disable=not progress)
+    pours = tqdm(
+        total=pours_left(config, task, strategies, state.completed),
+        desc="pours",
+        unit="pour",
+        position=1,
+        disable=not progress,
+    )
     done_here = 0
     while state.completed < total and (stop_after is None or done_here < stop_after):
         t0 = time.perf_counter()
-        state = advance(config, task, state, strategies, devices)
+        with run_progress.reporting(pours.update):  # the simulator reports each chunk
+            state = advance(config, task, state, strategies, devices)
         state.elapsed += time.perf_counter() - t0
         io.save_npz(ckpt, {**state.arrays(), "config_json": json.dumps(record)})
         done_here += 1
@@ -1078,10 +1103,26 @@ def _run_locked(config, task, out, strategies, stop_after, devices, progress) ->
                 }
             )
     bar.close()
+    pours.close()
     if state.completed == total:
         with_rules = [uses_predictions(st) for st in strategies]
         io.save_npz(out / RESULTS, results_arrays(config, task, state, with_rules))
     return state
+
+
+def pours_left(config: ExperimentConfig, task: Task, strategies: tuple, completed: int) -> int:
+    """The simulator pours of a run's evaluations from ``completed`` on: each poured stage
+    pours every arm at every repetition's test contexts, and a box task's demonstrations take
+    ``task.demonstration_pours`` pours each (what the progress bar of pours counts)."""
+    with_rules = [uses_predictions(st) for st in strategies]
+    n_arms = len(run_results.arms(config.labels, config.predictions, with_rules))
+    m = np.shape(task.test_contexts)[-2]
+    per_stage = n_arms * config.n_repetitions * m
+    per_demo = len(strategies) * config.n_repetitions * task.demonstration_pours
+    left = range(completed, config.n_iterations + 1)
+    poured = sum(per_stage for e in left if config.n_initial + e in config.stages)
+    demos = 0 if task.uses_database else per_demo * sum(e < config.n_iterations for e in left)
+    return poured + demos
 
 
 def results_arrays(

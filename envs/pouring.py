@@ -68,14 +68,17 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike
 
+from bpromp_jax import progress
 from envs import kinematics, mujoco_c, particles, scene
 from envs import physics as physics_config
 from envs.mjx_engine import MjxEngine, check_warp_available
 from envs.pour_spec import PourSpec
 
 TASKS = ("1d", "2d", "3d")
-BACKENDS = ("cpu", "mjx", "hybrid")
+BACKENDS = ("cpu", "mjx", "hybrid", "ray")
 MJX_IMPLS = (None, "jax", "warp")
+#: pours per thread of a MuJoCo C chunk while a run's progress bar listens
+PROGRESS_CHUNK = 4
 CONTROL_DT = 0.02
 DURATION = 6.0
 # Physics presets of the evaluation pours (envs/physics.py). "default" is the physics the
@@ -144,8 +147,9 @@ class PouringEnv:
 
     Args:
       task: ``"1d"``, ``"2d"`` or ``"3d"``.
-      backend: ``"cpu"`` (MuJoCo C, ``mujoco.rollout`` threads), ``"mjx"`` or
-        ``"hybrid"`` (part of each batch on each, at the same time).
+      backend: ``"cpu"`` (MuJoCo C, ``mujoco.rollout`` threads), ``"mjx"``,
+        ``"hybrid"`` (part of each batch on each, at the same time) or ``"ray"`` (MuJoCo C on
+        the workers of a Ray cluster, ``envs/ray_pours.py``: the same pours as ``"cpu"``).
       n_particles: particle bodies in the scene (capacity of a full pitcher).
       mug_capacity: desired count of a full mug (1-D task; 2-D/3-D scale it by mug_fill).
       duration, control_dt: episode length and control period (s); T = duration / control_dt.
@@ -156,6 +160,9 @@ class PouringEnv:
       cpu_share: ``"hybrid"``: the fraction of a batch MuJoCo C pours (the last
         round(cpu_share * B) environments, unless ``rollout`` gets ``on_cpu``).
       ik_iterations: damped-least-squares iterations per control step.
+      ray_address: ``"ray"``: the cluster (None: a local Ray with the host's cores; ``"auto"``:
+        the cluster this host belongs to; ``"host:6379"``).
+      ray_chunk: ``"ray"``: pours per Ray task.
       physics: an ``envs.physics.PhysicsConfig`` or a preset name (``"default"``, ``"fast"``,
         ``"faster"``: ``physics.default_config(name, n_particles)``).
       **overrides: single fields of the physics config (``solver``, ``iterations``,
@@ -178,6 +185,8 @@ class PouringEnv:
         ik_iterations: int = 8,
         cpu_share: float = 0.5,
         physics: physics_config.PhysicsConfig | str = "default",
+        ray_address: str | None = None,
+        ray_chunk: int = 4,
         **overrides,
     ) -> None:
         if task not in TASKS:
@@ -190,8 +199,14 @@ class PouringEnv:
             raise ValueError(f"impl must be one of {MJX_IMPLS}, got {impl!r}")
         if not 0.0 <= cpu_share <= 1.0:
             raise ValueError(f"cpu_share must lie in [0, 1], got {cpu_share}")
-        if backend != "cpu" and impl == "warp":
+        if backend in ("mjx", "hybrid") and impl == "warp":
             check_warp_available()  # fail here, not at the first rollout inside jit
+        if backend == "ray":
+            from envs.ray_pours import require_ray
+
+            require_ray()  # the install line before any work
+        if int(ray_chunk) < 1:
+            raise ValueError(f"ray_chunk must be >= 1, got {ray_chunk}")
         self.task = task
         self.backend = backend
         self.n_particles = int(n_particles)
@@ -208,7 +223,7 @@ class PouringEnv:
             raise ValueError(f"unknown physics settings {unknown}; known: {sorted(fields)}")
         self.physics = config.replace(**changes)
         # the caps only matter to MJX; MuJoCo C's MJCF stays unchanged
-        options = self.physics.scene_options(mjx_caps=backend != "cpu")
+        options = self.physics.scene_options(mjx_caps=backend in ("mjx", "hybrid"))
         self.xml = scene.build_scene_xml(
             n_particles=self.n_particles, grasp_height=DEFAULT_GRASP_HEIGHT, **options
         )
@@ -229,6 +244,20 @@ class PouringEnv:
         self.impl = impl
         self.cpu_share = float(cpu_share)
         self.ik_iterations = int(ik_iterations)
+        self.ray_address = ray_address
+        self.ray_chunk = int(ray_chunk)
+        #: what builds this environment's MuJoCo C twin on a Ray worker (one thread per pour)
+        self.recipe = dict(
+            task=task,
+            backend="cpu",
+            n_particles=self.n_particles,
+            mug_capacity=self.mug_capacity,
+            duration=duration,
+            control_dt=control_dt,
+            nthread=1,
+            ik_iterations=self.ik_iterations,
+            physics=self.physics,
+        )
         self._models: dict[tuple[float, int | None], mujoco.MjModel] = {}
         #: body ids of particle0, particle1, ... (particle i is active when i < n_active)
         self._particle_bodies = np.array(
@@ -439,9 +468,20 @@ class PouringEnv:
         c, n_active, h, q_init, targets, qpos0 = self.prepare(contexts, trajectories)
         inputs = (n_active, h, q_init, targets, qpos0, record_every)
         if self.backend == "cpu":
-            counts, rec = mujoco_c.rollout(self.spec, *inputs)
+            counts, rec = self._rollout_cpu(*inputs)
+        elif self.backend == "ray":
+            from envs import ray_pours
+
+            counts, rec = ray_pours.rollout(
+                self.recipe,
+                *inputs,
+                address=self.ray_address,
+                chunk=self.ray_chunk,
+                on_chunk=progress.report,
+            )
         elif self.backend == "mjx":
             counts, rec = self.mjx.start(*inputs)()
+            progress.report(len(counts))
         else:
             counts, rec = self._rollout_hybrid(*inputs, self.cpu_mask(len(c), on_cpu))
         times = None
@@ -496,6 +536,22 @@ class PouringEnv:
             )
         return mask
 
+    def _rollout_cpu(self, n_active, h, q_init, targets, qpos0, record_every):
+        """MuJoCo C pours on this host's threads; while a progress sink listens
+        (``bpromp_jax.progress``), in chunks of :data:`PROGRESS_CHUNK` pours per thread, each
+        reported as it finishes (a pour does not depend on its batch: the same numbers)."""
+        arrays = (n_active, h, q_init, targets, qpos0)
+        n = len(qpos0)
+        size = PROGRESS_CHUNK * self.nthread if progress.active() else n
+        parts = []
+        for s in range(0, n, size):
+            chunk = tuple(a[s : s + size] for a in arrays)
+            parts.append(mujoco_c.rollout(self.spec, *chunk, record_every))
+            progress.report(min(size, n - s))
+        counts = np.concatenate([p[0] for p in parts])
+        rec = None if parts[0][1] is None else np.concatenate([p[1] for p in parts])
+        return counts, rec
+
     def _rollout_hybrid(self, n_active, h, q_init, targets, qpos0, record_every, on_cpu):
         arrays = (n_active, h, q_init, targets, qpos0)
         on_mjx = ~on_cpu
@@ -506,8 +562,10 @@ class PouringEnv:
             parts.append(
                 (on_cpu, mujoco_c.rollout(self.spec, *(a[on_cpu] for a in arrays), record_every))
             )
+            progress.report(int(on_cpu.sum()))
         if on_mjx.any():
             parts.append((on_mjx, finish()))
+            progress.report(int(on_mjx.sum()))
         counts = np.empty((len(qpos0), 3), dtype=int)
         rec = None
         for mask, (part_counts, part_rec) in parts:

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from bpromp_jax import progress
 from bpromp_jax.experiment import ExperimentConfig, Task
 from bpromp_jax.results import arms
 from bpromp_jax.validation import check_int, check_seed
@@ -51,7 +52,9 @@ class ReferenceMismatch(ValueError):
 def cpu_repetitions(backend: str, n_repetitions: int, cpu_share: float) -> np.ndarray:
     """The repetitions whose evaluation pours MuJoCo C runs: all (cpu backend), none (mjx) or
     the last round(cpu_share * n_repetitions) (hybrid; MJX pours the others)."""
-    n_cpu = {"cpu": n_repetitions, "mjx": 0}.get(backend, round(cpu_share * n_repetitions))
+    n_cpu = {"cpu": n_repetitions, "ray": n_repetitions, "mjx": 0}.get(
+        backend, round(cpu_share * n_repetitions)
+    )
     return np.arange(n_repetitions - n_cpu, n_repetitions)
 
 
@@ -65,8 +68,12 @@ class PouringTaskOptions:
         n_repetitions: R, the run's repetitions (test sets per repetition, hybrid split).
         seed: the run's seed (with ``test_seed`` and the repetition it seeds each repetition's
             held-out set and the demonstrator's draws there).
-        backend: simulator of the evaluation pours, "cpu" (MuJoCo C), "mjx" or "hybrid" (the
-            last ``cpu_share`` of the repetitions with MuJoCo C, the others with MJX).
+        backend: simulator of the evaluation pours, "cpu" (MuJoCo C), "mjx", "hybrid" (the
+            last ``cpu_share`` of the repetitions with MuJoCo C, the others with MJX) or "ray"
+            (MuJoCo C on the workers of a Ray cluster: the numbers of "cpu", which a run
+            records, so a run resumes on either).
+        ray_address: "ray": the cluster (None: a local Ray with the host's cores; "auto": the
+            cluster this host belongs to; "host:6379").
         cpu_share: hybrid backend: fraction of the repetitions poured with MuJoCo C.
         physics: preset of the evaluation pours (``envs.pouring.PHYSICS_PRESETS``).
         freeze_parked, one_rollout_per_pour, sleep: MuJoCo C evaluation pours: parked particles
@@ -88,6 +95,7 @@ class PouringTaskOptions:
     n_repetitions: int = 20
     seed: int = 0
     backend: str = "cpu"
+    ray_address: str | None = None
     cpu_share: float = 0.5
     physics: str = "default"
     freeze_parked: bool = False
@@ -119,6 +127,15 @@ class PouringTaskOptions:
         ):
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+        if self.backend == "ray":
+            from envs.ray_pours import INSTALL, require_ray
+
+            try:
+                require_ray()
+            except RuntimeError:
+                raise ValueError(f"backend 'ray': {INSTALL}") from None
+        elif self.ray_address is not None:
+            raise ValueError(f"ray_address needs backend 'ray', not {self.backend!r}")
         for name in ("n_repetitions", "reference_demos", "test_contexts"):
             check_int(name, getattr(self, name), 1, allow_none=name == "test_contexts")
         for name in ("seed", "test_seed"):
@@ -226,9 +243,9 @@ class PouringTaskOptions:
     def from_args(cls, args: argparse.Namespace, **fields: Any) -> PouringTaskOptions:
         """The options of parsed flags (:func:`add_arguments`; ``task``, ``repetitions``,
         ``seed``), ``fields`` over them (e.g. ``reference_path``)."""
-        names = ("backend", "cpu_share", "physics", "freeze_parked", "one_rollout_per_pour",
-                 "sleep", "test_set", "test_contexts", "test_seed", "reference_demos",
-                 "data_dir")  # fmt: skip
+        names = ("backend", "ray_address", "cpu_share", "physics", "freeze_parked",
+                 "one_rollout_per_pour", "sleep", "test_set", "test_contexts", "test_seed",
+                 "reference_demos", "data_dir")  # fmt: skip
         given = {name: getattr(args, name) for name in names}
         return cls(
             task=args.task, n_repetitions=args.repetitions, seed=args.seed, **given, **fields
@@ -274,9 +291,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--backend",
         choices=BACKENDS,
         default="cpu",
-        help="simulator of the evaluation pours: MuJoCo C threads, MJX, or both at once "
+        help="simulator of the evaluation pours: MuJoCo C threads, MJX, both at once "
         "(hybrid: the last --cpu-share of the repetitions pour with MuJoCo C, the others with "
-        "MJX, so that every strategy of a repetition gets the same physics)",
+        "MJX, so that every strategy of a repetition gets the same physics), or MuJoCo C on "
+        "a Ray cluster (ray: the numbers of cpu; pip install -e '.[ray]')",
+    )
+    ap.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDRESS",
+        help="--backend ray: the Ray cluster (default: a local Ray started with this host's "
+        "cores; auto: the cluster this host belongs to, after `ray start`; host:6379)",
     )
     ap.add_argument(
         "--cpu-share",
@@ -425,12 +450,15 @@ def pouring_task(task: str = "1d", **options: Any) -> Task:
     o = PouringTaskOptions(task, **options)
     o.check()
     physics = o.physics_options()
-    env = pouring.PouringEnv(task, o.backend, cpu_share=o.cpu_share, physics=o.physics, **physics)
+    ray = {"ray_address": o.ray_address} if o.backend == "ray" else {}
+    env = pouring.PouringEnv(
+        task, o.backend, cpu_share=o.cpu_share, physics=o.physics, **physics, **ray
+    )
     test_contexts = o.contexts(env.context_bounds)
     cpu_reps = cpu_repetitions(o.backend, o.n_repetitions, o.cpu_share)
     basis = promp.rbf_basis(env.n_steps, N_BASIS, env.control_dim, dtype=np.float64)
     n_weights = N_BASIS * env.control_dim
-    same = o.backend == "cpu" and o.physics == "default" and not physics
+    same = o.backend in ("cpu", "ray") and o.physics == "default" and not physics
     demo_env = env if same else pouring.PouringEnv(task, "cpu")  # MuJoCo C, default physics
     reference = demonstrator_reference(o, env, demo_env, test_contexts)
 
@@ -483,7 +511,8 @@ def pouring_task(task: str = "1d", **options: Any) -> Task:
     unavoidable = unavoidable.reshape(test_contexts.shape[:-1])
     meta = {
         "task": task,
-        "backend": o.backend,
+        # Ray pours MuJoCo C as "cpu" does, the same numbers: a run resumes on either
+        "backend": "cpu" if o.backend == "ray" else o.backend,
         "mujoco_c_repetitions": cpu_reps.tolist(),
         "physics": o.physics_record(),
         "n_basis": N_BASIS,
@@ -515,9 +544,15 @@ def pouring_task(task: str = "1d", **options: Any) -> Task:
         def demo(contexts, seed):
             with jax.enable_x64(False):
                 trajectories = demonstrate(demo_env, contexts, seed=seed).trajectories
+            progress.report(DEMO_POURS * len(contexts))
             return to_weights(trajectories)
 
-        return Task(entropy_grid=box_grid(env.context_bounds, 10), demonstrate=demo, **kw)
+        return Task(
+            entropy_grid=box_grid(env.context_bounds, 10),
+            demonstrate=demo,
+            demonstration_pours=DEMO_POURS,
+            **kw,
+        )
     data = datasets.load_file(datasets.path_for(task, o.data_dir))
     meta["database"] = data["metadata"]
     contexts = data["contexts"]

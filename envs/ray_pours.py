@@ -1,0 +1,169 @@
+"""MuJoCo C pours on a Ray cluster (``PouringEnv(backend="ray")``).
+
+A batch of prepared pours (``PouringEnv.prepare``) is cut into chunks; each chunk goes out as
+one Ray task to a worker process, which builds its ``PouringEnv`` (MuJoCo C, one thread) once
+from the environment's recipe and keeps it for every later chunk (``_worker_env``); the chunks
+come back in order. A pour is the same pour wherever it runs: MuJoCo C is deterministic per
+pour and the counts of a pour do not depend on its batch (``envs/mujoco_c.py``), so a Ray run
+gives exactly the numbers of ``backend="cpu"``.
+
+Faults: a worker that dies mid-chunk costs a retry of that chunk (Ray's task retries,
+:data:`TASK_RETRIES`); a cluster that is lost raises :class:`ClusterLost` in one line, and an
+experiment stops at its last checkpoint (``--resume`` continues it).
+
+Ray is an optional dependency (``pip install -e ".[ray]"``): without it ``backend="ray"``
+raises ``RuntimeError`` with the install line before any work.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import pickle
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+#: the one line that says how to get Ray
+INSTALL = 'Ray is not installed: pip install -e ".[ray]" (or pip install "ray>=2.9")'
+#: retries of a chunk whose worker died (Ray's ``max_retries``)
+TASK_RETRIES = 3
+#: pours per chunk (a chunk is one Ray task; smaller chunks spread better and report progress
+#: more often, larger ones cost less scheduling)
+DEFAULT_CHUNK = 4
+
+
+class ClusterLost(RuntimeError):
+    """The Ray cluster went away while pours were out (the message is one line)."""
+
+
+def require_ray() -> Any:
+    """The ``ray`` module; RuntimeError(:data:`INSTALL`) without it."""
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError(INSTALL) from None
+    return ray
+
+
+def connect(address: str | None = None) -> None:
+    """Join Ray once per process: ``address`` None starts a local Ray with the host's cores
+    (no set-up), ``"auto"`` joins the cluster this host belongs to, ``"ray://host:10001"`` or
+    ``"host:6379"`` a given one. A process already connected stays as it is."""
+    ray = require_ray()
+    if ray.is_initialized():
+        return
+    # the workers import envs/ and bpromp_jax/ as this process does
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
+    kw: dict[str, Any] = dict(
+        include_dashboard=False,
+        log_to_driver=False,
+        runtime_env={"env_vars": {"PYTHONPATH": path}},
+    )
+    try:
+        ray.init(address=address, **kw) if address else ray.init(**kw)
+    except (ConnectionError, RuntimeError, ValueError) as err:
+        message = " ".join(str(err).split())
+        raise ClusterLost(
+            f"cannot join the Ray cluster at {address}: {message}; a run stops at its last "
+            "checkpoint, --resume continues it"
+        ) from None
+
+
+@functools.lru_cache(maxsize=4)
+def _worker_env(recipe: bytes):
+    """The worker's ``PouringEnv`` for a recipe (built on its first chunk, then reused)."""
+    from envs.pouring import PouringEnv
+
+    return PouringEnv(**pickle.loads(recipe))
+
+
+def _pour_chunk(recipe: bytes, arrays: tuple, record_every: int | None):
+    """One chunk of prepared pours on a worker: counts (b, 3) and recorded qpos or None."""
+    from envs import mujoco_c
+
+    return mujoco_c.rollout(_worker_env(recipe).spec, *arrays, record_every)
+
+
+@functools.cache
+def _remote_pour_chunk():
+    ray = require_ray()
+    return ray.remote(num_cpus=1, max_retries=TASK_RETRIES, retry_exceptions=False)(_pour_chunk)
+
+
+def rollout(
+    recipe: dict,
+    n_active: np.ndarray,
+    h: np.ndarray,
+    q_init: np.ndarray,
+    targets: np.ndarray,
+    qpos0: np.ndarray,
+    record_every: int | None,
+    *,
+    address: str | None = None,
+    chunk: int = DEFAULT_CHUNK,
+    on_chunk: Callable[[int], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """MuJoCo C pours of prepared inputs on Ray workers, as ``envs.mujoco_c.rollout`` returns
+    them: counts (B, 3) and the recorded qpos (B, R, nq) or None.
+
+    Args:
+        recipe: the keyword arguments that build the environment on a worker
+            (``PouringEnv(**recipe)``, backend "cpu").
+        n_active, h, q_init, targets, qpos0: (B, ...) the prepared pours.
+        record_every: as ``PouringEnv.rollout``.
+        address: the cluster (:func:`connect`).
+        chunk: pours per Ray task.
+        on_chunk: called with the number of pours of each chunk as it comes back.
+
+    Raises:
+        ClusterLost: the cluster went away (one line).
+    """
+    ray = require_ray()
+    connect(address)
+    blob = pickle.dumps(recipe)
+    arrays = (n_active, h, q_init, targets, qpos0)
+    n = len(qpos0)
+    starts = range(0, n, max(1, int(chunk)))
+    remote = _remote_pour_chunk()
+    try:
+        blob_ref = ray.put(blob)
+        refs = [
+            remote.remote(blob_ref, tuple(a[s : s + chunk] for a in arrays), record_every)
+            for s in starts
+        ]
+        sizes = {ref: min(chunk, n - s) for ref, s in zip(refs, starts, strict=True)}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            if on_chunk is not None:
+                on_chunk(sizes[done[0]])
+        parts = ray.get(refs)  # in order
+    except ray.exceptions.RayTaskError as err:  # the pour itself raised: its own error
+        raise err.as_instanceof_cause() from None
+    except (ray.exceptions.RayError, ConnectionError) as err:  # workers gone past retries
+        raise _lost(err) from None
+    counts = np.concatenate([p[0] for p in parts])
+    rec = None if parts[0][1] is None else np.concatenate([p[1] for p in parts])
+    return counts, rec
+
+
+def _lost(err: BaseException) -> ClusterLost:
+    first = " ".join(str(err).split())[:300]
+    return ClusterLost(
+        f"the Ray cluster stopped answering while pours were out ({type(err).__name__}: "
+        f"{first}); a run stops at its last checkpoint, --resume continues it"
+    )
+
+
+def wait_for_workers(n: int, timeout: float = 60.0) -> None:
+    """Block until the cluster offers at least ``n`` CPUs (a cluster being joined)."""
+    ray = require_ray()
+    deadline = time.monotonic() + timeout
+    while ray.cluster_resources().get("CPU", 0) < n:
+        if time.monotonic() > deadline:
+            raise ClusterLost(f"the Ray cluster offers fewer than {n} CPUs after {timeout:g} s")
+        time.sleep(0.2)
