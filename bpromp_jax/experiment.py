@@ -423,6 +423,11 @@ class Task:
             raise ValueError("a task without a database needs a demonstrate callback")
 
 
+#: points of the Halton sequence drawn per held-out context on a grid (spares for snapped
+#: points that coincide)
+HELDOUT_SPARES = 4
+
+
 def heldout_contexts(
     bounds: ArrayLike,
     n: int,
@@ -440,7 +445,10 @@ def heldout_contexts(
     tensor-grid database) every coordinate moves to the nearest midpoint between two
     consecutive grid values inside the shrunk box, so that every test context is half a grid
     step from each database context along every axis: no strategy can replay a demonstration
-    there. Raises ValueError for bad sizes or when two contexts would coincide.
+    there. Where two snapped contexts coincide, the next points of the same sequence take the
+    place of the later one (the first ``n`` distinct in sequence order; a draw without such a
+    coincidence is the sequence's first ``n`` points). Raises ValueError for bad sizes or
+    when fewer than ``n`` distinct contexts fit.
     """
     from scipy.stats import qmc
 
@@ -450,7 +458,9 @@ def heldout_contexts(
         raise ValueError(f"margin must lie in [0, 0.5), got {margin}")
     width = b[:, 1] - b[:, 0]
     lo, hi = b[:, 0] + margin * width, b[:, 1] - margin * width
-    u = qmc.Halton(len(b), scramble=True, seed=np.random.default_rng(seed)).random(int(n))
+    # more points of the sequence than asked: spares for snapped points that coincide
+    spare = 1 if grid_axes is None else HELDOUT_SPARES
+    u = qmc.Halton(len(b), scramble=True, seed=np.random.default_rng(seed)).random(spare * n)
     c = lo + u * (hi - lo)
     if grid_axes is not None:
         if len(grid_axes) != len(b):
@@ -462,9 +472,10 @@ def heldout_contexts(
             if len(mid) == 0:
                 raise ValueError(f"no grid midpoint of axis {j} lies inside the shrunk box")
             c[:, j] = mid[np.argmin(np.abs(c[:, j, None] - mid[None]), axis=1)]
-    if len(np.unique(c, axis=0)) < len(c):
+    _, first = np.unique(c, axis=0, return_index=True)
+    if len(first) < n:
         raise ValueError(f"{n} held-out contexts do not fit apart on the grid; use fewer")
-    return c
+    return c[np.sort(first)[:n]]
 
 
 class StepOutput(NamedTuple):

@@ -288,6 +288,40 @@ def test_heldout_contexts_are_reproducible_interior_and_off_the_grid():
         assert np.all(np.abs(np.bincount(thirds[:, j].astype(int), minlength=3) - 9) <= 2)
     with pytest.raises(ValueError, match="do not fit apart"):
         experiment.heldout_contexts([[0.0, 1.0]], 5, grid_axes=[np.linspace(0, 1, 4)])
+
+
+def test_heldout_contexts_that_snap_together_take_the_next_points_of_the_sequence():
+    """On the 2-D database's grid, 16 Halton points of seed (0, 1, 2) snap two onto one grid
+    midpoint: the set still holds 16 distinct contexts; a draw without such a coincidence is
+    the sequence's first 16 points snapped (computed here with SciPy directly)."""
+    from scipy.stats import qmc
+
+    from envs import datasets
+
+    db = datasets.database_contexts("2d")
+    axes = [np.unique(db[:, j]) for j in range(2)]
+    bounds = np.array([[0.05, 1.0]] * 2)
+    lo, hi = 0.05 + 0.095, 1.0 - 0.095
+    mids = [0.5 * (a[1:] + a[:-1]) for a in axes]
+    mids = [m[(m >= lo) & (m <= hi)] for m in mids]
+
+    def plain(seed):
+        u = qmc.Halton(2, scramble=True, seed=np.random.default_rng(seed)).random(16)
+        c = lo + u * (hi - lo)
+        return np.stack([m[np.abs(c[:, j, None] - m).argmin(1)] for j, m in enumerate(mids)], 1)
+
+    collided = plain([0, 1, 2])
+    assert len(np.unique(collided, axis=0)) < 16  # the case under test
+    got = experiment.heldout_contexts(bounds, 16, seed=[0, 1, 2], margin=0.1, grid_axes=axes)
+    assert got.shape == (16, 2) and len(np.unique(got, axis=0)) == 16
+    kept = [i for i in range(16) if not (collided[i] == collided[:i]).all(1).any()]
+    np.testing.assert_array_equal(got[: len(kept)], collided[kept])  # in sequence order
+    for r in range(5):
+        if len(np.unique(plain([0, 0, r]), axis=0)) == 16:
+            np.testing.assert_array_equal(
+                experiment.heldout_contexts(bounds, 16, seed=[0, 0, r], margin=0.1, grid_axes=axes),
+                plain([0, 0, r]),
+            )
     with pytest.raises(ValueError, match=">= 1"):
         experiment.heldout_contexts([[0.0, 1.0]], 0)
 
