@@ -323,5 +323,11 @@ def main(argv=None) -> dict:
     return info
 
 
+def console() -> None:
+    """The ``bpromp-active-learning`` console script: :func:`main`, exit status 0 once it
+    has run (its return value is for programs)."""
+    main()
+
+
 if __name__ == "__main__":
     main()

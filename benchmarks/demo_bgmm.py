@@ -239,5 +239,11 @@ def run(args, out: Path) -> Path:
     return out
 
 
+def console() -> None:
+    """The ``bpromp-bgmm-demo`` console script: :func:`main`, exit status 0 once it has run (its
+    return value is for programs)."""
+    main()
+
+
 if __name__ == "__main__":
     main()

@@ -83,7 +83,7 @@ class PouringTaskOptions:
             drawn per repetition), "heldout-shared" (one such set for every repetition) or
             "grid" (evenly spaced values per axis, corners included).
         test_contexts: held-out: how many; grid: values per axis; None: the task's default
-            (:data:`HELDOUT_COUNT` for "heldout", else :data:`GRID_COUNT`).
+            (:data:`HELDOUT_COUNT` for either held-out set, :data:`GRID_COUNT` for "grid").
         test_seed: seed of the held-out sets and of the demonstrator's pours there.
         reference_demos: K, the demonstrator's demonstrations at each test context.
         reference_path: where the demonstrator's pours are kept and reused (a run's
@@ -113,7 +113,7 @@ class PouringTaskOptions:
         """``test_contexts`` resolved (held-out: the count; grid: values per axis)."""
         if self.test_contexts is not None:
             return self.test_contexts
-        return (HELDOUT_COUNT if self.test_set == "heldout" else GRID_COUNT)[self.task]
+        return (GRID_COUNT if self.test_set == "grid" else HELDOUT_COUNT)[self.task]
 
     def check(self, n_max: int | None = None) -> None:
         """ValueError naming the first bad option (nothing is poured): also a missing database,

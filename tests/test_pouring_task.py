@@ -222,3 +222,26 @@ def test_the_task_gives_the_lookahead_its_promp_basis():
     lookahead, ours = experiment.build_strategies(config, 1, pt.strategy_options(meta))
     assert lookahead.basis == (300, 20, 1) and lookahead.mean_precision_prior == "auto"
     assert ours.mean_precision_prior is None
+
+
+def test_the_default_test_contexts_follow_the_test_set():
+    """Both held-out sets default to the task's held-out count, the grid to its values per
+    axis."""
+    for task in ("1d", "2d", "3d"):
+        defaults = (("heldout", pt.HELDOUT_COUNT), ("heldout-shared", pt.HELDOUT_COUNT))
+        for test_set, count in (*defaults, ("grid", pt.GRID_COUNT)):
+            assert pt.PouringTaskOptions(task=task, test_set=test_set).n_test == count[task]
+
+
+def test_the_console_scripts_end_with_status_0():
+    """The console scripts' entry points return None (a returned dict or path would be
+    printed and end the process with status 1)."""
+    import importlib
+    import inspect
+    import tomllib
+
+    scripts = tomllib.loads(Path("pyproject.toml").read_text())["project"]["scripts"]
+    for target in scripts.values():
+        module, name = target.split(":")
+        entry = getattr(importlib.import_module(module), name)
+        assert inspect.signature(entry).return_annotation in (None, "None", int, "int"), target
