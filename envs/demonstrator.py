@@ -73,7 +73,8 @@ def demonstrate(
     call (``envs.batched_demonstrator.demonstrate_mjx``).
 
     Args:
-      env: the task's environment; ``"cpu"`` and ``"hybrid"`` demonstrate in MuJoCo C.
+      env: the task's environment; ``"cpu"`` and ``"hybrid"`` demonstrate in MuJoCo C,
+        ``"ray"`` in MuJoCo C on the workers of a Ray cluster (``envs.ray_pours``).
       contexts: (B, D_c) inside ``env.context_bounds``.
       seed: seeds the per-demonstration variability (ignored if ``params`` is given).
       record_states: keep the states each decision saw (``observed_qpos`` / ``observed_qvel``).
@@ -83,6 +84,10 @@ def demonstrate(
     """
     if env.backend == "mjx":
         return demonstrate_mjx(env, contexts, seed, params, record_states=record_states)
+    if env.backend == "ray":  # chunks of the batch on the cluster's workers, MuJoCo C
+        from envs import ray_pours
+
+        return ray_pours.demonstrate(env, contexts, seed, params, record_states=record_states)
     b, p, n_active, desired, h, q_init, qpos0 = start(env, contexts, seed, params)
     state = mujoco_c.initial_state(env.spec, qpos0, q_init, h)
     stepper = mujoco_c.CpuStepper(env.spec, h, n_active)

@@ -89,9 +89,10 @@ def _pour_chunk(recipe: bytes, arrays: tuple, record_every: int | None):
 
 
 @functools.cache
-def _remote_pour_chunk():
+def _remote(function: Callable) -> Any:
+    """``function`` as a Ray task of one CPU, retried when its worker dies."""
     ray = require_ray()
-    return ray.remote(num_cpus=1, max_retries=TASK_RETRIES, retry_exceptions=False)(_pour_chunk)
+    return ray.remote(num_cpus=1, max_retries=TASK_RETRIES, retry_exceptions=False)(function)
 
 
 def rollout(
@@ -124,31 +125,107 @@ def rollout(
     """
     ray = require_ray()
     connect(address)
-    blob = pickle.dumps(recipe)
     arrays = (n_active, h, q_init, targets, qpos0)
     n = len(qpos0)
-    starts = range(0, n, max(1, int(chunk)))
-    remote = _remote_pour_chunk()
+    chunk = max(1, int(chunk))
+    remote = _remote(_pour_chunk)
     try:
-        blob_ref = ray.put(blob)
+        recipe_ref = ray.put(pickle.dumps(recipe))
         refs = [
-            remote.remote(blob_ref, tuple(a[s : s + chunk] for a in arrays), record_every)
-            for s in starts
+            remote.remote(recipe_ref, tuple(a[s : s + chunk] for a in arrays), record_every)
+            for s in range(0, n, chunk)
         ]
-        sizes = {ref: min(chunk, n - s) for ref, s in zip(refs, starts, strict=True)}
+    except ConnectionError as err:
+        raise _lost(err) from None
+    parts = _gather(ray, refs, [min(chunk, n - s) for s in range(0, n, chunk)], on_chunk)
+    counts = np.concatenate([p[0] for p in parts])
+    rec = None if parts[0][1] is None else np.concatenate([p[1] for p in parts])
+    return counts, rec
+
+
+def _gather(ray, refs: list, sizes: list[int], on_chunk: Callable[[int], None] | None) -> list:
+    """The chunks' results in order, ``on_chunk(size)`` as each comes back; a worker's own
+    error re-raised as itself, a lost cluster as :class:`ClusterLost`."""
+    size_of = dict(zip(refs, sizes, strict=True))
+    try:
         pending = list(refs)
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             if on_chunk is not None:
-                on_chunk(sizes[done[0]])
-        parts = ray.get(refs)  # in order
+                on_chunk(size_of[done[0]])
+        return ray.get(refs)  # in order
     except ray.exceptions.RayTaskError as err:  # the pour itself raised: its own error
         raise err.as_instanceof_cause() from None
     except (ray.exceptions.RayError, ConnectionError) as err:  # workers gone past retries
         raise _lost(err) from None
-    counts = np.concatenate([p[0] for p in parts])
-    rec = None if parts[0][1] is None else np.concatenate([p[1] for p in parts])
-    return counts, rec
+
+
+def demonstrate(
+    env: Any,
+    contexts: np.ndarray,
+    seed: int,
+    params: Any = None,
+    *,
+    record_states: bool = False,
+    chunk: int | None = None,
+) -> Any:
+    """``envs.demonstrator.demonstrate`` of a ``backend="ray"`` environment on the cluster's
+    workers (MuJoCo C), with the variability drawn here for the whole batch as one local call
+    draws it. The demonstrator's closed loop is not independent of its batch (its float32
+    inverse kinematics run vectorised over the batch, and a pour is chaotic: a batch of 2 cut
+    from one of 4 ends up to 4 balls apart), so by default the batch goes to one worker whole
+    (``chunk`` None) and the demonstrations are those of ``backend="cpu"``; a ``chunk``
+    spreads them over workers as other demonstrations of the same draws."""
+    import dataclasses
+
+    from envs.demo_policy import DemoParams, DemoResult
+
+    ray = require_ray()
+    connect(env.ray_address)
+    c = env.check_contexts(contexts)
+    p = params if params is not None else DemoParams.sample(np.random.default_rng(seed), len(c))
+    n = len(c)
+    chunk = n if chunk is None else max(1, int(chunk))
+    starts = range(0, n, chunk)
+
+    def take(s):
+        return DemoParams(
+            **{f.name: getattr(p, f.name)[s : s + chunk] for f in dataclasses.fields(p)}
+        )
+
+    remote = _remote(_demonstrate_chunk)
+    try:
+        recipe_ref = ray.put(pickle.dumps(env.recipe))
+        refs = [remote.remote(recipe_ref, c[s : s + chunk], take(s), record_states) for s in starts]
+    except ConnectionError as err:
+        raise _lost(err) from None
+    parts = _gather(ray, refs, [min(chunk, n - s) for s in starts], None)
+
+    def join(values):
+        if values[0] is None:
+            return None
+        if dataclasses.is_dataclass(values[0]):
+            return type(values[0])(
+                **{
+                    f.name: join([getattr(v, f.name) for v in values])
+                    for f in dataclasses.fields(values[0])
+                }
+            )
+        return np.concatenate(values)
+
+    return DemoResult(
+        **{
+            f.name: join([getattr(r, f.name) for r in parts])
+            for f in dataclasses.fields(DemoResult)
+        }
+    )
+
+
+def _demonstrate_chunk(recipe: bytes, contexts: np.ndarray, params: Any, record_states: bool):
+    """One chunk of demonstrations on a worker, with the driver's draws of the variability."""
+    from envs.demonstrator import demonstrate
+
+    return demonstrate(_worker_env(recipe), contexts, params=params, record_states=record_states)
 
 
 def _lost(err: BaseException) -> ClusterLost:

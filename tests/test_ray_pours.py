@@ -143,6 +143,15 @@ def test_ray_pours_equal_cpu_pours_and_survive_a_killed_worker(cluster):
     thread.join(timeout=300)
     assert killed is not None, "no worker was seen pouring"
     np.testing.assert_array_equal(result["r"].in_mug, expected.in_mug)
+
+    # the demonstrator on the cluster: its batch on one worker, the demonstrations of cpu
+    from envs.demonstrator import demonstrate
+
+    lo, hi = cpu.context_bounds.T
+    asked = lo + (hi - lo) * np.array([[0.35], [0.8]])
+    local, remote = (demonstrate(e, asked, seed=3) for e in (cpu, on_ray))
+    np.testing.assert_array_equal(remote.trajectories, local.trajectories)
+    np.testing.assert_array_equal(remote.in_mug, local.in_mug)
     ray.shutdown()
 
 
