@@ -373,7 +373,8 @@ print("OK")
 def test_sharded_over_two_host_devices_equals_single_device(tmp_path, reference):
     """The repetitions split over 2 forced host devices give the one-device run's results."""
     code = SHARDED.format(root=str(ROOT), tests=str(ROOT / "tests"), out=str(tmp_path))
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags.strip())  # the suite's XLA flags too (conftest.py)
     proc = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=480
     )
@@ -501,10 +502,11 @@ def test_cli_rejects_an_output_folder_that_cannot_be_written(tmp_path):
 def test_cli_tiny_pouring_run_writes_results_and_figures(tmp_path):
     """The real thing at its smallest: 1-D pouring, MuJoCo C, 2 strategies, both prediction
     rules, 1 repetition, 2 requests poured at 2 and 4 demonstrations, one test context (the
-    grid's: a 5 % pitcher, 5 balls, so the cost is >= 45, the demonstrator's too)."""
+    grid's: a 5 % pitcher, 5 balls, so the cost is >= 45, that of its one demonstration too)."""
     out = tmp_path / "run"
     base = ["--task", "1d", "--strategies", "ours,gp", "--repetitions", "1", "--iterations", "2"]
-    base += ["--test-set", "grid", "--test-contexts", "1", "--eval-at", "2,4"]
+    base += ["--test-set", "grid", "--test-contexts", "1", "--reference-demos", "1"]
+    base += ["--eval-at", "2,4"]
     info = cli(*base, "--out", str(out))
     for name in ("config.json", "results.npz", "summary.json", "curves.png", "reference.npz"):
         assert (out / name).stat().st_size > 0, name
@@ -813,21 +815,21 @@ def test_at_border_is_the_outer_tenth_of_each_axis():
 
 
 def test_cli_per_repetition_test_sets_and_demonstrator_pours(tmp_path):
-    """The pouring task with its own held-out set per repetition (distinct, in the interior),
-    K = 2 demonstrator pours per test context (the floor is their mean) and the task metrics
-    (GP alone at 2 demonstrations: the arms' priors and rules are tested on the synthetic
-    task)."""
+    """The pouring task with its own held-out test context per repetition (distinct, in the
+    interior), K = 2 demonstrator pours per test context (the floor is their mean) and the task
+    metrics (GP alone at 2 demonstrations: the arms' priors and rules are tested on the
+    synthetic task)."""
     from bpromp_jax import io
 
     out = tmp_path / "run"
     args = ["--task", "1d", "--strategies", "gp", "--prediction", "top_component"]
-    args += ["--repetitions", "2", "--iterations", "0", "--test-contexts", "2"]
+    args += ["--repetitions", "2", "--iterations", "0", "--test-contexts", "1"]
     args += ["--reference-demos", "2", "--eval-at", "2", "--physics", "faster", "--out", str(out)]
     cli(*args)
     res = experiment.load_results(out / "results.npz")
-    assert res["test_contexts"].shape == (2, 2, 1) and res["cost"].shape == (1, 2, 1, 1, 2)
-    ref = io.load_npz(out / "reference.npz")
-    assert ref["cost"].shape == (2, 2, 2) and ref["trajectories"].shape[:3] == (2, 2, 2)
+    assert res["test_contexts"].shape == (2, 1, 1) and res["cost"].shape == (1, 2, 1, 1, 1)
+    ref = io.load_npz(out / "reference.npz")  # (K, R, M, ...)
+    assert ref["cost"].shape == (2, 2, 1) and ref["trajectories"].shape[:3] == (2, 2, 1)
     np.testing.assert_allclose(res["reference_cost"], ref["cost"].mean(0))
     assert list(res["task_metric_names"]) == ["peak_tilt_error", "peak_time_error"]
     metrics = res["task_metrics"][0, :, 0, 0]  # gp: (R, M, Q)

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 ROOT = Path(__file__).resolve().parents[1]
 ARGS = ["1d", "--strategies", "random", "--repetitions", "1", "--iterations", "1"]
-ARGS += ["--test-contexts", "1"]
+ARGS += ["--test-contexts", "1", "--reference-demos", "1"]
 
 
 def node_tree(tmp_path) -> Path:

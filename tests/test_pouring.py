@@ -377,9 +377,12 @@ def test_warp_impl_matches_mujoco_c_on_a_short_pour():
     for name in ("in_mug", "in_pitcher", "spilled"):
         assert np.abs(getattr(swept, name) - getattr(ref, name)).max() <= 1, name
     # a contact buffer too small for the pour is reported, never silently short of contacts
-    small = PouringEnv("1d", "mjx", impl="warp", warp_contacts_per_world=2, **kw)
+    # (it overflows in every environment within the pour's first 0.1 s)
+    small = PouringEnv(
+        "1d", "mjx", impl="warp", warp_contacts_per_world=2, **{**kw, "duration": 0.1}
+    )
     with pytest.raises(RuntimeError, match=r"environments \[0, 1, 2, 3\].*warp_contacts_per"):
-        small.rollout(c, x)
+        small.rollout(*_short_pour(small))
 
 
 def test_warp_overflow_flags_name_the_buffer_and_the_environments():
@@ -492,7 +495,8 @@ def test_mjx_batches_split_across_devices_padded_with_the_last_environment():
     import subprocess
     import sys
 
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags.strip())  # the suite's XLA flags too (conftest.py)
     root = str(Path(__file__).resolve().parents[1])
     proc = subprocess.run(
         [sys.executable, "-c", SHARD_BATCH],

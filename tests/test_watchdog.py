@@ -102,18 +102,31 @@ def test_the_default_allowance_is_2_s_per_pour_and_at_least_900_s():
     assert watchdog.allowance(100) == 900.0 and watchdog.allowance(2880) == 5760.0
 
 
-def hanging_task(marker: str) -> experiment.Task:
-    """The synthetic task; in the first process that builds it (``marker`` absent) the second
-    evaluation's pours never end, as in the XLA:CPU hang."""
+#: the hang test's stall timeout (s): over twice what a start of the child takes to its first
+#: checkpoint on 2 loaded cores (about 6 s: Python, JAX, the strategies' programs from the
+#: compilation cache); a start slower than that is killed and started again, costing only time
+HANG_STALL_S = 15
+#: how long the hung evaluation sleeps (s): many stall timeouts, so that under a watchdog that
+#: never kills it wakes up, and the test fails on that instead of running into pytest's timeout
+HANG_S = 150
+
+
+def hanging_task(folder: str) -> experiment.Task:
+    """The synthetic task; in the first process to reach a second evaluation, that evaluation's
+    pours sleep HANG_S without progress, as in the XLA:CPU hang. Every process that builds the
+    task leaves ``built-<pid>`` in ``folder``; the hung one leaves ``hung``, and ``woke`` should
+    its sleep end."""
+    folder = Path(folder)
+    (folder / f"built-{os.getpid()}").touch()
     task = synthetic_task()
-    first = not Path(marker).exists()
-    Path(marker).write_text(str(os.getpid()))
     evaluate, calls = task.evaluate, []
 
     def evaluate_or_hang(c, w):
         calls.append(1)
-        if first and len(calls) == 2:
-            time.sleep(600)
+        if len(calls) == 2 and not (folder / "hung").exists():
+            (folder / "hung").touch()
+            time.sleep(HANG_S)
+            (folder / "woke").touch()
         return evaluate(c, w)
 
     task.evaluate = evaluate_or_hang
@@ -121,15 +134,22 @@ def hanging_task(marker: str) -> experiment.Task:
 
 
 @pytest.mark.slow
-def test_a_supervised_run_restarted_after_a_hang_equals_the_in_process_run(tmp_path):
-    """run(..., stall_timeout) in a child process whose first start hangs after its first
-    checkpoint: killed, restarted, resumed; the results equal those of the same run in this
-    process, and the returned state is the checkpoint's."""
+def test_a_supervised_run_restarted_after_a_hang_equals_the_in_process_run(tmp_path, capfd):
+    """run(..., stall_timeout) in a child process that hangs after its first checkpoint: the
+    watchdog kills it (it never wakes up) and starts another, which resumes; the results equal
+    those of the same run in this process, and the returned state is the checkpoint's."""
+    folder = tmp_path / "task"
+    folder.mkdir()
     with jax.enable_x64(True):
         here = experiment.run(SMALL, synthetic_task(), tmp_path / "here", progress=False)
-        factory = functools.partial(hanging_task, str(tmp_path / "started"))
-        there = experiment.run(SMALL, factory, tmp_path / "there", progress=False, stall_timeout=45)
-    assert (tmp_path / "started").exists()
+        factory = functools.partial(hanging_task, str(folder))
+        there = experiment.run(
+            SMALL, factory, tmp_path / "there", progress=False, stall_timeout=HANG_STALL_S
+        )
+    assert (folder / "hung").exists(), "no process hung"
+    assert not (folder / "woke").exists(), "the hung process was not killed"
+    assert len(list(folder.glob("built-*"))) >= 2  # a restarted process finished the run
+    assert "no evaluation finished in" in capfd.readouterr().err
     res_here = experiment.load_results(tmp_path / "here" / experiment.RESULTS)
     res_there = experiment.load_results(tmp_path / "there" / experiment.RESULTS)
     for key, value in res_here.items():
