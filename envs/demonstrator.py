@@ -87,7 +87,11 @@ def demonstrate(
     if env.backend == "ray":  # chunks of the batch on the cluster's workers, MuJoCo C
         from envs import ray_pours
 
-        return ray_pours.demonstrate(env, contexts, seed, params, record_states=record_states)
+        if params is None:  # drawn here for the whole batch, as a local call draws them
+            params = DemoParams.sample(np.random.default_rng(seed), len(np.atleast_2d(contexts)))
+        return ray_pours.demonstrate(
+            env, contexts, params, record_states=record_states, local=demonstrate
+        )
     b, p, n_active, desired, h, q_init, qpos0 = start(env, contexts, seed, params)
     state = mujoco_c.initial_state(env.spec, qpos0, q_init, h)
     stepper = mujoco_c.CpuStepper(env.spec, h, n_active)

@@ -473,7 +473,7 @@ class PouringEnv:
             from envs import ray_pours
 
             counts, rec = ray_pours.rollout(
-                self.recipe,
+                (type(self), self.recipe),
                 *inputs,
                 address=self.ray_address,
                 chunk=self.ray_chunk,

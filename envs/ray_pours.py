@@ -75,10 +75,10 @@ def connect(address: str | None = None) -> None:
 
 @functools.lru_cache(maxsize=4)
 def _worker_env(recipe: bytes):
-    """The worker's ``PouringEnv`` for a recipe (built on its first chunk, then reused)."""
-    from envs.pouring import PouringEnv
-
-    return PouringEnv(**pickle.loads(recipe))
+    """The worker's environment for a recipe, ``(class, keyword arguments)`` pickled (the
+    class by reference: ``envs.pouring.PouringEnv``); built on its first chunk, then reused."""
+    build, kwargs = pickle.loads(recipe)
+    return build(**kwargs)
 
 
 def _pour_chunk(recipe: bytes, arrays: tuple, record_every: int | None):
@@ -96,7 +96,7 @@ def _remote(function: Callable) -> Any:
 
 
 def rollout(
-    recipe: dict,
+    recipe: tuple,
     n_active: np.ndarray,
     h: np.ndarray,
     q_init: np.ndarray,
@@ -112,8 +112,8 @@ def rollout(
     them: counts (B, 3) and the recorded qpos (B, R, nq) or None.
 
     Args:
-        recipe: the keyword arguments that build the environment on a worker
-            (``PouringEnv(**recipe)``, backend "cpu").
+        recipe: what builds the environment on a worker: ``(class, keyword arguments)``,
+            e.g. ``(PouringEnv, env.recipe)`` (backend "cpu").
         n_active, h, q_init, targets, qpos0: (B, ...) the prepared pours.
         record_every: as ``PouringEnv.rollout``.
         address: the cluster (:func:`connect`).
@@ -163,40 +163,40 @@ def _gather(ray, refs: list, sizes: list[int], on_chunk: Callable[[int], None] |
 def demonstrate(
     env: Any,
     contexts: np.ndarray,
-    seed: int,
-    params: Any = None,
+    params: Any,
     *,
     record_states: bool = False,
     chunk: int | None = None,
+    local: Callable,
 ) -> Any:
     """``envs.demonstrator.demonstrate`` of a ``backend="ray"`` environment on the cluster's
-    workers (MuJoCo C), with the variability drawn here for the whole batch as one local call
-    draws it. The demonstrator's closed loop is not independent of its batch (its float32
-    inverse kinematics run vectorised over the batch, and a pour is chaotic: a batch of 2 cut
+    workers (MuJoCo C), with ``params``, the variability the caller drew for the whole batch
+    (``DemoParams``, as one local call draws it). The demonstrator's closed loop is not
+    independent of its batch (its float32 inverse kinematics run vectorised over the
+    batch, and a pour is chaotic: a batch of 2 cut
     from one of 4 ends up to 4 balls apart), so by default the batch goes to one worker whole
     (``chunk`` None) and the demonstrations are those of ``backend="cpu"``; a ``chunk``
-    spreads them over workers as other demonstrations of the same draws."""
+    spreads them over workers as other demonstrations of the same draws. ``local`` is the
+    MuJoCo C demonstrator the workers run (``envs.demonstrator.demonstrate``)."""
     import dataclasses
-
-    from envs.demo_policy import DemoParams, DemoResult
 
     ray = require_ray()
     connect(env.ray_address)
-    c = env.check_contexts(contexts)
-    p = params if params is not None else DemoParams.sample(np.random.default_rng(seed), len(c))
+    c, p = env.check_contexts(contexts), params
     n = len(c)
     chunk = n if chunk is None else max(1, int(chunk))
     starts = range(0, n, chunk)
 
     def take(s):
-        return DemoParams(
-            **{f.name: getattr(p, f.name)[s : s + chunk] for f in dataclasses.fields(p)}
-        )
+        return type(p)(**{f.name: getattr(p, f.name)[s : s + chunk] for f in dataclasses.fields(p)})
 
     remote = _remote(_demonstrate_chunk)
     try:
-        recipe_ref = ray.put(pickle.dumps(env.recipe))
-        refs = [remote.remote(recipe_ref, c[s : s + chunk], take(s), record_states) for s in starts]
+        recipe_ref = ray.put(pickle.dumps((type(env), env.recipe)))
+        refs = [
+            remote.remote(recipe_ref, c[s : s + chunk], take(s), record_states, local)
+            for s in starts
+        ]
     except ConnectionError as err:
         raise _lost(err) from None
     parts = _gather(ray, refs, [min(chunk, n - s) for s in starts], None)
@@ -213,19 +213,18 @@ def demonstrate(
             )
         return np.concatenate(values)
 
-    return DemoResult(
-        **{
-            f.name: join([getattr(r, f.name) for r in parts])
-            for f in dataclasses.fields(DemoResult)
-        }
+    result = type(parts[0])  # envs.demo_policy.DemoResult
+    return result(
+        **{f.name: join([getattr(r, f.name) for r in parts]) for f in dataclasses.fields(result)}
     )
 
 
-def _demonstrate_chunk(recipe: bytes, contexts: np.ndarray, params: Any, record_states: bool):
-    """One chunk of demonstrations on a worker, with the driver's draws of the variability."""
-    from envs.demonstrator import demonstrate
-
-    return demonstrate(_worker_env(recipe), contexts, params=params, record_states=record_states)
+def _demonstrate_chunk(
+    recipe: bytes, contexts: np.ndarray, params: Any, record_states: bool, local: Callable
+):
+    """One chunk of demonstrations on a worker, with the driver's draws of the variability
+    (``local``: ``envs.demonstrator.demonstrate``, passed by reference)."""
+    return local(_worker_env(recipe), contexts, params=params, record_states=record_states)
 
 
 def _lost(err: BaseException) -> ClusterLost:

@@ -12,6 +12,7 @@ on Ray to equal results, and a cluster lost mid-run stops the run with one line 
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -83,6 +84,12 @@ def cluster():
     """The address of a 2-raylet cluster on this host (1 CPU each)."""
     folder = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths
     port = _free_port()
+    # Ray's token authentication, with this cluster's own token (never the user's ~/.ray)
+    token = Path(folder) / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    auth = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token)}
+    saved = {k: os.environ.get(k) for k in auth}
+    os.environ.update(auth)  # this process and the run's watchdog child join with it
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     head = [RAY, "start", "--head", f"--port={port}", "--num-cpus=1", f"--temp-dir={folder}"]
     head += ["--include-dashboard=false", "--disable-usage-stats"]
@@ -97,6 +104,8 @@ def cluster():
             ray.shutdown()
         _kill_cluster(folder)
         shutil.rmtree(folder, ignore_errors=True)
+        for k, v in saved.items():
+            os.environ.pop(k) if v is None else os.environ.update({k: v})
 
 
 def _database_pours(n: int, start: int = 40):
