@@ -88,6 +88,8 @@ def cluster():
     token = Path(folder) / "auth_token"
     token.write_text(secrets.token_hex(32))
     auth = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token)}
+    # a driver whose cluster is gone gives up after 5 s instead of Ray's 60 s
+    auth["RAY_gcs_rpc_server_reconnect_timeout_s"] = "5"
     saved = {k: os.environ.get(k) for k in auth}
     os.environ.update(auth)  # this process and the run's watchdog child join with it
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
