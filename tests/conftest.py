@@ -17,11 +17,18 @@ os.environ.setdefault(
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
 
 # The tests compile hundreds of small programs and run each a few times, so XLA:CPU compiles
-# them unoptimised: LLVM at -O0 and the classic elemental emitters. Measured on 2 cores, a BGMM
-# fit compiles in 0.7 s instead of 2.7 s and runs in 1.4 instead of 0.7 ms; the same code is
-# computed (results agree to float rounding), and user programs keep XLA's defaults.
-# BPROMP_TEST_XLA_DEFAULTS=1 runs the suite with XLA's defaults.
-TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+# them cheaply: LLVM at -O0, the classic elemental emitters, one codegen thread per module (the
+# two workers already fill 2 cores) and the plain scheduler. Measured on 2 cores, a BGMM fit
+# compiles in 0.7 s instead of 2.7 s and runs in 1.4 instead of 0.7 ms; the last two flags take
+# another 20 % off the compile-bound tests/test_one_path.py and tests/test_batch_requests.py
+# (149 -> 120 s). The same code is computed (results agree to float rounding), and user
+# programs keep XLA's defaults. BPROMP_TEST_XLA_DEFAULTS=1 runs the suite with XLA's defaults.
+TEST_XLA_FLAGS = (
+    "--xla_backend_optimization_level=0",
+    "--xla_cpu_use_fusion_emitters=false",
+    "--xla_cpu_parallel_codegen_split_count=1",
+    "--xla_cpu_enable_concurrency_optimized_scheduler=false",
+)
 
 
 def _xla_accepts(flags: str) -> bool:
@@ -35,13 +42,15 @@ def _xla_accepts(flags: str) -> bool:
 
 
 def _use_test_xla_flags() -> None:
-    """Add TEST_XLA_FLAGS to XLA_FLAGS once (xdist workers and subprocesses inherit it)."""
+    """Add TEST_XLA_FLAGS to XLA_FLAGS once (xdist workers and subprocesses inherit it): all of
+    them when this jaxlib knows them all, else those it knows, one probe each."""
     current = os.environ.get("XLA_FLAGS", "")
     if os.environ.get("BPROMP_TEST_XLA_DEFAULTS") or all(f in current for f in TEST_XLA_FLAGS):
         return
-    flags = " ".join([current, *TEST_XLA_FLAGS]).strip()
-    if _xla_accepts(flags):
-        os.environ["XLA_FLAGS"] = flags
+    wanted = [f for f in TEST_XLA_FLAGS if f not in current]
+    if not _xla_accepts(" ".join([current, *wanted])):
+        wanted = [f for f in wanted if _xla_accepts(f"{current} {f}")]
+    os.environ["XLA_FLAGS"] = " ".join([current, *wanted]).strip()
 
 
 _use_test_xla_flags()
