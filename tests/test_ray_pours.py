@@ -87,11 +87,11 @@ def cluster():
     # Ray's token authentication, with this cluster's own token (never the user's ~/.ray)
     token = Path(folder) / "auth_token"
     token.write_text(secrets.token_hex(32))
-    auth = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token)}
+    settings = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token)}
     # a driver whose cluster is gone gives up after 5 s instead of Ray's 60 s
-    auth["RAY_gcs_rpc_server_reconnect_timeout_s"] = "5"
-    saved = {k: os.environ.get(k) for k in auth}
-    os.environ.update(auth)  # this process and the run's watchdog child join with it
+    settings["RAY_gcs_rpc_server_reconnect_timeout_s"] = "5"
+    saved = {k: os.environ.get(k) for k in settings}
+    os.environ.update(settings)  # this process and the run's watchdog child join with it
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     head = [RAY, "start", "--head", f"--port={port}", "--num-cpus=1", f"--temp-dir={folder}"]
     head += ["--include-dashboard=false", "--disable-usage-stats"]
