@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import os
 import pickle
+import socket
 import time
 from collections.abc import Callable
 from typing import Any
@@ -33,6 +34,8 @@ TASK_RETRIES = 3
 #: pours per chunk (a chunk is one Ray task; smaller chunks spread better and report progress
 #: more often, larger ones cost less scheduling)
 DEFAULT_CHUNK = 4
+#: seconds a ``host:port`` address has to accept a TCP connection before Ray is asked to join it
+REACH_TIMEOUT_S = 5.0
 
 
 class ClusterLost(RuntimeError):
@@ -55,6 +58,8 @@ def connect(address: str | None = None) -> None:
     ray = require_ray()
     if ray.is_initialized():
         return
+    if address:
+        _check_reachable(address)
     # the workers import envs/ and bpromp_jax/ as this process does
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
@@ -70,6 +75,24 @@ def connect(address: str | None = None) -> None:
         raise ClusterLost(
             f"cannot join the Ray cluster at {address}: {message}; a run stops at its last "
             "checkpoint, --resume continues it"
+        ) from None
+
+
+def _check_reachable(address: str, timeout: float = REACH_TIMEOUT_S) -> None:
+    """ClusterLost in one line when nothing accepts a TCP connection at the ``host:port`` of
+    ``address`` (``"host:port"`` or ``"ray://host:port"``; ``"auto"`` is Ray's to resolve).
+    Ray's own join of an address that nobody answers at waits without end, or ends the process
+    after ``RAY_gcs_rpc_server_reconnect_timeout_s``."""
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as err:
+        reason = err.strerror or type(err).__name__
+        raise ClusterLost(
+            f"cannot join the Ray cluster at {address}: nothing answers at {host}:{port} "
+            f"({reason}); a run stops at its last checkpoint, --resume continues it"
         ) from None
 
 

@@ -454,6 +454,10 @@ def pouring_task(task: str = "1d", **options: Any) -> Task:
     env = pouring.PouringEnv(
         task, o.backend, cpu_share=o.cpu_share, physics=o.physics, **physics, **ray
     )
+    if o.backend == "ray":  # join now: a cluster that cannot be joined stops before any pour
+        from envs.ray_pours import connect
+
+        connect(o.ray_address)
     test_contexts = o.contexts(env.context_bounds)
     cpu_reps = cpu_repetitions(o.backend, o.n_repetitions, o.cpu_share)
     basis = promp.rbf_basis(env.n_steps, N_BASIS, env.control_dim, dtype=np.float64)

@@ -268,3 +268,17 @@ def test_without_ray_the_backend_says_how_to_install_it(monkeypatch):
         PouringTaskOptions(task="1d", backend="ray").check()
     with pytest.raises(ValueError, match="ray_address needs backend 'ray'"):
         PouringTaskOptions(task="1d", ray_address="auto").check()
+
+
+def test_a_cluster_that_cannot_be_joined_stops_the_task_before_any_pour():
+    """The pouring task joins its cluster when it is built, and an address nobody answers at
+    is refused in one line before Ray is asked to join it (Ray's join waits for it without end,
+    or ends the process): a run stops before the demonstrator's first pour."""
+    from envs.task import pouring_task
+
+    if ray.is_initialized():
+        ray.shutdown()
+    with pytest.raises(ClusterLost, match=r"cannot join the Ray cluster at 127\.0\.0\.1:1") as err:
+        pouring_task("1d", backend="ray", ray_address="127.0.0.1:1", physics="faster")
+    assert "\n" not in str(err.value) and "--resume" in str(err.value)
+    assert not ray.is_initialized()
