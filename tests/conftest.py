@@ -21,8 +21,9 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
 # two workers already fill 2 cores) and the plain scheduler. Measured on 2 cores, a BGMM fit
 # compiles in 0.7 s instead of 2.7 s and runs in 1.4 instead of 0.7 ms; the last two flags take
 # another 20 % off the compile-bound tests/test_one_path.py and tests/test_batch_requests.py
-# (149 -> 120 s). The same code is computed (results agree to float rounding), and user
-# programs keep XLA's defaults. BPROMP_TEST_XLA_DEFAULTS=1 runs the suite with XLA's defaults.
+# (149 -> 120 s, both beside the same background job). The same code is computed (results
+# agree to float rounding), and user programs keep XLA's defaults. BPROMP_TEST_XLA_DEFAULTS=1
+# runs the suite with XLA's defaults.
 TEST_XLA_FLAGS = (
     "--xla_backend_optimization_level=0",
     "--xla_cpu_use_fusion_emitters=false",
