@@ -27,7 +27,7 @@ from sklearn.utils.validation import check_is_fitted
 from bpromp_jax import acquisition, bgmm, entropy, predictive, promp, strategies
 from bpromp_jax._pickling import PreservesPrecision
 from bpromp_jax.mixture import BayesianGaussianMixture, _bucket
-from bpromp_jax.strategies import Ours, OursDensity, Random, Strategy
+from bpromp_jax.strategies import Ours, Strategy
 from bpromp_jax.validation import (
     AUTO,
     check_box,
@@ -132,8 +132,6 @@ def _in_model_precision(method):
 
 #: K_max of the paper's rule K = min(5, N - 1) (docs/method.md, Sec. 2).
 _PAPER_MAX_COMPONENTS = 5
-#: strategies whose model is the BGMM itself (``bgmm_fit`` with their ``acquisition_config``)
-_BGMM_STRATEGIES = (Ours, OursDensity, Random)
 
 
 class BayesianProMP(PreservesPrecision, BaseEstimator):
@@ -408,11 +406,11 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         key = _key(self.random_state)
         k_fit, _ = jax.random.split(key)
         n_demos = jnp.asarray(n, jnp.int32)
-        # the BGMM (as the runner measures it) and the strategy's own model; Ours and Random
-        # model exactly this BGMM (their fit is this compiled fit on this key), so it is reused
+        # the BGMM (as the runner measures it) and the strategy's own model, which is this
+        # fit when the strategy says so (Ours, Random: the same compiled fit on this key)
         model, model_fit = acquisition.fit_model_compiled(k_fit, X, n_demos, prior, config=config)
         self.strategy_ = strategy
-        if type(strategy) in _BGMM_STRATEGIES and strategy.acquisition_config == config:
+        if strategy.fits_conditional_model and strategy.acquisition_config == config:
             self.strategy_model_ = model
         else:
             self.strategy_model_ = strategy.fit(k_fit, X, n_demos, prior)

@@ -211,6 +211,7 @@ def test_bad_strategies_are_refused_before_any_work():
 
     class NoBatch:  # every member of the protocol but select_batch
         name, n_context, acquisition_config, predicts_by_rule = "x", 1, None, False
+        fits_conditional_model = False
         fit = predict = select = select_in_box = select_batch_in_box = staticmethod(print)
         with_prediction = conditional_model = staticmethod(print)
 
@@ -233,3 +234,47 @@ def test_a_key_as_random_state_seeds_sampling_too():
     np.testing.assert_array_equal(a, b)
     other = est.sample(c[0], 4, random_state=jax.random.key(4))
     assert a.shape == (4, T, 1) and not np.allclose(a, other)
+
+
+_FIT_CALLS: list[str] = []
+
+
+@dataclasses.dataclass(frozen=True)
+class CountingRandom(strategies.Random):
+    """Random, counting the calls of its ``fit``; its model is the BGMM's (the flag says so)."""
+
+    name: ClassVar[str] = "counting_random"
+
+    def fit(self, key, X, n_demos, covariance_prior):
+        _FIT_CALLS.append(self.name)
+        return super().fit(key, X, n_demos, covariance_prior)
+
+
+@dataclasses.dataclass(frozen=True)
+class CountingRandomOwnModel(CountingRandom):
+    """The same strategy, not declaring that its model is the BGMM's."""
+
+    name: ClassVar[str] = "counting_random_own"
+    fits_conditional_model: ClassVar[bool] = False
+
+
+def test_the_estimator_reuses_its_bgmm_fit_exactly_when_a_strategy_declares_it():
+    """``fits_conditional_model``: a strategy declaring that its model is the BGMM's gets the
+    estimator's fit (its ``fit`` is never called); one that does not is fitted; both request
+    the same context and predict the same weights (the flag is true of Random)."""
+    c, tr = _demonstrations(5, 1, seed=4)
+    grid = np.linspace(0.0, 1.0, 11)[:, None]
+    requests, predictions = [], []
+    for cls in (CountingRandom, CountingRandomOwnModel):
+        _FIT_CALLS.clear()
+        est = BayesianProMP(n_basis=N_BASIS, strategy=cls, random_state=2).fit(c, tr)
+        assert _FIT_CALLS == ([] if cls.fits_conditional_model else [cls.name])
+        requests.append(est.next_context(grid=grid))
+        predictions.append(est.predict(grid))
+    assert not strategies.Lookahead(1).fits_conditional_model  # its model holds more
+    assert (
+        strategies.Ours(1).fits_conditional_model
+        and strategies.GP(1).fits_conditional_model is False
+    )
+    np.testing.assert_array_equal(requests[0], requests[1])
+    np.testing.assert_allclose(predictions[0], predictions[1], rtol=1e-6, atol=1e-6)

@@ -29,6 +29,7 @@ Interface (:class:`Strategy`)::
     select_batch_in_box(key, X, n_demos, covariance_prior, bounds, q) -> (q, D_c) contexts
     with_prediction(rule) -> the strategy predicting by ``rule``   (predicts_by_rule: bool)
     acquisition_config, conditional_model(model)               (the BGMM a model holds)
+    fits_conditional_model: bool                               (the model is that BGMM)
 
 Only the first ``n_demos`` rows of ``X`` are demonstrations; the rest is padding and may hold
 anything (NaN included): every strategy masks it, so one compiled function serves every

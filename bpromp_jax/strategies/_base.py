@@ -41,6 +41,9 @@ class Strategy(Protocol):
             when ``fit``'s model holds that function's model (the BGMM's p(w | c), returned by
             ``conditional_model``): the runner and the estimator then reuse it instead of
             fitting the BGMM a second time.
+        fits_conditional_model: whether ``fit``'s model *is* that function's model (with
+            ``acquisition_config`` and the same key), so that a caller holding it (the
+            estimator) uses it as the strategy's model instead of calling ``fit``.
         predicts_by_rule: whether ``with_prediction(rule).predict`` depends on ``rule`` (one of
             :data:`bpromp_jax.predictive.PREDICTIONS`); False: one prediction.
     """
@@ -48,6 +51,7 @@ class Strategy(Protocol):
     name: str
     n_context: int
     acquisition_config: acquisition.AcquisitionConfig | None
+    fits_conditional_model: bool
     predicts_by_rule: bool
 
     def conditional_model(self, model: Any) -> ConditionalModel:
@@ -185,13 +189,16 @@ class StrategyBase:
     A subclass implements ``fit``, ``predict`` and ``select`` (:class:`Strategy`); it gets
     ``select_in_box`` (the best of ``n_box_samples`` uniform contexts by ``select``),
     ``select_batch`` and ``select_batch_in_box`` (the kriging believer, docs/method.md Sec. 12)
-    and the attributes ``acquisition_config = None`` and ``predicts_by_rule = False``. Make it
+    and the attributes ``acquisition_config = None``, ``fits_conditional_model = False`` and
+    ``predicts_by_rule = False``. Make it
     a frozen dataclass with a ``name`` (ClassVar) and an ``n_context`` field.
     """
 
     n_context: int
     #: No BGMM model to share (see :class:`Strategy`).
     acquisition_config: ClassVar[acquisition.AcquisitionConfig | None] = None
+    #: ``fit`` returns a model of its own (see :class:`Strategy`).
+    fits_conditional_model: ClassVar[bool] = False
     #: One prediction, whatever the rule.
     predicts_by_rule: ClassVar[bool] = False
     #: Uniform contexts the default ``select_in_box`` scores with ``select``.

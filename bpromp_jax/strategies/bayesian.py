@@ -90,6 +90,8 @@ class _BGMMStrategy(_Interface):
 
     #: ``predict`` follows ``prediction``.
     predicts_by_rule: ClassVar[bool] = True
+    #: ``fit`` is :func:`bpromp_jax.acquisition.fit_model`'s model with ``acquisition_config``.
+    fits_conditional_model: ClassVar[bool] = True
 
     def __post_init__(self):
         _check_n_context(self.n_context)

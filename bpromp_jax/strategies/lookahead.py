@@ -193,6 +193,8 @@ class Lookahead(_BGMMStrategy):
     """
 
     name: ClassVar[str] = "lookahead"
+    #: its model adds the data and key the refits need (``conditional_model`` takes the BGMM)
+    fits_conditional_model: ClassVar[bool] = False
     objective: str = "variance"
     basis: tuple[int, int, int] | None = None
     log_density: Callable[[Array], Array] | None = None
