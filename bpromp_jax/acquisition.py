@@ -303,6 +303,13 @@ def fit_model(
     ``config.mean_precision_grid`` runs (vmapped) and the fit of the largest full lower bound
     is kept (:func:`bpromp_jax.bgmm.fit_select_mean_precision`).
     """
+    numeric = None if config.auto_mean_precision else config.mean_precision_prior
+    return _fit_model(key, X, n_demos, covariance_prior, numeric, config)
+
+
+def _fit_model(key, X, n_demos, covariance_prior, mean_precision_prior, config):
+    """:func:`fit_model` with a numeric beta_0 (a float, a traced () array or None for 1)
+    passed apart from ``config`` (its own beta_0 is read only for ``"auto"``)."""
     n_max = X.shape[0]
     sample_mask = jnp.arange(n_max) < n_demos
     n_comp = jnp.clip(n_demos - 1, 1, config.max_components)
@@ -313,7 +320,7 @@ def fit_model(
         component_mask,
         "full",
         covariance_prior=covariance_prior,
-        mean_precision_prior=None if config.auto_mean_precision else config.mean_precision_prior,
+        mean_precision_prior=mean_precision_prior,
     )
     if config.auto_mean_precision:
         chosen = bgmm.fit_select_mean_precision(
@@ -334,9 +341,30 @@ def fit_model(
     return model, fitted
 
 
-#: :func:`fit_model`, compiled per configuration (``config`` static): the one compiled fit the
-#: BGMM strategies and :class:`bpromp_jax.BayesianProMP` call.
-fit_model_compiled = jax.jit(fit_model, static_argnames=("config",))
+@functools.partial(jax.jit, static_argnames=("config",))
+def _fit_model_traced_prior(key, X, n_demos, covariance_prior, mean_precision_prior, config):
+    return _fit_model(key, X, n_demos, covariance_prior, mean_precision_prior, config)
+
+
+def fit_model_compiled(
+    key: Array,
+    X: Array,
+    n_demos: Array,
+    covariance_prior: Array,
+    config: AcquisitionConfig,
+) -> tuple[ConditionalModel, ModelFit]:
+    """:func:`fit_model`, compiled: the one compiled fit the BGMM strategies and
+    :class:`bpromp_jax.BayesianProMP` call. A numeric beta_0 enters the program as data, so
+    fits that differ only in it (a sweep over priors) share one compiled program; under
+    ``"auto"`` the grid is part of the program."""
+    if config.auto_mean_precision:
+        return _fit_model_traced_prior(key, X, n_demos, covariance_prior, None, config=config)
+    beta0 = 1.0 if config.mean_precision_prior is None else config.mean_precision_prior
+    dtype = jnp.result_type(X)
+    shared = dataclasses.replace(config, mean_precision_prior=None)  # one cache entry
+    return _fit_model_traced_prior(
+        key, X, n_demos, covariance_prior, jnp.asarray(beta0, dtype), config=shared
+    )
 
 
 @functools.partial(jax.jit, static_argnames=("config",))

@@ -207,9 +207,9 @@ def test_one_compiled_fit_serves_every_number_of_demonstrations():
         size=(6, 30, 1)
     )
     BayesianProMP(random_state=0).fit(c[:3], tr[:3])
-    compiled = acquisition.fit_model_compiled._cache_size()
+    compiled = acquisition._fit_model_traced_prior._cache_size()
     models = {n: BayesianProMP(random_state=0).fit(c[:n], tr[:n]) for n in (4, 5, 6)}
-    assert acquisition.fit_model_compiled._cache_size() == compiled
+    assert acquisition._fit_model_traced_prior._cache_size() == compiled
     grid = np.linspace(0.05, 1.0, 7)[:, None]
     for n, model in models.items():
         k = min(5, n - 1)

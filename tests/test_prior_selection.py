@@ -261,6 +261,16 @@ def test_auto_is_the_argmax_of_separate_fits(x64):
         got, want = getattr(auto.state, name), getattr(fits[best].state, name)
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12, err_msg=name)
     assert int(auto.n_iter) == int(fits[best].n_iter)
+    # the compiled entry point takes a numeric beta_0 as data: the same fits, one program
+    compiled = acquisition._fit_model_traced_prior
+    before = compiled._cache_size()
+    for value, fit in zip(GRID, fits, strict=True):
+        numeric = dataclasses.replace(config, mean_precision_prior=value)
+        _, got = acquisition.fit_model_compiled(key, X, 30, prior, config=numeric)
+        assert float(got.mean_precision_prior) == value
+        np.testing.assert_allclose(got.full_lower_bounds, fit.full_lower_bounds, rtol=1e-10)
+        np.testing.assert_allclose(got.state.means, fit.state.means, rtol=1e-9, atol=1e-12)
+    assert compiled._cache_size() - before <= 1
     # the core function directly: the same choice
     sm, cm = bgmm.default_masks(30, 5)
     priors = bgmm.default_priors(X, sm, cm, covariance_prior=prior)
@@ -388,6 +398,7 @@ def test_estimator_auto_is_the_argmax_of_separate_estimators(x64):
     kw = dict(n_basis=4, random_state=0)
     auto = BayesianProMP(mean_precision_prior="auto", **kw).fit(c, tr)
     bounds, fitted = [], []
+    before = acquisition._fit_model_traced_prior._cache_size()
     for v in GRID:
         m = BayesianProMP(mean_precision_prior=v, **kw).fit(c, tr)
         assert m.mean_precision_prior_ == v
@@ -402,6 +413,8 @@ def test_estimator_auto_is_the_argmax_of_separate_estimators(x64):
             )
         )
         fitted.append(m)
+    # one compiled fit for every prior of the sweep (beta_0 enters it as data)
+    assert acquisition._fit_model_traced_prior._cache_size() - before <= 1
     best = int(np.argmax(bounds))
     assert best < len(GRID) - 1, bounds  # the groups far from the data mean pull beta_0 down
     assert auto.mean_precision_prior_ == GRID[best]

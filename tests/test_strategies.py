@@ -85,7 +85,7 @@ def test_jit_vmap_over_repetitions_equals_one_by_one(x64, name):
 
     # The compiled fit: shared by the BGMM strategies (keyed on its settings), else per class.
     bgmm_based = name in ("ours", "random", "ours_density")
-    fit = acquisition.fit_model_compiled if bgmm_based else type(strategy)._fit
+    fit = acquisition._fit_model_traced_prior if bgmm_based else type(strategy)._fit
     before = fit._cache_size()
     singles = [
         _one(strategy, keys[r], X[r], sizes[r], prior, grid, exclude[r], bounds) for r in range(3)
