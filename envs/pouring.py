@@ -56,6 +56,7 @@ Backends
 
 from __future__ import annotations
 
+import concurrent.futures
 import copy
 import dataclasses
 import functools
@@ -556,16 +557,25 @@ class PouringEnv:
         arrays = (n_active, h, q_init, targets, qpos0)
         on_mjx = ~on_cpu
         parts = []
-        if on_mjx.any():  # dispatched first: MJX runs while MuJoCo C pours its part below
-            finish = self.mjx.start(*(a[on_mjx] for a in arrays), record_every)
-        if on_cpu.any():
-            parts.append(
-                (on_cpu, mujoco_c.rollout(self.spec, *(a[on_cpu] for a in arrays), record_every))
-            )
-            progress.report(int(on_cpu.sum()))
-        if on_mjx.any():
-            parts.append((on_mjx, finish()))
-            progress.report(int(on_mjx.sum()))
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            # MJX on a thread of its own: on a GPU the call of an episode (a loop of kernels)
+            # returns only when it is done, so dispatching it here would pour the parts in
+            # turn; the thread waits in XLA without the GIL while MuJoCo C pours below
+            x64 = bool(jax.config.jax_enable_x64)  # the caller's (thread-local) precision
+
+            def pour_on_mjx():
+                with jax.enable_x64(x64):
+                    return self.mjx.start(*(a[on_mjx] for a in arrays), record_every)()
+
+            if on_mjx.any():
+                mjx_part = pool.submit(pour_on_mjx)
+            if on_cpu.any():
+                cpu_part = mujoco_c.rollout(self.spec, *(a[on_cpu] for a in arrays), record_every)
+                parts.append((on_cpu, cpu_part))
+                progress.report(int(on_cpu.sum()))
+            if on_mjx.any():
+                parts.append((on_mjx, mjx_part.result()))
+                progress.report(int(on_mjx.sum()))
         counts = np.empty((len(qpos0), 3), dtype=int)
         rec = None
         for mask, (part_counts, part_rec) in parts:
