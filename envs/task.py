@@ -352,6 +352,7 @@ def demonstrator_reference(
     import jax
 
     from bpromp_jax import io
+    from envs.demo_policy import DemoParams
     from envs.demonstrator import demonstrate
 
     path = None if options.reference_path is None else Path(options.reference_path)
@@ -374,19 +375,68 @@ def demonstrator_reference(
         raise ReferenceMismatch(f"{path} holds other test contexts; use another output folder")
     flat = contexts.reshape(-1, contexts.shape[-1])
     batch = np.tile(flat, (k, 1))  # (K * B, D_c): demonstration k of every context
+    # the whole batch's variability drawn at once, as one call with the seed draws it, so
+    # that the chunks below demonstrate exactly what one batch would
+    params = DemoParams.sample(np.random.default_rng(options.reference_seed()), len(batch))
+    partial = None if path is None else path.with_name(path.stem + ".partial.npz")
+    trajectories, cost = _reference_so_far(partial, batch, physics)
     with jax.enable_x64(False):  # the environment's IK and MJX run in float32
-        trajectories = demonstrate(demo_env, batch, seed=options.reference_seed()).trajectories
-        cost = env.rollout(batch, trajectories).cost
+        for start in range(len(cost), len(batch), REFERENCE_CHUNK):
+            rows = slice(start, start + REFERENCE_CHUNK)
+            chunk = demonstrate(demo_env, batch[rows], params=_rows(params, rows)).trajectories
+            poured = env.rollout(batch[rows], chunk).cost
+            chunk = np.asarray(chunk, float)
+            trajectories = chunk if trajectories is None else np.concatenate([trajectories, chunk])
+            cost = np.concatenate([cost, np.asarray(poured, float)])
+            if partial is not None and len(cost) < len(batch):  # kept across a restart
+                io.save_npz(
+                    partial,
+                    {"batch": batch, "physics_json": physics, "trajectories": trajectories,
+                     "cost": cost},
+                )  # fmt: skip
     shape = (k, *contexts.shape[:-1])
-    trajectories = np.asarray(trajectories, float)
     ref = {
         "contexts": contexts,
         "trajectories": trajectories.reshape(*shape, *trajectories.shape[1:]),
-        "cost": np.asarray(cost, float).reshape(shape),
+        "cost": cost.reshape(shape),
     }
     if path is not None:  # with the cost's physics, checked on reuse
         io.save_npz(path, {**ref, "physics_json": physics})
+        if partial.exists():
+            partial.unlink()
     return ref
+
+
+#: Demonstrations per chunk of a run's demonstrator reference: after each chunk the pours so
+#: far are kept in ``reference.partial.npz``, so a run stopped while it pours its reference
+#: continues from its last chunk.
+REFERENCE_CHUNK = 256
+
+
+def _rows(params: Any, rows: slice) -> Any:
+    """The demonstrator's parameters (``DemoParams``) of the demonstrations ``rows``."""
+    return dataclasses.replace(
+        params, **{f.name: getattr(params, f.name)[rows] for f in dataclasses.fields(params)}
+    )
+
+
+def _reference_so_far(
+    partial: Path | None, batch: np.ndarray, physics: str
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """The demonstrations (n, T, D) and their costs (n,) a stopped reference kept in
+    ``partial``; (None, no costs) when there is none. One of another batch or physics is
+    refused."""
+    from bpromp_jax import io
+
+    if partial is None or not partial.exists():
+        return None, np.zeros(0)
+    kept = io.load_npz(partial)
+    if str(kept["physics_json"]) != physics or not np.array_equal(kept["batch"], batch):
+        raise ReferenceMismatch(
+            f"{partial} holds part of a reference of other physics or test contexts; use "
+            "another output folder"
+        )
+    return kept["trajectories"], kept["cost"]
 
 
 def tilt_angles(trajectories: np.ndarray, task: str) -> np.ndarray:

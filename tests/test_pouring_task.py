@@ -245,3 +245,53 @@ def test_the_console_scripts_end_with_status_0():
         module, name = target.split(":")
         entry = getattr(importlib.import_module(module), name)
         assert inspect.signature(entry).return_annotation in (None, "None", int, "int"), target
+
+
+def test_a_reference_stopped_between_chunks_continues_from_its_last_chunk(tmp_path, monkeypatch):
+    """The demonstrator reference pours in chunks of REFERENCE_CHUNK and keeps the pours so far
+    in reference.partial.npz: stopped after two chunks and run again, it pours only the rest,
+    ends with what one uninterrupted call with the run's seed gives (the whole batch's
+    variability is drawn at once), and the partial file is gone; a partial file of other
+    contexts is refused."""
+    from types import SimpleNamespace
+
+    import envs.demonstrator as demonstrator
+    from envs.demo_policy import DemoParams
+
+    asked = []
+
+    def fake_demonstrate(env, contexts, seed=0, params=None, **kw):  # no physics
+        if params is None:
+            params = DemoParams.sample(np.random.default_rng(seed), len(contexts))
+        asked.append(len(contexts))
+        return SimpleNamespace(trajectories=contexts[:, None, :1] + params.v_fast[:, None, None])
+
+    class FakeEnv:
+        def __init__(self, stop_after=None):
+            self.calls, self.stop_after = 0, stop_after
+
+        def rollout(self, c, trajectories):
+            self.calls += 1
+            if self.stop_after is not None and self.calls > self.stop_after:
+                raise KeyboardInterrupt
+            return SimpleNamespace(cost=10.0 * trajectories[:, -1, 0])
+
+    monkeypatch.setattr(demonstrator, "demonstrate", fake_demonstrate)
+    monkeypatch.setattr(pt, "REFERENCE_CHUNK", 4)
+    contexts = np.linspace(0.1, 0.9, 5)[:, None]  # 3 demonstrations each: 15 rows, 4 chunks
+    path, partial = tmp_path / pt.REFERENCE, tmp_path / "reference.partial.npz"
+    options = pt.PouringTaskOptions(physics="faster", reference_path=path)
+    with pytest.raises(KeyboardInterrupt):
+        pt.demonstrator_reference(options, FakeEnv(stop_after=2), None, contexts)
+    assert len(io.load_npz(partial)["cost"]) == 8 and not path.exists()
+    asked.clear()
+    ref = pt.demonstrator_reference(options, FakeEnv(), None, contexts)
+    assert asked == [4, 3] and not partial.exists() and path.exists()
+    whole = fake_demonstrate(None, np.tile(contexts, (3, 1)), seed=options.reference_seed())
+    np.testing.assert_array_equal(ref["trajectories"].reshape(15, 1, 1), whole.trajectories)
+    np.testing.assert_array_equal(ref["cost"], 10.0 * whole.trajectories[:, -1, 0].reshape(3, 5))
+    path.unlink()
+    other = {"batch": np.zeros((15, 1)), "physics_json": "{}", "trajectories": np.zeros((4, 1, 1))}
+    io.save_npz(partial, {**other, "cost": np.zeros(4)})
+    with pytest.raises(pt.ReferenceMismatch, match="part of a reference"):
+        pt.demonstrator_reference(options, FakeEnv(), None, contexts)
