@@ -561,7 +561,9 @@ class PouringEnv:
             # MJX on a thread of its own: on a GPU the call of an episode (a loop of kernels)
             # returns only when it is done, so dispatching it here would pour the parts in
             # turn; the thread waits in XLA without the GIL while MuJoCo C pours below
-            x64 = bool(jax.config.jax_enable_x64)  # the caller's (thread-local) precision
+            # JAX's settings are thread-local: the caller's precision goes along (its other
+            # contexts, e.g. a default device, do not; the MJX part runs on JAX's default)
+            x64 = bool(jax.config.jax_enable_x64)
 
             def pour_on_mjx():
                 with jax.enable_x64(x64):

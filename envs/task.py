@@ -378,21 +378,27 @@ def demonstrator_reference(
     # the whole batch's variability drawn at once, as one call with the seed draws it, so
     # that the chunks below demonstrate exactly what one batch would
     params = DemoParams.sample(np.random.default_rng(options.reference_seed()), len(batch))
+    # (MuJoCo C pours each row alone, so its chunks pour what one batch pours; MJX's float32
+    # batches may round otherwise)
     partial = None if path is None else path.with_name(path.stem + ".partial.npz")
-    trajectories, cost = _reference_so_far(partial, batch, physics)
+    seed = options.reference_seed()
+    trajectories, cost = _reference_so_far(partial, batch, physics, seed)
+    # "hybrid": each row on the engine it would pour on in one batch
+    on_cpu = env.cpu_mask(len(batch)) if getattr(env, "backend", None) == "hybrid" else None
     with jax.enable_x64(False):  # the environment's IK and MJX run in float32
         for start in range(len(cost), len(batch), REFERENCE_CHUNK):
             rows = slice(start, start + REFERENCE_CHUNK)
             chunk = demonstrate(demo_env, batch[rows], params=_rows(params, rows)).trajectories
-            poured = env.rollout(batch[rows], chunk).cost
+            split = {} if on_cpu is None else {"on_cpu": on_cpu[rows]}
+            poured = env.rollout(batch[rows], chunk, **split).cost
             chunk = np.asarray(chunk, float)
             trajectories = chunk if trajectories is None else np.concatenate([trajectories, chunk])
             cost = np.concatenate([cost, np.asarray(poured, float)])
             if partial is not None and len(cost) < len(batch):  # kept across a restart
                 io.save_npz(
                     partial,
-                    {"batch": batch, "physics_json": physics, "trajectories": trajectories,
-                     "cost": cost},
+                    {"batch": batch, "physics_json": physics, "seed": seed,
+                     "trajectories": trajectories, "cost": cost},
                 )  # fmt: skip
     shape = (k, *contexts.shape[:-1])
     ref = {
@@ -421,20 +427,28 @@ def _rows(params: Any, rows: slice) -> Any:
 
 
 def _reference_so_far(
-    partial: Path | None, batch: np.ndarray, physics: str
+    partial: Path | None, batch: np.ndarray, physics: str, seed: int
 ) -> tuple[np.ndarray | None, np.ndarray]:
     """The demonstrations (n, T, D) and their costs (n,) a stopped reference kept in
-    ``partial``; (None, no costs) when there is none. One of another batch or physics is
-    refused."""
+    ``partial``; (None, no costs) when there is none. One of another batch, physics or seed,
+    or an inconsistent one, is refused."""
     from bpromp_jax import io
 
     if partial is None or not partial.exists():
         return None, np.zeros(0)
     kept = io.load_npz(partial)
-    if str(kept["physics_json"]) != physics or not np.array_equal(kept["batch"], batch):
+    same = (
+        str(kept["physics_json"]) == physics
+        and np.array_equal(kept["batch"], batch)
+        and "seed" in kept
+        and int(kept["seed"]) == seed
+        and kept["trajectories"].ndim == 3
+        and len(kept["trajectories"]) == len(kept["cost"]) <= len(batch)
+    )
+    if not same:
         raise ReferenceMismatch(
-            f"{partial} holds part of a reference of other physics or test contexts; use "
-            "another output folder"
+            f"{partial} holds part of a reference of other physics, test contexts or seed; "
+            "use another output folder"
         )
     return kept["trajectories"], kept["cost"]
 

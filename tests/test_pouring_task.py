@@ -291,7 +291,10 @@ def test_a_reference_stopped_between_chunks_continues_from_its_last_chunk(tmp_pa
     np.testing.assert_array_equal(ref["trajectories"].reshape(15, 1, 1), whole.trajectories)
     np.testing.assert_array_equal(ref["cost"], 10.0 * whole.trajectories[:, -1, 0].reshape(3, 5))
     path.unlink()
-    other = {"batch": np.zeros((15, 1)), "physics_json": "{}", "trajectories": np.zeros((4, 1, 1))}
-    io.save_npz(partial, {**other, "cost": np.zeros(4)})
-    with pytest.raises(pt.ReferenceMismatch, match="part of a reference"):
-        pt.demonstrator_reference(options, FakeEnv(), None, contexts)
+    with pytest.raises(KeyboardInterrupt):  # a partial of this reference, then of others
+        pt.demonstrator_reference(options, FakeEnv(stop_after=1), None, contexts)
+    kept = io.load_npz(partial)
+    for change in ({"batch": np.zeros((15, 1))}, {"seed": kept["seed"] + 1}, {"cost": np.zeros(5)}):
+        io.save_npz(partial, {**kept, **change})
+        with pytest.raises(pt.ReferenceMismatch, match="part of a reference"):
+            pt.demonstrator_reference(options, FakeEnv(), None, contexts)
