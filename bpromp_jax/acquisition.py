@@ -341,9 +341,7 @@ def _fit_model(key, X, n_demos, covariance_prior, mean_precision_prior, config):
     return model, fitted
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
-def _fit_model_traced_prior(key, X, n_demos, covariance_prior, mean_precision_prior, config):
-    return _fit_model(key, X, n_demos, covariance_prior, mean_precision_prior, config)
+_fit_model_traced_prior = jax.jit(_fit_model, static_argnames=("config",))
 
 
 def fit_model_compiled(

@@ -557,18 +557,18 @@ class PouringEnv:
         arrays = (n_active, h, q_init, targets, qpos0)
         on_mjx = ~on_cpu
         parts = []
+        # MJX on a thread of its own: on a GPU the call of an episode (a loop of kernels)
+        # returns only when it is done, so dispatching it here would pour the parts in turn;
+        # the thread waits in XLA without the GIL while MuJoCo C pours below. JAX's settings
+        # are thread-local: the caller's precision goes along (its other contexts, e.g. a
+        # default device, do not; the MJX part runs on JAX's default device)
+        x64 = bool(jax.config.jax_enable_x64)
+
+        def pour_on_mjx():
+            with jax.enable_x64(x64):
+                return self.mjx.start(*(a[on_mjx] for a in arrays), record_every)()
+
         with concurrent.futures.ThreadPoolExecutor(1) as pool:
-            # MJX on a thread of its own: on a GPU the call of an episode (a loop of kernels)
-            # returns only when it is done, so dispatching it here would pour the parts in
-            # turn; the thread waits in XLA without the GIL while MuJoCo C pours below
-            # JAX's settings are thread-local: the caller's precision goes along (its other
-            # contexts, e.g. a default device, do not; the MJX part runs on JAX's default)
-            x64 = bool(jax.config.jax_enable_x64)
-
-            def pour_on_mjx():
-                with jax.enable_x64(x64):
-                    return self.mjx.start(*(a[on_mjx] for a in arrays), record_every)()
-
             if on_mjx.any():
                 mjx_part = pool.submit(pour_on_mjx)
             if on_cpu.any():

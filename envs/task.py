@@ -376,12 +376,12 @@ def demonstrator_reference(
     flat = contexts.reshape(-1, contexts.shape[-1])
     batch = np.tile(flat, (k, 1))  # (K * B, D_c): demonstration k of every context
     # the whole batch's variability drawn at once, as one call with the seed draws it, so
-    # that the chunks below demonstrate exactly what one batch would
-    params = DemoParams.sample(np.random.default_rng(options.reference_seed()), len(batch))
-    # (MuJoCo C pours each row alone, so its chunks pour what one batch pours; MJX's float32
-    # batches may round otherwise)
-    partial = None if path is None else path.with_name(path.stem + ".partial.npz")
+    # that the chunks below demonstrate exactly what one batch would (MuJoCo C pours each row
+    # alone, so its chunks also pour what one batch pours; MJX's float32 batches may round
+    # otherwise)
     seed = options.reference_seed()
+    params = DemoParams.sample(np.random.default_rng(seed), len(batch))
+    partial = None if path is None else path.with_name(path.stem + ".partial.npz")
     trajectories, cost = _reference_so_far(partial, batch, physics, seed)
     # "hybrid": each row on the engine it would pour on in one batch
     on_cpu = env.cpu_mask(len(batch)) if getattr(env, "backend", None) == "hybrid" else None
