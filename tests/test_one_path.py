@@ -258,10 +258,12 @@ class CountingRandomOwnModel(CountingRandom):
     fits_conditional_model: ClassVar[bool] = False
 
 
-def test_the_estimator_reuses_its_bgmm_fit_exactly_when_a_strategy_declares_it():
+def test_the_estimator_reuses_its_bgmm_fit_exactly_when_a_strategy_declares_it(x64):
     """``fits_conditional_model``: a strategy declaring that its model is the BGMM's gets the
     estimator's fit (its ``fit`` is never called); one that does not is fitted; both request
-    the same context and predict the same weights (the flag is true of Random)."""
+    the same context and predict the same weights. The flag is true of a registered strategy
+    exactly where its ``fit`` is ``acquisition.fit_model``'s conditional model (a jit of its
+    own, beta_0 static) on the same key."""
     c, tr = _demonstrations(5, 1, seed=4)
     grid = np.linspace(0.0, 1.0, 11)[:, None]
     requests, predictions = [], []
@@ -271,10 +273,28 @@ def test_the_estimator_reuses_its_bgmm_fit_exactly_when_a_strategy_declares_it()
         assert _FIT_CALLS == ([] if cls.fits_conditional_model else [cls.name])
         requests.append(est.next_context(grid=grid))
         predictions.append(est.predict(grid))
-    assert not strategies.Lookahead(1).fits_conditional_model  # its model holds more
-    assert (
-        strategies.Ours(1).fits_conditional_model
-        and strategies.GP(1).fits_conditional_model is False
-    )
     np.testing.assert_array_equal(requests[0], requests[1])
+    w = _weights(tr)
+    X = np.full((8, 1 + w.shape[1]), np.nan)
+    X[:5] = np.concatenate([c, w], axis=1)
+    X, prior, key = (
+        jnp.asarray(X),
+        jnp.asarray(paper_covariance_prior(1, w.shape[1])),
+        jax.random.key(3),
+    )
+    reference = jax.jit(acquisition.fit_model, static_argnames="config")
+    for name in sorted(strategies.STRATEGIES):
+        strategy = _strategy(name, 1)
+        model = strategy.fit(key, X, jnp.asarray(5), prior)
+        config = strategy.acquisition_config
+        is_bgmm = config is not None and jax.tree.structure(model) == jax.tree.structure(
+            reference(key, X, 5, prior, config=config)[0]
+        )
+        assert strategy.fits_conditional_model == is_bgmm, name
+        if is_bgmm:
+            want, _ = reference(key, X, 5, prior, config=config)
+            for got_leaf, want_leaf in zip(
+                jax.tree.leaves(model), jax.tree.leaves(want), strict=True
+            ):
+                np.testing.assert_allclose(got_leaf, want_leaf, rtol=1e-9, atol=1e-12, err_msg=name)
     np.testing.assert_allclose(predictions[0], predictions[1], rtol=1e-6, atol=1e-6)
