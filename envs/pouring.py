@@ -362,19 +362,30 @@ class PouringEnv:
         """TCP targets (B, T, 3), (B, T, 3, 3) of validated trajectories (B, T, D)."""
         x = jnp.asarray(trajectories, jnp.float32)
         h = jnp.asarray(grasp_height, jnp.float32)
-        if self.task == "3d":
-            return kinematics.tcp_from_pose6(x)
-        pos, mat = kinematics.pitcher_pose_from_tilt(x[..., 0])
-        return jax.vmap(kinematics.tcp_from_pitcher)(pos, mat, h)
+        return _target_poses_fn(self.task == "3d")(x, h)
 
     def joint_targets(
         self, trajectories: ArrayLike, grasp_height: ArrayLike, q_init: ArrayLike
     ) -> np.ndarray:
-        """IK joint targets (B, T, 7) of validated trajectories (B, T, D)."""
-        tp, tm = self.target_poses(trajectories, grasp_height)
-        fn = _ik_fn(self.ik_iterations)
-        q = fn(tp, tm, jnp.asarray(q_init, jnp.float32))
-        return np.asarray(q, dtype=float)
+        """IK joint targets (B, T, 7) of validated trajectories (B, T, D).
+
+        The batch goes through the IK in chunks of ``IK_CHUNK`` rows, the last one (or a
+        smaller batch) padded with copies of its last row to a power of two of at least 4:
+        a few compiled programs serve every batch size, and a pour's targets are those of
+        any batch it is in (XLA:CPU rounds batches of 1 and 2 rows differently, by ~5e-7
+        rad).
+        """
+        x = np.asarray(trajectories, np.float32)
+        h = np.asarray(grasp_height, np.float32).reshape(-1)
+        q0 = np.asarray(q_init, np.float32)
+        fn = _joint_targets_fn(self.task == "3d", self.ik_iterations)
+        out = np.empty((len(x), x.shape[1], scene.N_ARM))
+        for start in range(0, len(x), IK_CHUNK):
+            rows = slice(start, start + IK_CHUNK)
+            n = len(x[rows])
+            pad = np.r_[np.arange(n), np.full(_ik_rows(n) - n, n - 1)]
+            out[rows] = np.asarray(fn(x[rows][pad], h[rows][pad], q0[rows][pad]))[:n]
+        return out
 
     # ---------------------------------------------------------------- initial state
     def initial_qpos(self, n_active: ArrayLike, q_init: ArrayLike) -> np.ndarray:
@@ -593,7 +604,34 @@ class PouringEnv:
 _tilt_to_pose6_batch = jax.jit(jax.vmap(kinematics.tilt_to_pose6))
 
 
+#: rows of the largest batch the IK is compiled for (``PouringEnv.joint_targets``)
+IK_CHUNK = 64
+
+
+def _ik_rows(n: int) -> int:
+    """Rows the IK computes a chunk of ``n`` <= IK_CHUNK rows with: a power of two >= 4."""
+    return max(4, 1 << (n - 1).bit_length())
+
+
+def _target_poses(three_d: bool, x: jax.Array, h: jax.Array) -> tuple[jax.Array, jax.Array]:
+    if three_d:
+        return kinematics.tcp_from_pose6(x)
+    pos, mat = kinematics.pitcher_pose_from_tilt(x[..., 0])
+    return jax.vmap(kinematics.tcp_from_pitcher)(pos, mat, h)
+
+
 @functools.cache
-def _ik_fn(n_iter: int):
-    """jit(vmap(ik_trajectory)) with ``n_iter`` iterations per step (one per value)."""
-    return jax.jit(jax.vmap(functools.partial(kinematics.ik_trajectory, n_iter=n_iter)))
+def _target_poses_fn(three_d: bool):
+    """jit of the commands' TCP targets (one program per task family)."""
+    return jax.jit(functools.partial(_target_poses, three_d))
+
+
+@functools.cache
+def _joint_targets_fn(three_d: bool, n_iter: int):
+    """jit(commands -> TCP targets -> vmap(ik_trajectory)) with ``n_iter`` iterations."""
+    ik = jax.vmap(functools.partial(kinematics.ik_trajectory, n_iter=n_iter))
+
+    def targets(x, h, q_init):
+        return ik(*_target_poses(three_d, x, h), q_init)
+
+    return jax.jit(targets)

@@ -807,3 +807,26 @@ def test_frozen_parked_particles_stay_parked_touch_nothing_and_leave_the_pour():
         touching[label] = {int(g) for k in range(d.ncon) for g in d.contact[k].geom}
     assert touching["frozen"] and not touching["frozen"] & parked_geoms
     assert touching["base"] & parked_geoms == parked_geoms
+
+
+def test_joint_targets_compile_per_bucket_and_do_not_depend_on_the_batch():
+    """The IK is compiled for a few padded batch sizes (``IK_CHUNK`` rows at most), not once
+    per batch size, and a pour's joint targets are the same in any batch it is in; the
+    padded rows change nothing (the targets still reach the commanded pitcher pose)."""
+    from envs.pouring import _joint_targets_fn
+
+    env = PouringEnv("1d", "cpu", physics="faster")
+    db = np.load(datasets.path_for("1d", None))
+    c, tr = db["contexts"][:70], db["trajectories"][:70]
+    h = env.grasp_heights(c)
+    q0 = env.home_arm_qpos(h)
+    fn = _joint_targets_fn(False, env.ik_iterations)
+    before = fn._cache_size()
+    whole = env.joint_targets(tr, h, q0)  # 64 + 6 rows
+    for n in (1, 2, 3, 5, 9, 17, 33):
+        np.testing.assert_array_equal(env.joint_targets(tr[:n], h[:n], q0[:n]), whole[:n])
+    assert fn._cache_size() - before <= 5  # 4, 8, 16, 32 and 64 rows
+    pos, mat = kinematics.pitcher_pose_from_tilt(jnp.asarray(tr[69, :, 0], jnp.float32))
+    model = env.model_for(float(h[69]))
+    errs = np.array([_pose_errors(model, whole[69, t], pos[t], mat[t]) for t in range(0, 300, 10)])
+    assert errs[:, 0].max() < 0.5 and errs[:, 1].max() < 0.05, errs.max(axis=0)
