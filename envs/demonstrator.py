@@ -123,7 +123,7 @@ def demonstrate(
                 trace["observed_qvel"][:, t] = qvel
             pos = qpos[:, scene.N_ARM :].reshape(b, n, 3)
             vel = qvel[:, scene.N_ARM :].reshape(b, n, 3)
-            ppos, pmat = (np.asarray(a, float) for a in kinematics.pitcher_pose_from_tilt(theta))
+            ppos, pmat = (np.asarray(a, float) for a in _pitcher_pose(theta))
             in_p = (
                 np.stack([particles.in_pitcher_frame(pos[i], ppos[i], pmat[i]) for i in range(b)])
                 & active
@@ -187,6 +187,10 @@ def demonstrate(
         params=p,
         **trace,
     )
+
+
+#: the pitcher's pose (B,) tilts -> (B, 3), (B, 3, 3), one dispatch per control step
+_pitcher_pose = jax.jit(kinematics.pitcher_pose_from_tilt)
 
 
 @functools.cache
