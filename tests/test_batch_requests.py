@@ -50,11 +50,11 @@ def test_one_request_is_select_on_fit_with_the_documented_keys(x64, name):
 )
 @given(
     name=st.sampled_from(list(strategies.STRATEGIES)),
-    q=st.sampled_from([2, 5]),
     seed=st.integers(0, 1000),
     n_excluded=st.integers(0, 12),
 )
-def test_a_batch_never_repeats_a_context_or_returns_an_excluded_one(x64, name, q, seed, n_excluded):
+def test_a_batch_never_repeats_a_context_or_returns_an_excluded_one(x64, name, seed, n_excluded):
+    q = 3  # the rounds' size in the file's other tests: one compiled round per strategy
     strategy = _make(name)
     X, n, prior = _data(seed=seed % 7)
     rng = np.random.default_rng(seed)
@@ -143,7 +143,7 @@ def test_believing_a_request_in_the_box_moves_the_next_one_away(x64):
     pseudo-demonstration lowered the entropy there), as on a grid."""
     strategy = _make("ours")
     X, n, prior = _data()
-    picks = np.asarray(strategy.select_batch_in_box(jax.random.key(0), X, n, prior, BOUNDS, 2))
+    picks = np.asarray(strategy.select_batch_in_box(jax.random.key(0), X, n, prior, BOUNDS, 3))
     assert abs(picks[1, 0] - picks[0, 0]) > 0.3, picks
     with pytest.raises(ValueError, match="q must be an integer >= 1"):
         strategy.select_batch_in_box(jax.random.key(0), X, n, prior, BOUNDS, 0)

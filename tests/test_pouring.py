@@ -809,24 +809,27 @@ def test_frozen_parked_particles_stay_parked_touch_nothing_and_leave_the_pour():
     assert touching["base"] & parked_geoms == parked_geoms
 
 
-def test_joint_targets_compile_per_bucket_and_do_not_depend_on_the_batch():
-    """The IK is compiled for a few padded batch sizes (``IK_CHUNK`` rows at most), not once
-    per batch size, and a pour's joint targets are the same in any batch it is in; the
-    padded rows change nothing (the targets still reach the commanded pitcher pose)."""
+def test_joint_targets_compile_per_bucket_and_do_not_depend_on_the_batch(monkeypatch):
+    """The IK runs in chunks of at most ``IK_CHUNK`` rows, each padded to a power of two (at
+    least 4): batches of 1 to 9 rows (chunks of 4 here) share one compiled program, and a
+    pour's joint targets are the same in any batch it is in; the padded rows change nothing
+    (the targets still reach the commanded pitcher pose)."""
+    from envs import pouring
     from envs.pouring import _joint_targets_fn
 
-    env = PouringEnv("1d", "cpu", physics="faster")
-    db = np.load(datasets.path_for("1d", None))
-    c, tr = db["contexts"][:70], db["trajectories"][:70]
-    h = env.grasp_heights(c)
+    monkeypatch.setattr(pouring, "IK_CHUNK", 4)
+    env = PouringEnv("1d", "cpu", n_particles=1, duration=0.6)
+    t = np.arange(env.n_steps) * env.control_dt
+    tilt = np.deg2rad(np.interp(t, [0.0, 0.6], [0.0, 1.0]))[None] * np.linspace(40, 130, 9)[:, None]
+    h = np.full(9, 0.5)
     q0 = env.home_arm_qpos(h)
     fn = _joint_targets_fn(False, env.ik_iterations)
     before = fn._cache_size()
-    whole = env.joint_targets(tr, h, q0)  # 64 + 6 rows
-    for n in (1, 2, 3, 5, 9, 17, 33):
-        np.testing.assert_array_equal(env.joint_targets(tr[:n], h[:n], q0[:n]), whole[:n])
-    assert fn._cache_size() - before <= 5  # 4, 8, 16, 32 and 64 rows
-    pos, mat = kinematics.pitcher_pose_from_tilt(jnp.asarray(tr[69, :, 0], jnp.float32))
-    model = env.model_for(float(h[69]))
-    errs = np.array([_pose_errors(model, whole[69, t], pos[t], mat[t]) for t in range(0, 300, 10)])
+    whole = env.joint_targets(tilt[..., None], h, q0)  # chunks of 4, 4 and 1 rows
+    for n in (1, 2, 3, 5):
+        part = env.joint_targets(tilt[:n, :, None], h[:n], q0[:n])
+        np.testing.assert_array_equal(part, whole[:n])
+    assert fn._cache_size() - before == 1  # one program of 4 rows
+    pos, mat = kinematics.pitcher_pose_from_tilt(jnp.asarray(tilt[8], jnp.float32))
+    errs = np.array([_pose_errors(env.model, whole[8, k], pos[k], mat[k]) for k in range(30)])
     assert errs[:, 0].max() < 0.5 and errs[:, 1].max() < 0.05, errs.max(axis=0)
