@@ -97,11 +97,12 @@ def test_acquisition_step_is_one_compiled_function_for_every_size_and_vmaps(x64)
         data[r, :n] = paper_like_data(n, dc, dw, seed=10 + r)
     keys = jax.random.split(jax.random.key(1), 3)
     step = acquisition.acquisition_step
+    before = step._cache_size()  # other tests of this process may have compiled it already
     singles = [
         step(keys[r], jnp.asarray(data[r]), jnp.asarray(n), grid, exclude, prior, config=config)
         for r, n in enumerate(sizes)
     ]
-    assert step._cache_size() == 1  # one compiled function served N = 2, 7 and 12
+    assert step._cache_size() - before <= 1  # one compiled function served N = 2, 7 and 12
     batched = jax.vmap(lambda k, x, n: step(k, x, n, grid, exclude, prior, config=config))(
         keys, jnp.asarray(data), jnp.asarray(sizes)
     )

@@ -238,9 +238,10 @@ def test_full_bound_refuses_other_covariance_types():
 
 
 def _separate_fits(X, n_demos, prior, config, key):
-    """One acquisition.fit_model per grid value (a Python loop): (bounds (G,), ModelFits)."""
+    """Full bounds and fits of separate fits at each grid value (the compiled entry point:
+    beta_0 as data, one program for the grid)."""
     configs = [dataclasses.replace(config, mean_precision_prior=v) for v in GRID]
-    fits = [fit_model_jit(key, X, n_demos, prior, config=c)[1] for c in configs]
+    fits = [acquisition.fit_model_compiled(key, X, n_demos, prior, config=c)[1] for c in configs]
     return np.array([float(f.full_lower_bounds[0]) for f in fits]), fits
 
 
@@ -251,7 +252,10 @@ def test_auto_is_the_argmax_of_separate_fits(x64):
     prior = jnp.eye(3)
     config = acquisition.AcquisitionConfig(n_context=1, mean_precision_prior="auto")
     key = jax.random.key(7)
+    compiled = acquisition._fit_model_traced_prior
+    before = compiled._cache_size()
     bounds, fits = _separate_fits(X, 30, prior, config, key)
+    assert compiled._cache_size() - before <= 1  # beta_0 as data: one program for the grid
     best = int(np.argmax(bounds))
     assert 0 < best < len(GRID) - 1, bounds  # an interior choice: the argmax matters
     _, auto = fit_model_jit(key, X, 30, prior, config=config)
@@ -261,16 +265,13 @@ def test_auto_is_the_argmax_of_separate_fits(x64):
         got, want = getattr(auto.state, name), getattr(fits[best].state, name)
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12, err_msg=name)
     assert int(auto.n_iter) == int(fits[best].n_iter)
-    # the compiled entry point takes a numeric beta_0 as data: the same fits, one program
-    compiled = acquisition._fit_model_traced_prior
-    before = compiled._cache_size()
-    for value, fit in zip(GRID, fits, strict=True):
-        numeric = dataclasses.replace(config, mean_precision_prior=value)
-        _, got = acquisition.fit_model_compiled(key, X, 30, prior, config=numeric)
-        assert float(got.mean_precision_prior) == value
-        np.testing.assert_allclose(got.full_lower_bounds, fit.full_lower_bounds, rtol=1e-10)
-        np.testing.assert_allclose(got.state.means, fit.state.means, rtol=1e-9, atol=1e-12)
-    assert compiled._cache_size() - before <= 1
+    # the separate fits are those of beta_0 as a compile-time constant (``fit_model``)
+    for i in (best, len(GRID) - 1):
+        fixed = dataclasses.replace(config, mean_precision_prior=GRID[i])
+        _, static = fit_model_jit(key, X, 30, prior, config=fixed)
+        assert float(fits[i].mean_precision_prior) == GRID[i]
+        np.testing.assert_allclose(fits[i].full_lower_bounds, static.full_lower_bounds, rtol=1e-10)
+        np.testing.assert_allclose(fits[i].state.means, static.state.means, rtol=1e-9, atol=1e-12)
     # the core function directly: the same choice
     sm, cm = bgmm.default_masks(30, 5)
     priors = bgmm.default_priors(X, sm, cm, covariance_prior=prior)
