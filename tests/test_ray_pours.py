@@ -138,7 +138,7 @@ def test_ray_pours_equal_cpu_pours_and_survive_a_killed_worker(cluster):
     assert ran == nodes
 
     # a worker killed while it pours: its chunk is retried, the batch comes back whole
-    c, tr = _database_pours(6, start=60)
+    c, tr = _database_pours(4, start=60)  # one chunk per pour: two on each worker
     expected = cpu.rollout(c, tr)
     result = {}
     thread = threading.Thread(target=lambda: result.update(r=on_ray.rollout(c, tr)))
