@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from envs import scene
+from envs.scene import pitcher_body_pos as pitcher_body_pos  # JAX-free (Ray workers)
 
 DH_A = (0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088)
 DH_D = (0.333, 0.0, 0.316, 0.0, 0.384, 0.0, 0.0)
@@ -110,12 +111,6 @@ def pitcher_in_tcp(grasp_height: float | jax.Array) -> tuple[jax.Array, jax.Arra
         [jnp.full_like(jnp.asarray(z, float), x), jnp.zeros_like(jnp.asarray(z, float)), z]
     )
     return off, jnp.asarray(PITCHER_MAT_IN_TCP)
-
-
-def pitcher_body_pos(grasp_height: float) -> np.ndarray:
-    """``model.body_pos`` of the pitcher (in the hand frame) for a grasp height (3,)."""
-    x = scene.PITCHER_INNER_RADIUS + scene.WALL_THICKNESS + scene.HANDLE_OFFSET
-    return np.array([x, 0.0, scene.TCP_OFFSET + grasp_height * scene.PITCHER_HEIGHT])
 
 
 def pitcher_pose_from_tilt(theta: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -13,10 +13,9 @@ NumPy and JAX arrays alike where noted (``xp``); the MJCF itself is ``envs/scene
 from __future__ import annotations
 
 import math
+import sys
 from typing import TYPE_CHECKING
 
-import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 
@@ -36,6 +35,7 @@ from envs.scene import (
 )
 
 if TYPE_CHECKING:
+    import jax
     from mujoco import mjx
 
 
@@ -215,6 +215,17 @@ def spilled(
     return active & ~in_mug(positions) & ~in_pitcher(positions, data, body_id)
 
 
+def _array_module(a) -> object:
+    """``jax.numpy`` for a JAX array (or tracer), else NumPy; JAX is not imported for NumPy
+    input (MuJoCo C pours, e.g. on a Ray worker, run without it)."""
+    jax = sys.modules.get("jax")
+    if jax is not None and isinstance(a, jax.Array):
+        import jax.numpy as jnp
+
+        return jnp
+    return np
+
+
 def count_masked(
     positions: np.ndarray | jax.Array,
     pitcher_pos: np.ndarray | jax.Array,
@@ -225,7 +236,7 @@ def count_masked(
 
     positions (n, 3); pitcher pose (3,), (3, 3). Same rules as ``count_particles``.
     """
-    xp = jnp if isinstance(positions, jax.Array) else np
+    xp = _array_module(positions)
     active = xp.arange(positions.shape[0]) < n_active
     mug = in_mug(positions) & active
     pit = in_pitcher_frame(positions, pitcher_pos, pitcher_mat) & active & ~mug

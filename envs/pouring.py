@@ -62,18 +62,24 @@ import dataclasses
 import functools
 import os
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 from numpy.typing import ArrayLike
 
 from bpromp_jax import progress
-from envs import kinematics, mujoco_c, particles, scene
+from envs import mujoco_c, particles, scene
 from envs import physics as physics_config
-from envs.mjx_engine import MjxEngine, check_warp_available
 from envs.pour_spec import PourSpec
+
+if TYPE_CHECKING:
+    import jax
+
+    from envs.mjx_engine import MjxEngine
+
+# JAX (the IK, MJX) is imported where it is used: a MuJoCo C environment, e.g. on a Ray
+# worker, is built and pours without it
 
 TASKS = ("1d", "2d", "3d")
 BACKENDS = ("cpu", "mjx", "hybrid", "ray")
@@ -201,6 +207,8 @@ class PouringEnv:
         if not 0.0 <= cpu_share <= 1.0:
             raise ValueError(f"cpu_share must lie in [0, 1], got {cpu_share}")
         if backend in ("mjx", "hybrid") and impl == "warp":
+            from envs.mjx_engine import check_warp_available
+
             check_warp_available()  # fail here, not at the first rollout inside jit
         if backend == "ray":
             from envs.ray_pours import require_ray
@@ -344,6 +352,10 @@ class PouringEnv:
         out = np.tile(scene.HOME_QPOS, (len(h), 1))
         other = np.abs(h - DEFAULT_GRASP_HEIGHT) > 1e-12
         if other.any():
+            import jax.numpy as jnp
+
+            from envs import kinematics
+
             out[other] = np.asarray(kinematics.ik_home_batch(jnp.asarray(h[other], jnp.float32)))
         return out
 
@@ -353,15 +365,15 @@ class PouringEnv:
         if self.task != "3d":
             return th[..., None]
         h = np.asarray(grasp_height, dtype=float).reshape(-1)
-        out = _tilt_to_pose6_batch(jnp.asarray(th, jnp.float32), jnp.asarray(h, jnp.float32))
+        out = _tilt_to_pose6_batch()(th.astype(np.float32), h.astype(np.float32))
         return np.asarray(out, dtype=float)
 
     def target_poses(
         self, trajectories: ArrayLike, grasp_height: ArrayLike
     ) -> tuple[jax.Array, jax.Array]:
         """TCP targets (B, T, 3), (B, T, 3, 3) of validated trajectories (B, T, D)."""
-        x = jnp.asarray(trajectories, jnp.float32)
-        h = jnp.asarray(grasp_height, jnp.float32)
+        x = np.asarray(trajectories, np.float32)
+        h = np.asarray(grasp_height, np.float32)
         return _target_poses_fn(self.task == "3d")(x, h)
 
     def joint_targets(
@@ -422,7 +434,7 @@ class PouringEnv:
         if key not in self._models:
             m = copy.deepcopy(self.model)
             if key != (DEFAULT_GRASP_HEIGHT, None):  # that one as compiled, to the last bit
-                m.body_pos[scene.PITCHER_BODY_ID] = kinematics.pitcher_body_pos(key[0])
+                m.body_pos[scene.PITCHER_BODY_ID] = scene.pitcher_body_pos(key[0])
             if not self.physics.midphase:
                 m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
             if frozen is not None:
@@ -533,6 +545,8 @@ class PouringEnv:
     def mjx(self) -> MjxEngine:
         """The MJX engine of this environment (``envs.mjx_engine``; built on first use)."""
         if self._mjx is None:
+            from envs.mjx_engine import MjxEngine
+
             self._mjx = MjxEngine(self.spec)
         return self._mjx
 
@@ -573,6 +587,8 @@ class PouringEnv:
         # the thread waits in XLA without the GIL while MuJoCo C pours below. JAX's settings
         # are thread-local: the caller's precision goes along (its other contexts, e.g. a
         # default device, do not; the MJX part runs on JAX's default device)
+        import jax
+
         x64 = bool(jax.config.jax_enable_x64)
 
         def pour_on_mjx():
@@ -599,9 +615,15 @@ class PouringEnv:
         return counts, rec
 
 
-#: (B, T) tilts, (B,) grasp heights -> (B, T, 6) commands; jitted: the demonstrator calls
-#: it every control step, where op-by-op dispatch of the vmapped kinematics would dominate.
-_tilt_to_pose6_batch = jax.jit(jax.vmap(kinematics.tilt_to_pose6))
+@functools.cache
+def _tilt_to_pose6_batch():
+    """(B, T) tilts, (B,) grasp heights -> (B, T, 6) commands, jitted (the demonstrator calls
+    it every control step, where op-by-op dispatch of the vmapped kinematics would dominate)."""
+    import jax
+
+    from envs import kinematics
+
+    return jax.jit(jax.vmap(kinematics.tilt_to_pose6))
 
 
 #: rows of the largest batch the IK is compiled for (``PouringEnv.joint_targets``)
@@ -614,6 +636,10 @@ def _ik_rows(n: int) -> int:
 
 
 def _target_poses(three_d: bool, x: jax.Array, h: jax.Array) -> tuple[jax.Array, jax.Array]:
+    import jax
+
+    from envs import kinematics
+
     if three_d:
         return kinematics.tcp_from_pose6(x)
     pos, mat = kinematics.pitcher_pose_from_tilt(x[..., 0])
@@ -623,12 +649,18 @@ def _target_poses(three_d: bool, x: jax.Array, h: jax.Array) -> tuple[jax.Array,
 @functools.cache
 def _target_poses_fn(three_d: bool):
     """jit of the commands' TCP targets (one program per task family)."""
+    import jax
+
     return jax.jit(functools.partial(_target_poses, three_d))
 
 
 @functools.cache
 def _joint_targets_fn(three_d: bool, n_iter: int):
     """jit(commands -> TCP targets -> vmap(ik_trajectory)) with ``n_iter`` iterations."""
+    import jax
+
+    from envs import kinematics
+
     ik = jax.vmap(functools.partial(kinematics.ik_trajectory, n_iter=n_iter))
 
     def targets(x, h, q_init):

@@ -267,6 +267,12 @@ def _pitcher_xml(grasp_height: float) -> str:
     )
 
 
+def pitcher_body_pos(grasp_height: float) -> np.ndarray:
+    """``model.body_pos`` of the pitcher (in the hand frame) for a grasp height (3,)."""
+    x = PITCHER_INNER_RADIUS + WALL_THICKNESS + HANDLE_OFFSET
+    return np.array([x, 0.0, TCP_OFFSET + grasp_height * PITCHER_HEIGHT])
+
+
 def park_positions(n_particles: int) -> np.ndarray:
     """(n_particles, 3) parking places: a grid on the floor behind the robot."""
     i = np.arange(n_particles)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -833,3 +834,49 @@ def test_joint_targets_compile_per_bucket_and_do_not_depend_on_the_batch(monkeyp
     pos, mat = kinematics.pitcher_pose_from_tilt(jnp.asarray(tilt[8], jnp.float32))
     errs = np.array([_pose_errors(env.model, whole[8, k], pos[k], mat[k]) for k in range(30)])
     assert errs[:, 0].max() < 0.5 and errs[:, 1].max() < 0.05, errs.max(axis=0)
+
+
+WORKER_POUR = """
+import sys, numpy as np
+from envs import ray_pours
+with np.load(sys.argv[2]) as z:
+    arrays = tuple(z[k] for k in ("n_active", "h", "q_init", "targets", "qpos0"))
+counts, _ = ray_pours._pour_chunk(open(sys.argv[1], "rb").read(), arrays, None)
+heavy = sorted({m.split(".")[0] for m in sys.modules} & {"jax", "jaxlib", "sklearn", "scipy"})
+assert not heavy, heavy
+np.save(sys.argv[3], counts)
+"""
+
+
+def test_a_mujoco_c_environment_is_built_from_its_recipe_and_pours_without_jax(tmp_path):
+    """What a Ray worker does (``envs.ray_pours._pour_chunk``), in a fresh process: build the
+    environment from its recipe and pour prepared inputs with MuJoCo C, never importing JAX,
+    scikit-learn or SciPy; the counts are those of the same pours here."""
+    import pickle
+    import subprocess
+    import sys
+
+    env = PouringEnv("1d", "cpu", physics="faster", duration=1.0)
+    c = np.array([[1.0], [0.6]])
+    t = (np.arange(env.n_steps) + 1) * env.control_dt
+    tilt = np.deg2rad(np.interp(t, [0.0, 0.6, 1.0], [0.0, 120.0, 120.0]))
+    x = np.stack([tilt, tilt])[..., None]
+    _, n_active, h, q_init, targets, qpos0 = env.prepare(c, x)
+    expected = env.rollout(c, x)
+    recipe, inputs = tmp_path / "recipe.pkl", tmp_path / "inputs.npz"
+    recipe.write_bytes(pickle.dumps((PouringEnv, env.recipe)))
+    np.savez(inputs, n_active=n_active, h=h, q_init=q_init, targets=targets, qpos0=qpos0)
+    out = tmp_path / "counts.npy"
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run(
+        [sys.executable, "-c", WORKER_POUR, str(recipe), str(inputs), str(out)],
+        env={**os.environ, "PYTHONPATH": str(root)},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    counts = np.load(out)
+    np.testing.assert_array_equal(counts[:, 0], expected.in_mug)
+    np.testing.assert_array_equal(counts[:, 1], expected.in_pitcher)
+    assert expected.in_mug.sum() > 0  # something was poured
