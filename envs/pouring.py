@@ -379,25 +379,13 @@ class PouringEnv:
     def joint_targets(
         self, trajectories: ArrayLike, grasp_height: ArrayLike, q_init: ArrayLike
     ) -> np.ndarray:
-        """IK joint targets (B, T, 7) of validated trajectories (B, T, D).
-
-        The batch goes through the IK in chunks of ``IK_CHUNK`` rows, the last one (or a
-        smaller batch) padded with copies of its last row to a power of two of at least 4:
-        a few compiled programs serve every batch size, and a pour's targets are those of
-        any batch it is in (XLA:CPU rounds batches of 1 and 2 rows differently, by ~5e-7
-        rad).
-        """
+        """IK joint targets (B, T, 7) of validated trajectories (B, T, D): one jitted program
+        from the commands to the targets (compiled once per batch size, whose float32
+        round-off it follows: envs/SCENE.md, "Reproducibility across CPUs and batch sizes")."""
+        fn = _joint_targets_fn(self.task == "3d", self.ik_iterations)
         x = np.asarray(trajectories, np.float32)
         h = np.asarray(grasp_height, np.float32).reshape(-1)
-        q0 = np.asarray(q_init, np.float32)
-        fn = _joint_targets_fn(self.task == "3d", self.ik_iterations)
-        out = np.empty((len(x), x.shape[1], scene.N_ARM))
-        for start in range(0, len(x), IK_CHUNK):
-            rows = slice(start, start + IK_CHUNK)
-            n = len(x[rows])
-            pad = np.r_[np.arange(n), np.full(_ik_rows(n) - n, n - 1)]
-            out[rows] = np.asarray(fn(x[rows][pad], h[rows][pad], q0[rows][pad]))[:n]
-        return out
+        return np.asarray(fn(x, h, np.asarray(q_init, np.float32)), dtype=float)
 
     # ---------------------------------------------------------------- initial state
     def initial_qpos(self, n_active: ArrayLike, q_init: ArrayLike) -> np.ndarray:
@@ -624,15 +612,6 @@ def _tilt_to_pose6_batch():
     from envs import kinematics
 
     return jax.jit(jax.vmap(kinematics.tilt_to_pose6))
-
-
-#: rows of the largest batch the IK is compiled for (``PouringEnv.joint_targets``)
-IK_CHUNK = 64
-
-
-def _ik_rows(n: int) -> int:
-    """Rows the IK computes a chunk of ``n`` <= IK_CHUNK rows with: a power of two >= 4."""
-    return max(4, 1 << (n - 1).bit_length())
 
 
 def _target_poses(three_d: bool, x: jax.Array, h: jax.Array) -> tuple[jax.Array, jax.Array]:

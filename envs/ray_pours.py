@@ -5,9 +5,10 @@ one Ray task to a worker process, which builds its ``PouringEnv`` (MuJoCo C, one
 from the environment's recipe and keeps it for every later chunk (``_worker_env``); the chunks
 come back in order. A pour is the same pour wherever it runs: MuJoCo C is deterministic per
 pour and the counts of a pour do not depend on its batch (``envs/mujoco_c.py``), so a Ray run
-gives exactly the numbers of ``backend="cpu"``. A worker imports MuJoCo and NumPy, not JAX
-(``envs.pouring`` imports it where the IK or MJX needs it; the driver prepares the pours), so
-it starts in a fraction of a second and stays small (docs/experiments.md has the figures).
+gives exactly the numbers of ``backend="cpu"``. A worker that pours imports MuJoCo and NumPy,
+not JAX (``envs.pouring`` imports it where the IK or MJX needs it; the driver prepares the
+pours), so it starts in a fraction of a second and stays small (docs/experiments.md has the
+figures); one that runs the demonstrator (:func:`demonstrate`, whose IK is JAX) imports JAX.
 
 Faults: a worker that dies mid-chunk costs a retry of that chunk (Ray's task retries,
 :data:`TASK_RETRIES`); a cluster that is lost raises :class:`ClusterLost` in one line, and an

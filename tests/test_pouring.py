@@ -810,29 +810,25 @@ def test_frozen_parked_particles_stay_parked_touch_nothing_and_leave_the_pour():
     assert touching["base"] & parked_geoms == parked_geoms
 
 
-def test_joint_targets_compile_per_bucket_and_do_not_depend_on_the_batch(monkeypatch):
-    """The IK runs in chunks of at most ``IK_CHUNK`` rows, each padded to a power of two (at
-    least 4): batches of 1 to 9 rows (chunks of 4 here) share one compiled program, and a
-    pour's joint targets are the same in any batch it is in; the padded rows change nothing
-    (the targets still reach the commanded pitcher pose)."""
-    from envs import pouring
-    from envs.pouring import _joint_targets_fn
+def test_joint_targets_are_the_kinematics_functions_composed():
+    """``joint_targets`` (one jitted program from commands to targets) gives, bit for bit, the
+    composition of the public kinematics functions at the same batch size (the targets' float32
+    round-off follows the batch size: envs/SCENE.md), and the targets reach the commanded
+    pitcher pose (MuJoCo C forward kinematics)."""
+    import jax
 
-    monkeypatch.setattr(pouring, "IK_CHUNK", 4)
     env = PouringEnv("1d", "cpu", n_particles=1, duration=0.6)
     t = np.arange(env.n_steps) * env.control_dt
-    tilt = np.deg2rad(np.interp(t, [0.0, 0.6], [0.0, 1.0]))[None] * np.linspace(40, 130, 9)[:, None]
-    h = np.full(9, 0.5)
+    tilt = np.deg2rad(np.interp(t, [0.0, 0.6], [0.0, 1.0]))[None] * np.linspace(40, 130, 5)[:, None]
+    h = np.full(5, 0.5)
     q0 = env.home_arm_qpos(h)
-    fn = _joint_targets_fn(False, env.ik_iterations)
-    before = fn._cache_size()
-    whole = env.joint_targets(tilt[..., None], h, q0)  # chunks of 4, 4 and 1 rows
-    for n in (1, 2, 3, 5):
-        part = env.joint_targets(tilt[:n, :, None], h[:n], q0[:n])
-        np.testing.assert_array_equal(part, whole[:n])
-    assert fn._cache_size() - before == 1  # one program of 4 rows
-    pos, mat = kinematics.pitcher_pose_from_tilt(jnp.asarray(tilt[8], jnp.float32))
-    errs = np.array([_pose_errors(env.model, whole[8, k], pos[k], mat[k]) for k in range(30)])
+    got = env.joint_targets(tilt[..., None], h, q0)
+    th = jnp.asarray(tilt, jnp.float32)
+    pos, mat = kinematics.pitcher_pose_from_tilt(th)
+    tp, tm = jax.vmap(kinematics.tcp_from_pitcher)(pos, mat, jnp.asarray(h, jnp.float32))
+    ik = jax.jit(jax.vmap(lambda p, m, q: kinematics.ik_trajectory(p, m, q, env.ik_iterations)))
+    np.testing.assert_array_equal(got, np.asarray(ik(tp, tm, jnp.asarray(q0, jnp.float32))))
+    errs = np.array([_pose_errors(env.model, got[4, k], pos[4, k], mat[4, k]) for k in range(30)])
     assert errs[:, 0].max() < 0.5 and errs[:, 1].max() < 0.05, errs.max(axis=0)
 
 
