@@ -376,9 +376,11 @@ def demonstrator_reference(
     flat = contexts.reshape(-1, contexts.shape[-1])
     batch = np.tile(flat, (k, 1))  # (K * B, D_c): demonstration k of every context
     # the whole batch's variability drawn at once, as one call with the seed draws it, so
-    # that the chunks below demonstrate exactly what one batch would (MuJoCo C pours each row
-    # alone, so its chunks also pour what one batch pours; MJX's float32 batches may round
-    # otherwise)
+    # that a stopped and resumed reference equals an uninterrupted one (both cut the batch at
+    # the same chunks). It is not what one call on the whole batch would give: the float32 IK
+    # of the demonstrator and of the pours rounds by batch size, and the closed loop and the
+    # pours are chaotic (measured: 34 of 300 demonstrations moved, chunks of 256 against one
+    # batch; envs/SCENE.md, "Reproducibility across CPUs and batch sizes")
     seed = options.reference_seed()
     params = DemoParams.sample(np.random.default_rng(seed), len(batch))
     partial = None if path is None else path.with_name(path.stem + ".partial.npz")

@@ -250,9 +250,10 @@ def test_the_console_scripts_end_with_status_0():
 def test_a_reference_stopped_between_chunks_continues_from_its_last_chunk(tmp_path, monkeypatch):
     """The demonstrator reference pours in chunks of REFERENCE_CHUNK and keeps the pours so far
     in reference.partial.npz: stopped after two chunks and run again, it pours only the rest,
-    ends with what one uninterrupted call with the run's seed gives (the whole batch's
-    variability is drawn at once), and the partial file is gone; a partial file of other
-    contexts is refused."""
+    ends with what an uninterrupted reference gives (the whole batch's variability is drawn at
+    once with the run's seed; the fake demonstrator here is row by row, so that is one call
+    on the whole batch), and the partial file is gone; a partial file of other contexts is
+    refused."""
     from types import SimpleNamespace
 
     import envs.demonstrator as demonstrator
