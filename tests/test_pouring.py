@@ -369,14 +369,17 @@ def test_warp_impl_matches_mujoco_c_on_a_short_pour():
     assert ref.in_mug.sum() > 0  # something was poured
     np.testing.assert_array_equal(got.record_times, ref.record_times)
     np.testing.assert_allclose(got.qpos[..., :7], ref.qpos[..., :7], atol=1e-4)  # the arm
-    # sweep and prune instead of all pairs: the setting reaches MuJoCo Warp, and the pour still
-    # matches MuJoCo C (the broad phase only filters the candidate pairs)
-    sap = PouringEnv("1d", "mjx", impl="warp", warp_broadphase="SAP_TILE", **kw)
+    # sweep and prune instead of all pairs: the setting reaches MuJoCo Warp, and over the
+    # pour's first 0.6 s it moves every body as all pairs do (the broad phase only filters the
+    # candidate pairs; measured 1e-6, while chaos parts them by 3e-3 at 1.2 s)
+    sap = PouringEnv(
+        "1d", "mjx", impl="warp", warp_broadphase="SAP_TILE", **{**kw, "duration": 0.6}
+    )
     assert int(sap.mjx.put_model().opt._impl.broadphase) == 1  # BroadphaseType.SAP_TILE
     assert int(env.mjx.put_model().opt._impl.broadphase) == 0  # NXN, MuJoCo Warp's choice
-    swept = sap.rollout(c, x)
-    for name in ("in_mug", "in_pitcher", "spilled"):
-        assert np.abs(getattr(swept, name) - getattr(ref, name)).max() <= 1, name
+    swept = sap.rollout(*_short_pour(sap), record_every=30)
+    np.testing.assert_array_equal(swept.record_times, got.record_times[:2])
+    np.testing.assert_allclose(swept.qpos, got.qpos[:, :2], atol=1e-4)
     # a contact buffer too small for the pour is reported, never silently short of contacts
     # (it overflows in every environment within the pour's first 0.1 s)
     small = PouringEnv(
