@@ -18,15 +18,16 @@ from typing import TYPE_CHECKING, Any
 from bpromp_jax._version import __version__ as __version__
 
 if TYPE_CHECKING:
-    from bpromp_jax.bayesian_promp import BayesianProMP
+    from bpromp_jax.bayesian_promp import PAPER_SETTINGS, BayesianProMP
     from bpromp_jax.mixture import BayesianGaussianMixture
     from bpromp_jax.session import TeachingSession
 
-__all__ = ["BayesianGaussianMixture", "BayesianProMP", "TeachingSession"]
+__all__ = ["PAPER_SETTINGS", "BayesianGaussianMixture", "BayesianProMP", "TeachingSession"]
 
 _HOMES = {
     "BayesianGaussianMixture": "bpromp_jax.mixture",
     "BayesianProMP": "bpromp_jax.bayesian_promp",
+    "PAPER_SETTINGS": "bpromp_jax.bayesian_promp",
     "TeachingSession": "bpromp_jax.session",
 }
 

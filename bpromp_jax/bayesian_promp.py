@@ -3,17 +3,20 @@
 It wraps the functional core: :mod:`bpromp_jax.promp` (basis and weights),
 :class:`bpromp_jax.BayesianGaussianMixture` (the joint model over ``[c, w]``),
 :mod:`bpromp_jax.predictive` (p(w | c)), :mod:`bpromp_jax.entropy` and
-:mod:`bpromp_jax.acquisition`. Defaults are the paper's: 20 RBFs, K = min(5, N - 1), covariance
-prior standard deviations 0.1 on contexts and 1 on weights, scikit-learn's other defaults.
+:mod:`bpromp_jax.acquisition`. Defaults are the paper's (20 RBFs, K = min(5, N - 1), covariance
+prior standard deviations 0.1 on contexts and 1 on weights, scikit-learn's other defaults) but
+two that the pouring experiments decide (docs/method.md, Sec. 15): the most likely component
+is executed and beta_0 = 0.01. ``BayesianProMP(**PAPER_SETTINGS)`` is the paper's model.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from numbers import Integral, Real
-from typing import ClassVar, NamedTuple
+from types import MappingProxyType
+from typing import Any, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -133,6 +136,18 @@ def _in_model_precision(method):
 #: K_max of the paper's rule K = min(5, N - 1) (docs/method.md, Sec. 2).
 _PAPER_MAX_COMPONENTS = 5
 
+#: The defaults that differ from the paper's model, decided by the pouring experiments
+#: (docs/method.md, Sec. 15; benchmarks/RESULTS.md): execute the most likely component, fit
+#: with the mean-precision prior beta_0 = 0.01.
+DEFAULT_PREDICTION = "top_component"
+DEFAULT_MEAN_PRECISION_PRIOR = 0.01
+#: The paper's settings of those parameters: the conditional mixture's mean and scikit-learn's
+#: beta_0 = 1; ``BayesianProMP(**PAPER_SETTINGS)`` (``TeachingSession.create(...,
+#: **PAPER_SETTINGS)``, ``bpromp-jax init --paper``) fits and predicts as the paper does.
+PAPER_SETTINGS: Mapping[str, Any] = MappingProxyType(
+    {"prediction": "mixture_mean", "mean_precision_prior": 1.0}
+)
+
 
 class BayesianProMP(PreservesPrecision, BaseEstimator):
     """Contextual ProMP learned with a variational Bayesian GMM over ``[c, w]``.
@@ -149,13 +164,15 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
             ``next_context`` unless ``bounds`` is passed there).
         alpha: Chernoff alpha of the entropy bound (Eq. 16).
         prediction: the point prediction of ``predict`` and the distribution of
-            ``predict_distribution``: ``"mixture_mean"`` (the moment-matched mixture, mean
-            sum_k pi_k(c) mu_k(c)) or ``"top_component"`` (the component of largest conditional
-            weight pi_k(c) alone, mean mu_k(c), Eq. 9); docs/method.md, Sec. 8.
-        mean_precision_prior: the BGMM's mean-precision prior beta_0: a number > 0, None
-            (scikit-learn's default, 1) or ``"auto"``: one fit per value of
-            :data:`bpromp_jax.bgmm.MEAN_PRECISION_GRID` (vmapped) and the fit of the largest
-            full evidence lower bound is kept (docs/method.md, Sec. 13).
+            ``predict_distribution``: ``"top_component"`` (the default: the component of
+            largest conditional weight pi_k(c) alone, mean mu_k(c), Eq. 9) or
+            ``"mixture_mean"`` (the paper's reading: the moment-matched mixture, mean
+            sum_k pi_k(c) mu_k(c)); docs/method.md, Secs. 8 and 15.
+        mean_precision_prior: the BGMM's mean-precision prior beta_0: a number > 0 (default
+            0.01, docs/method.md Sec. 15; the paper's is 1), None (scikit-learn's default, 1)
+            or ``"auto"``: one fit per value of :data:`bpromp_jax.bgmm.MEAN_PRECISION_GRID`
+            (vmapped) and the fit of the largest full evidence lower bound is kept
+            (docs/method.md, Sec. 13).
         strategy: how ``next_context`` / ``next_contexts`` choose: a registered name
             (:data:`bpromp_jax.strategies.STRATEGIES`; default ``"entropy"``, the paper's
             argmax of H_lower, Algorithm 1), an import path ``"package.module:Class"``, a
@@ -229,8 +246,8 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         weight_std: float = 1.0,
         context_bounds: ArrayLike | None = None,
         alpha: float = 0.5,
-        prediction: str = "mixture_mean",
-        mean_precision_prior: float | str | None = None,
+        prediction: str = DEFAULT_PREDICTION,
+        mean_precision_prior: float | str | None = DEFAULT_MEAN_PRECISION_PRIOR,
         strategy: str | type | Strategy = "entropy",
         weight_concentration_prior_type: str = "dirichlet_process",
         max_iter: int = 100,

@@ -101,7 +101,8 @@ _ESTIMATOR_OPTIONS = (
         _mean_precision_prior,
         "BETA0",
         "the BGMM's mean-precision prior beta_0: a number > 0, or 'auto' to choose it from "
-        "1e-4 ... 1 by the full evidence lower bound at each fit (default: scikit-learn's 1)",
+        "1e-4 ... 1 by the full evidence lower bound at each fit (default: 0.01, the setting "
+        "that poured best, docs/method.md Sec. 15; the paper's: 1)",
     ),
     (
         ("--strategy",),
@@ -140,6 +141,19 @@ def build_parser() -> argparse.ArgumentParser:
     # the estimator's parameters: only those given are stored beside BayesianProMP's defaults
     for flags, name, kind, metavar, text in _ESTIMATOR_OPTIONS:
         p.add_argument(*flags, dest=name, type=kind, default=None, metavar=metavar, help=text)
+    p.add_argument(
+        "--prediction",
+        default=None,
+        help="the trajectory `predict` gives: top_component (the default: the mean of the "
+        "conditional mixture's most likely component) or mixture_mean (the whole mixture's "
+        "mean, the paper's reading); docs/method.md, Secs. 8 and 15",
+    )
+    p.add_argument(
+        "--paper",
+        action="store_true",
+        help="the paper's model: --prediction mixture_mean --mean-precision-prior 1 (unless "
+        "given otherwise); docs/method.md, Sec. 15",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--grid-size", type=int, default=None, help="entropy grid points per axis")
     p.add_argument(
@@ -193,9 +207,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace existing prediction files")
     p.add_argument(
         "--prediction",
-        default="mixture_mean",
-        help="mixture_mean (the conditional mixture's mean) or top_component (the mean of its "
-        "most likely component); docs/method.md, Sec. 8",
+        default=None,
+        help="top_component (the mean of the conditional mixture's most likely component) or "
+        "mixture_mean (the whole mixture's mean); default: the session's (init --prediction); "
+        "a default file name of another rule than the session's ends in _<rule>; "
+        "docs/method.md, Sec. 8",
     )
 
     p = sub.add_parser("remove", help="delete a demonstration (e.g. a damaged file) by its id")
@@ -212,9 +228,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _init(a: argparse.Namespace) -> None:
+    from bpromp_jax.bayesian_promp import PAPER_SETTINGS
     from bpromp_jax.session import TeachingSession
 
-    given = {option[1]: getattr(a, option[1]) for option in _ESTIMATOR_OPTIONS}
+    names = [option[1] for option in _ESTIMATOR_OPTIONS] + ["prediction"]
+    given = {name: getattr(a, name) for name in names}
+    if a.paper:  # the paper's settings where the user gave none
+        given = {**PAPER_SETTINGS, **{k: v for k, v in given.items() if v is not None}}
     s = TeachingSession.create(
         a.session,
         a.contexts,
@@ -302,18 +322,21 @@ def _check_output(session: Path, out: Path, plot: bool, overwrite: bool) -> None
 def _predict(a: argparse.Namespace) -> None:
     from bpromp_jax import plotting
     from bpromp_jax.plotting import describe_context
+    from bpromp_jax.predictive import check_prediction
     from bpromp_jax.session import TeachingSession
     from bpromp_jax.trajectory_files import write_prediction_csv
 
     s = TeachingSession.open(a.session)
     context = s.check_context(a.context)  # before the name below is built from it
+    own = s.settings["estimator"]["prediction"]
+    prediction = check_prediction(own if a.prediction is None else a.prediction)
     out = a.out
     if out is None:
         tag = "_".join(repr(float(v)) for v in context)  # full precision: distinct contexts
-        rule = "" if a.prediction == "mixture_mean" else f"_{a.prediction}"
+        rule = "" if prediction == own else f"_{prediction}"
         out = s.path / PREDICTION_DIR / f"predict_{tag}{rule}.csv"
     _check_output(s.path, out, not a.no_plot, a.force)  # before the fit
-    pred = s.predict(context, prediction=a.prediction)
+    pred = s.predict(context, prediction=prediction)
     write_prediction_csv(out, pred, s.dim_names)
     print(f"wrote {out} ({len(pred.mean)} steps)")
     if not a.no_plot:

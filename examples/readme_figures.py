@@ -55,12 +55,13 @@ def entropy_map_figure(out: Path, n_demos: int = 4, seed: int = 1) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from bpromp_jax import BayesianProMP, plotting, predictive
+    from bpromp_jax import PAPER_SETTINGS, BayesianProMP, plotting, predictive
     from envs import datasets
 
     contexts, trajectories = datasets.load("2d")
     idx = np.random.default_rng(seed).choice(len(contexts), n_demos, replace=False)
-    model = BayesianProMP(context_bounds=[[0.05, 1.0]] * 2, random_state=seed)
+    # the paper's model (its Fig. 7)
+    model = BayesianProMP(context_bounds=[[0.05, 1.0]] * 2, random_state=seed, **PAPER_SETTINGS)
     model.fit(contexts[idx], trajectories[idx])
     values = model.epistemic_entropy(contexts)
     query = model.next_context(grid=contexts)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from bpromp_jax import BayesianProMP, acquisition, predictive, strategies
+from bpromp_jax import PAPER_SETTINGS, BayesianProMP, acquisition, predictive, strategies
 from bpromp_jax.bayesian_promp import paper_covariance_prior
 from tests.helpers import paper_like_data
 
@@ -107,7 +107,8 @@ def test_the_estimator_and_the_session_ask_by_the_information_density(x64, tmp_p
     attributes), by the demonstrated [0.3, 0.5], on the grid and in the box; the session's
     ``next`` and the CLI pass it on and record it."""
     c, tr = _demonstrations()
-    model = BayesianProMP(context_bounds=[[0.05, 1.0]], random_state=0).fit(c, tr)
+    model = BayesianProMP(context_bounds=[[0.05, 1.0]], random_state=0, **PAPER_SETTINGS)
+    model.fit(c, tr)
     grid = np.linspace(0.05, 1.0, 96)[:, None]
     paper = model.next_context(grid=grid)
     np.testing.assert_array_equal(model.next_context(grid=grid, density_weight=0.0), paper)
@@ -126,7 +127,9 @@ def test_the_estimator_and_the_session_ask_by_the_information_density(x64, tmp_p
     from bpromp_jax.cli import main as cli
     from bpromp_jax.session import TeachingSession
 
-    s = TeachingSession.create(tmp_path / "s", ["fill"], [[0.05, 1.0]], ["x"], n_steps=30)
+    s = TeachingSession.create(
+        tmp_path / "s", ["fill"], [[0.05, 1.0]], ["x"], n_steps=30, **PAPER_SETTINGS
+    )
     for ci, ti in zip(c, tr, strict=True):
         s.add(ci, ti)
     asked = s.next(density_weight=10.0)

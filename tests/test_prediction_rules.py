@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_t
 
-from bpromp_jax import BayesianProMP, predictive, promp
+from bpromp_jax import PAPER_SETTINGS, BayesianProMP, predictive, promp
 from bpromp_jax.strategies import make_strategy
 
 
@@ -48,7 +48,8 @@ def _by_hand(mix, n_context: int, context: np.ndarray, dof_margin=predictive.DOF
 def test_top_component_is_the_eq9_mean_of_the_most_likely_component(x64, n_context):
     c, tr = _demos(30, n_context)
     bounds = [[0.05, 1.0]] * n_context
-    model = BayesianProMP(context_bounds=bounds, random_state=0).fit(c, tr)
+    model = BayesianProMP(context_bounds=bounds, random_state=0, prediction="mixture_mean")
+    model.fit(c, tr)
     top = BayesianProMP(context_bounds=bounds, random_state=0, prediction="top_component")
     top.fit(c, tr)
     queries = np.random.default_rng(1).uniform(0.05, 1.0, size=(7, n_context))
@@ -71,15 +72,17 @@ def test_top_component_distribution_is_one_component(x64):
     top = BayesianProMP(random_state=0, prediction="top_component").fit(c, tr)
     dist = top.predict_distribution([[0.3], [0.8]])
     # one component's spread: no between-component variance, so far below the mixture's
-    mix = BayesianProMP(random_state=0).fit(c, tr).predict_distribution([[0.3], [0.8]])
+    mix = BayesianProMP(random_state=0, prediction="mixture_mean").fit(c, tr)
+    mix = mix.predict_distribution([[0.3], [0.8]])
     assert np.all(dist.aleatoric_std.max(axis=(1, 2)) < mix.aleatoric_std.max(axis=(1, 2)))
 
 
 def test_mixture_mean_is_unchanged(x64):
-    """The default rule is the mean of predictive.weight_moments, bit for bit, in the estimator
-    and in the strategies (both sides op by op: programs compiled apart may round apart)."""
+    """The mixture mean (the paper's rule, ``PAPER_SETTINGS``) is the mean of
+    predictive.weight_moments, bit for bit, in the estimator and in the strategies (both sides
+    op by op: programs compiled apart may round apart)."""
     c, tr = _demos(12, 2)
-    model = BayesianProMP(random_state=0).fit(c, tr)
+    model = BayesianProMP(random_state=0, **PAPER_SETTINGS).fit(c, tr)
     q = np.array([[0.2, 0.3], [0.7, 0.9]])
     ours = make_strategy("ours", 2)
     X = np.concatenate([c, model.weights_], axis=1)

@@ -421,7 +421,8 @@ def test_estimator_auto_is_the_argmax_of_separate_estimators(x64):
     assert auto.mean_precision_prior_ == GRID[best]
     np.testing.assert_allclose(auto.mixture_.means_, fitted[best].mixture_.means_, rtol=1e-9)
     np.testing.assert_allclose(auto.predict([[0.5]]), fitted[best].predict([[0.5]]), rtol=1e-9)
-    assert BayesianProMP(**kw).fit(c, tr).mean_precision_prior_ == 1.0
+    assert BayesianProMP(mean_precision_prior=None, **kw).fit(c, tr).mean_precision_prior_ == 1.0
+    assert BayesianProMP(**kw).fit(c, tr).mean_precision_prior_ == 0.01  # the default
 
 
 def test_session_and_console_script_take_auto_and_refuse_bad_values(tmp_path, capsys):

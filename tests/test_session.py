@@ -194,24 +194,33 @@ def test_predict_csv_equals_predict_distribution(fitted, tmp_path, capsys):
     assert_png(tmp_path / "pred.png")
 
 
-def test_predict_top_component_is_the_estimators(fitted, capsys):
-    """--prediction top_component: the estimator's rule, a file name of its own, and the cached
-    model keeps its default rule."""
+def test_predict_follows_the_sessions_rule_and_takes_the_other(fitted, capsys):
+    """The session's rule (the default, top_component) and --prediction mixture_mean: each is
+    the estimator's rule, the other rule gets a file name of its own, and the cached model
+    keeps the session's rule."""
     model, _, _ = reference_model(fitted.path)
-    ref = model.set_params(prediction="top_component").predict_distribution([[0.4, 0.6]])
-    pred = fitted.predict([0.4, 0.6], prediction="top_component")
-    np.testing.assert_array_equal(pred.mean, ref.mean[0])
-    np.testing.assert_array_equal(pred.aleatoric_std, ref.aleatoric_std[0])
-    assert fitted.fit().prediction == "mixture_mean"
+    assert fitted.settings["estimator"]["prediction"] == "top_component"
+    for rule in ("top_component", "mixture_mean"):
+        ref = model.set_params(prediction=rule).predict_distribution([[0.4, 0.6]])
+        pred = fitted.predict([0.4, 0.6], prediction=rule)
+        np.testing.assert_array_equal(pred.mean, ref.mean[0])
+        np.testing.assert_array_equal(pred.aleatoric_std, ref.aleatoric_std[0])
+    own = fitted.predict([0.4, 0.6])
+    np.testing.assert_array_equal(
+        own.mean, fitted.predict([0.4, 0.6], prediction="top_component").mean
+    )
+    assert fitted.fit().prediction == "top_component"
     args = ["predict", fitted.path, "--context", 0.4, 0.6, "--no-plot"]
-    assert run_cli(capsys, *args, "--prediction", "top_component")[0] == 0
+    assert run_cli(capsys, *args, "--prediction", "mixture_mean")[0] == 0
     assert run_cli(capsys, *args)[0] == 0
-    top = fitted.path / "predictions" / "predict_0.4_0.6_top_component.csv"
-    mix = fitted.path / "predictions" / "predict_0.4_0.6.csv"
-    np.testing.assert_array_equal(np.loadtxt(top, delimiter=",", skiprows=1)[:, 1], pred.mean[:, 0])
+    mix = fitted.path / "predictions" / "predict_0.4_0.6_mixture_mean.csv"
+    top = fitted.path / "predictions" / "predict_0.4_0.6.csv"
+    np.testing.assert_array_equal(np.loadtxt(top, delimiter=",", skiprows=1)[:, 1], own.mean[:, 0])
     assert not np.array_equal(
         np.loadtxt(mix, delimiter=",", skiprows=1), np.loadtxt(top, delimiter=",", skiprows=1)
     )
+    rc, _, err = run_cli(capsys, *args, "--prediction", "median")
+    assert rc == 1 and "unknown prediction 'median'" in err, err
 
 
 def test_predict_never_overwrites_without_force(fitted, tmp_path, capsys):
@@ -1123,6 +1132,48 @@ def test_a_version_1_session_file_opens_with_its_estimator(tmp_path):
         (s.path / "session.json").write_text(json.dumps(edited))
         with pytest.raises(ValueError, match=r"session\.json: " + match):
             TeachingSession.open(s.path)
+
+
+def test_a_session_file_without_the_decided_settings_keeps_the_papers(tmp_path, capsys):
+    """A session.json whose estimator lacks ``prediction`` and ``mean_precision_prior`` (written
+    before the defaults changed) opens with the paper's (PAPER_SETTINGS), the others with the
+    defaults; a new session stores the defaults, ``init --paper`` the paper's, and an option
+    given beside --paper wins."""
+    from bpromp_jax import PAPER_SETTINGS
+
+    assert dict(PAPER_SETTINGS) == {"prediction": "mixture_mean", "mean_precision_prior": 1.0}
+    s = TeachingSession.create(tmp_path / "s", ["pitcher", "mug"], BOUNDS, ["angle", "height"])
+    stored = json.loads((s.path / "session.json").read_text())
+    assert stored["estimator"]["prediction"] == "top_component"
+    assert stored["estimator"]["mean_precision_prior"] == 0.01
+    for key in PAPER_SETTINGS:
+        del stored["estimator"][key]
+    del stored["estimator"]["max_iter"]
+    (s.path / "session.json").write_text(json.dumps(stored))
+    got = TeachingSession.open(s.path).estimator().get_params()
+    assert {k: got[k] for k in PAPER_SETTINGS} == dict(PAPER_SETTINGS)
+    assert got["max_iter"] == BayesianProMP().max_iter
+    init = ["init", "--contexts", "a", "--bounds", 0, 1, "--dims", "x"]
+    assert run_cli(capsys, init[0], tmp_path / "p", *init[1:], "--paper")[0] == 0
+    assert run_cli(capsys, init[0], tmp_path / "q", *init[1:], "--paper",
+                   "--mean-precision-prior", "auto")[0] == 0  # fmt: skip
+    assert (
+        run_cli(capsys, init[0], tmp_path / "r", *init[1:], "--prediction", "mixture_mean")[0] == 0
+    )
+    params = {
+        name: TeachingSession.open(tmp_path / name).estimator().get_params() for name in "pqr"
+    }
+    assert {k: params["p"][k] for k in PAPER_SETTINGS} == dict(PAPER_SETTINGS)
+    assert (params["q"]["prediction"], params["q"]["mean_precision_prior"]) == (
+        "mixture_mean",
+        "auto",
+    )
+    assert (params["r"]["prediction"], params["r"]["mean_precision_prior"]) == (
+        "mixture_mean",
+        0.01,
+    )
+    rc, _, err = run_cli(capsys, init[0], tmp_path / "t", *init[1:], "--prediction", "median")
+    assert rc == 1 and "prediction" in err and not (tmp_path / "t" / "session.json").exists()
 
 
 def test_the_demonstration_folder_stands_alone(tmp_path):

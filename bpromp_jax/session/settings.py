@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from bpromp_jax import io, strategies
-from bpromp_jax.bayesian_promp import BayesianProMP
+from bpromp_jax.bayesian_promp import PAPER_SETTINGS, BayesianProMP
 from bpromp_jax.validation import check_box, check_int, check_positive, check_seed, real_array
 
 FORMAT = "bpromp-jax-session"
@@ -263,7 +263,9 @@ def read_settings(path: Path) -> dict:
     """The settings of the session folder ``path``, read from its session.json, checked as
     :func:`check_settings` checks them and normalised: a version-1 file is read in version
     2's form (``version`` 2 in memory; the file stays as it is), and parameters the
-    estimator gained since the file was written take their defaults.
+    estimator gained since the file was written take their defaults, except ``prediction``
+    and ``mean_precision_prior``: a file without them was written when the estimator had the
+    paper's, and keeps them (:data:`~bpromp_jax.bayesian_promp.PAPER_SETTINGS`).
 
     Raises:
         ValueError: not a session folder, an unknown format version, a key missing or
@@ -300,6 +302,8 @@ def read_settings(path: Path) -> dict:
             )
         if version == 1:
             settings = _upgrade_v1(settings)
+        if isinstance(settings["estimator"], dict):  # what the file's estimator was created with
+            settings["estimator"] = {**PAPER_SETTINGS, **settings["estimator"]}
         checked = check_settings(settings, strict=True)
     except (TypeError, ValueError) as err:
         raise ValueError(f"{file}: {err}") from err

@@ -655,12 +655,14 @@ class TeachingSession:
         return contexts[0] if count == 1 else contexts
 
     def predict(
-        self, context: Any, *, seed: int | None = None, prediction: str = "mixture_mean"
+        self, context: Any, *, seed: int | None = None, prediction: str | None = None
     ) -> Prediction:
         """The predicted trajectory distribution at ``context`` (D_c,).
 
-        ``prediction`` is :class:`BayesianProMP`'s: ``"mixture_mean"`` (the whole conditional
-        mixture) or ``"top_component"`` (its component of largest weight at ``context``).
+        ``prediction`` is :class:`BayesianProMP`'s: ``"top_component"`` (the component of
+        largest weight at ``context``) or ``"mixture_mean"`` (the whole conditional mixture,
+        the paper's reading); None: the session's own setting (``estimator.prediction`` of
+        session.json; docs/method.md, Sec. 15).
         :func:`bpromp_jax.trajectory_files.write_prediction_csv` writes it as CSV and
         :func:`bpromp_jax.plotting.plot_prediction` draws it.
 
@@ -668,9 +670,11 @@ class TeachingSession:
             :class:`Prediction` (mean, aleatoric_std, epistemic_std), each (T, D).
 
         Raises:
-            ValueError: a bad context or fewer than 2 demonstrations.
+            ValueError: a bad context or prediction, or fewer than 2 demonstrations.
         """
         c = self.check_context(context)
+        if prediction is None:
+            prediction = self.settings["estimator"]["prediction"]
         check_prediction(prediction)
         model = copy.copy(self.fit(seed)).set_params(prediction=prediction)  # cache untouched
         dist = model.predict_distribution(c[None])
