@@ -177,8 +177,9 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
             (:data:`bpromp_jax.strategies.STRATEGIES`; default ``"entropy"``, the paper's
             argmax of H_lower, Algorithm 1), an import path ``"package.module:Class"``, a
             strategy class, or a strategy object (:class:`bpromp_jax.strategies.Strategy`). A
-            registered BGMM strategy takes this estimator's BGMM settings, ``alpha`` and
-            ``prediction``; a class or object keeps its own.
+            name, import path or class is built with this estimator's BGMM settings,
+            ``alpha``, ``prediction`` and ``mean_precision_prior``, those of them it takes
+            (:func:`bpromp_jax.strategies.strategy_options`); an object keeps its own.
         random_state: seeds the BGMM initialisation, the strategy's draws and sampling: an
             int, a ``jax.random.key``, a RandomState or None. The fit uses
             ``k_fit, k_select = jax.random.split(key)`` as the experiment runner does for one
@@ -392,10 +393,10 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         )
 
     def _strategy(self, n_context: int) -> Strategy:
-        """The strategy object: a registered name with this estimator's settings (those it
-        takes), else :func:`bpromp_jax.strategies.resolve_strategy` of ``strategy``."""
+        """The strategy object: a registered name, an import path or a class built with this
+        estimator's settings (those it takes); an object as it is."""
         spec = self.strategy
-        if isinstance(spec, str) and not strategies.is_import_path(spec):
+        if isinstance(spec, str | type):
             takes = strategies.strategy_options(spec)
             settings = {
                 "max_components": self._max_components(),
@@ -405,7 +406,7 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
                 "mean_precision_prior": self.mean_precision_prior,
             }
             options = {k: v for k, v in settings.items() if k in takes}
-            return strategies.make_strategy(spec, n_context, **options)
+            return strategies.resolve_strategy(spec, n_context, **options)
         return strategies.resolve_strategy(spec, n_context)
 
     def _fit_joint(self, c, w, basis, n_steps, n_dims, dtype):
@@ -512,8 +513,9 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         return jax.tree.map(lambda a: a[0], self._conditioned(one)[1])
 
     def predict(self, contexts: ArrayLike) -> np.ndarray:
-        """Predicted trajectories for contexts (B, D_c); (B, T, D): E[tau | c] (the default
-        ``prediction``) or the mean of the most likely component."""
+        """Predicted trajectories for contexts (B, D_c); (B, T, D): the mean of the most likely
+        component (``prediction="top_component"``, the default) or E[tau | c]
+        (``"mixture_mean"``)."""
         return self.predict_distribution(contexts).mean
 
     @_in_model_precision
@@ -563,12 +565,15 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         n_samples: int = 1,
         random_state: int | np.random.RandomState | jax.Array | None = None,
     ) -> np.ndarray:
-        """Trajectories drawn from p(tau | c) at ONE context (D_c,); (n_samples, T, D)."""
+        """Trajectories drawn from p(tau | c) at ONE context (D_c,); (n_samples, T, D): from the
+        distribution ``predict_distribution`` summarises (under ``"top_component"`` its most
+        likely component alone, under ``"mixture_mean"`` the whole conditional mixture)."""
         check_int("n_samples", n_samples, 1)
+        rule = predictive.check_prediction(self.prediction)
         cond = self._conditioned_at(context)
         rs = self.random_state if random_state is None else random_state
         key = rs if _is_key(rs) else jax.random.key(_seed(rs))
-        w = predictive.sample_weights(key, self.model_, cond, int(n_samples))
+        w = predictive.sample_weights(key, self.model_, cond, int(n_samples), prediction=rule)
         return np.asarray(promp.reconstruct(self.basis_, w), dtype=float)
 
     @_in_model_precision
@@ -717,9 +722,13 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
         Each component's Student-t is moment-matched to a Gaussian (covariance
         dof'/(dof' - 2) times its scale; the dof rule of :mod:`bpromp_jax.predictive`) and then
         conditioned on ``positions`` (V, D) at integer ``times`` (V,) with ``noise`` variance.
+        The components are those of ``prediction`` (``"top_component"``: the most likely one
+        at ``context`` alone, weight 1; ``"mixture_mean"``: every one, reweighted by the
+        via-points' likelihood).
         """
+        rule = predictive.check_prediction(self.prediction)
         cond = self._conditioned_at(context)
-        log_w = predictive.moment_log_weights(cond)
+        log_w = predictive.prediction_log_weights(cond, prediction=rule)
         w = jnp.exp(log_w)
         dof = jnp.where(w > 0, cond.dofs, 3.0)
         factor = dof / (dof - 2.0) * (cond.aleatoric_factor + cond.epistemic_factor)

@@ -28,6 +28,9 @@ PROG = "bpromp-jax"
 #: where ``next`` writes its pictures and ``predict`` its files by default, in the session
 FIGURE_DIR = "figures"
 PREDICTION_DIR = "predictions"
+#: the prediction rules (``bpromp_jax.predictive.PREDICTIONS``, named here so that parsing the
+#: command line imports no JAX)
+PREDICTIONS = ("top_component", "mixture_mean")
 
 
 #: what argparse takes for a negative number rather than an option: also scientific notation
@@ -143,6 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(*flags, dest=name, type=kind, default=None, metavar=metavar, help=text)
     p.add_argument(
         "--prediction",
+        choices=PREDICTIONS,
         default=None,
         help="the trajectory `predict` gives: top_component (the default: the mean of the "
         "conditional mixture's most likely component) or mixture_mean (the whole mixture's "
@@ -201,12 +205,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--out",
         type=Path,
         default=None,
-        help="the CSV to write (default SESSION/predictions/predict_<context>.csv)",
+        help="the CSV to write (default SESSION/predictions/predict_<context>.csv, "
+        "predict_<context>_<rule>.csv for a rule other than the session's)",
     )
     p.add_argument("--no-plot", action="store_true", help="do not write the .png beside it")
     p.add_argument("--force", action="store_true", help="replace existing prediction files")
     p.add_argument(
         "--prediction",
+        choices=PREDICTIONS,
         default=None,
         help="top_component (the mean of the conditional mixture's most likely component) or "
         "mixture_mean (the whole mixture's mean); default: the session's (init --prediction); "

@@ -365,15 +365,29 @@ def weight_moments(
     return WeightMoments(mean, al + between + ep, al + between, ep)
 
 
-@functools.partial(jax.jit, static_argnames=("n_samples",))
-def sample_weights(key: Array, model: ConditionalModel, cond: Conditional, n_samples: int) -> Array:
+@functools.partial(jax.jit, static_argnames=("n_samples", "prediction"))
+def sample_weights(
+    key: Array,
+    model: ConditionalModel,
+    cond: Conditional,
+    n_samples: int,
+    prediction: str | None = None,
+) -> Array:
     """Draw ``n_samples`` weight vectors from p(w | c) at ONE context; (n_samples, D_w).
 
-    Uses all components with their conditional weights (Eq. 6) and the Student-t
-    construction ``mu + L z / sqrt(u / dof)``, ``u ~ chi^2_dof``.
+    ``prediction=None`` uses all components with their conditional weights (Eq. 6); a
+    prediction rule draws from the components :func:`prediction_log_weights` keeps
+    (``"top_component"``: the most likely one alone, the distribution that
+    ``weight_moments`` summarises). Each draw is the Student-t construction
+    ``mu + L z / sqrt(u / dof)``, ``u ~ chi^2_dof``.
     """
     k_comp, k_norm, k_chi = jax.random.split(key, 3)
-    labels = jax.random.categorical(k_comp, cond.log_weights, shape=(n_samples,))
+    log_w = (
+        cond.log_weights
+        if prediction is None
+        else prediction_log_weights(cond, DOF_MARGIN, prediction)
+    )
+    labels = jax.random.categorical(k_comp, log_w, shape=(n_samples,))
     dof = cond.dofs[labels]
     scale = (cond.aleatoric_factor + cond.epistemic_factor)[labels]
     dtype = cond.means.dtype

@@ -739,7 +739,8 @@ def test_an_arm_fits_at_its_prior_and_pours_only_its_rule(tmp_path, x64):
     prior (its requests differ from Ours' at beta_0 = 1), poured under its one rule only (NaN
     cost and metric under the other); a spec that fits one strategy at one prior twice, or
     names a rule the run does not predict with, is refused."""
-    config = dataclasses.replace(CONFIG, strategies=("ours", "ours@0.01/top_component", "gp"))
+    arms = ("ours", "ours@0.01/top_component", "gp", "random", "random@0.01/top_component")
+    config = dataclasses.replace(CONFIG, strategies=arms)
     task = synthetic_task()
     state = experiment.run(config, task, tmp_path / "arms", progress=False)
     np.testing.assert_array_equal(state.X[0, :, :2], state.X[1, :, :2])
@@ -747,16 +748,15 @@ def test_an_arm_fits_at_its_prior_and_pours_only_its_rule(tmp_path, x64):
     assert np.isnan(state.cost[1, :, :, 0]).all() and np.isfinite(state.cost[1, :, :, 1]).all()
     assert np.isnan(state.trajectory_error[1, :, :, 0]).all()
     assert np.isfinite(state.cost[0]).all() and np.isfinite(state.cost[2]).all()
-    # 2 arms of ours + 1 of ours@0.01 + 1 of gp, x 2 repetitions x 3 test contexts per pour
-    assert set(task.calls) == {4 * 2 * 3}
+    # 2 arms of ours + 1 of ours@0.01 + 1 of gp + 2 of random + 1 of random@0.01, x 2
+    # repetitions x 3 test contexts per pour
+    assert set(task.calls) == {7 * 2 * 3}
     strategies = experiment.build_strategies(config, 1)
     assert strategies[1].mean_precision_prior == 0.01 and strategies[0].mean_precision_prior is None
     # arms of one strategy share their draws (common random numbers): Random at another prior
     # asks exactly what Random asks, so the two differ by the prior alone
-    pair = dataclasses.replace(CONFIG, strategies=("random", "gp", "random@0.01/top_component"))
-    state = experiment.run(pair, synthetic_task(), tmp_path / "pair", progress=False)
-    np.testing.assert_array_equal(state.next_index[0], state.next_index[2])
-    assert not np.allclose(state.trajectory_error[0, :, 1:, 1], state.trajectory_error[2, :, 1:, 1])
+    np.testing.assert_array_equal(state.next_index[3], state.next_index[4])
+    assert not np.allclose(state.trajectory_error[3, :, 1:, 1], state.trajectory_error[4, :, 1:, 1])
     for bad, match in (
         (("ours", "ours/top_component"), "twice"),
         (("ours@0.5/top_component",), "not among"),

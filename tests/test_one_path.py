@@ -130,6 +130,19 @@ def test_a_named_strategy_takes_the_estimators_settings():
         0.3, "top_component", 0.01, 3,
     )  # fmt: skip
     assert est.mean_precision_prior_ == 0.01 and est.mixture_.mean_precision_prior_ == 0.01
+    # a class and an import path are built with them too (the defaults: beta_0 = 0.01, the
+    # most likely component); an object keeps its own
+    data = _demonstrations(6, 1)
+    for spec in (strategies.Ours, "bpromp_jax.strategies:Ours"):
+        est = BayesianProMP(n_basis=N_BASIS, strategy=spec, random_state=0).fit(*data)
+        s = est.strategy_
+        assert (s.prediction, s.mean_precision_prior) == ("top_component", 0.01), spec
+        assert est.mean_precision_prior_ == 0.01, spec
+    own = strategies.Ours(1)
+    est = BayesianProMP(n_basis=N_BASIS, strategy=own, random_state=0).fit(*data)
+    assert est.strategy_ is own and est.mean_precision_prior_ == 1.0  # its own fit (beta_0 1)
+    assert strategies.strategy_options(FarthestContext) == frozenset()
+    assert "mean_precision_prior" in strategies.strategy_options("bpromp_jax.strategies:Ours")
 
 
 def test_user_docs_show_the_tested_strategy():

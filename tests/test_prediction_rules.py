@@ -119,3 +119,26 @@ def test_unknown_prediction_is_refused():
     c, tr = _demos(6, 1)
     with pytest.raises(ValueError, match=r"'prediction' parameter .* among"):
         BayesianProMP(prediction="median").fit(c, tr)
+
+
+@pytest.mark.parametrize("rule", ["top_component", "mixture_mean"])
+def test_samples_and_via_points_follow_the_rule(x64, rule):
+    """``sample`` draws from the distribution ``predict_distribution`` summarises under each
+    rule (Monte Carlo mean and std, two-mode data, several components); under the most likely
+    component, conditioning on its own mean at some times leaves the mean unchanged (Gaussian
+    conditioning) and keeps that one component with weight 1."""
+    c, tr = _demos(30, 1)
+    model = BayesianProMP(random_state=0, prediction=rule).fit(c, tr)
+    assert model.mixture_.n_components > 1
+    for context in (0.45, 0.55):  # beside the switch of modes: both components weigh in
+        dist = model.predict_distribution([[context]])
+        draws = model.sample([context], n_samples=20_000, random_state=1)
+        err = 5 * dist.total_std[0].max() / np.sqrt(20_000) + 1e-6
+        np.testing.assert_allclose(draws.mean(0), dist.mean[0], atol=err)
+        np.testing.assert_allclose(draws.std(0), dist.total_std[0], rtol=0.05, atol=1e-4)
+    if rule == "top_component":
+        mean = model.predict([[0.55]])[0]
+        times = np.array([5, 20, 35])
+        via = model.condition_via_points([0.55], times, mean[times])
+        assert sorted(via.weights.tolist())[-1] == 1.0 and np.sum(via.weights > 0) == 1
+        np.testing.assert_allclose(via.mean_trajectory, mean, atol=1e-6)

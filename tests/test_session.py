@@ -15,7 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from bpromp_jax import BayesianProMP, TeachingSession, cli, io, plotting, promp
+from bpromp_jax import BayesianProMP, TeachingSession, cli, io, plotting, predictive, promp
 from bpromp_jax import session as session_module
 from bpromp_jax.acquisition import box_grid
 from bpromp_jax.trajectory_files import load_trajectory_file
@@ -220,7 +220,8 @@ def test_predict_follows_the_sessions_rule_and_takes_the_other(fitted, capsys):
         np.loadtxt(mix, delimiter=",", skiprows=1), np.loadtxt(top, delimiter=",", skiprows=1)
     )
     rc, _, err = run_cli(capsys, *args, "--prediction", "median")
-    assert rc == 1 and "unknown prediction 'median'" in err, err
+    assert rc == 2 and "--prediction: invalid choice: 'median'" in err, err
+    assert set(cli.PREDICTIONS) == set(predictive.PREDICTIONS)
 
 
 def test_predict_never_overwrites_without_force(fitted, tmp_path, capsys):
@@ -397,7 +398,8 @@ BAD_CLI = {
     "predict into the session folder": (
         "inside the session folder", [*PREDICT3, "--out", "{s3}/notes.csv", "--force"]
     ),
-    "predict with an unknown rule": ("unknown prediction", [*PREDICT3, "--prediction", "median"]),
+    "predict with an unknown rule": ("invalid choice: 'median'", [*PREDICT3, "--prediction", "median"]),
+    "init with an unknown rule": ("invalid choice: 'median'", _init("{r}/new5", "--prediction", "median")),
     "next with no starts": ("n_starts", [*NEXT3, "--starts", "0"]),
     "next with negative starts": ("n_starts", [*NEXT3, "--starts", "-3"]),
     "init over a session": ("not an empty folder", _init("{s}")),
@@ -1121,6 +1123,7 @@ def test_a_version_1_session_file_opens_with_its_estimator(tmp_path):
     expected |= {"weight_std": 2.0, "ridge": 0.001, "mean_precision_prior": "auto"}
     assert {k: got[k] for k in expected} == expected and got["random_state"] == 4
     assert got["max_iter"] == BayesianProMP().max_iter  # a default for what v1 left out
+    assert got["prediction"] == "mixture_mean"  # v1 files were written with the paper's
     assert opened.settings["min_samples"] == 3 and opened.grid().shape == (64, 2)
     assert (s.path / "session.json").read_text() == text
     for edited, match in (
@@ -1173,7 +1176,7 @@ def test_a_session_file_without_the_decided_settings_keeps_the_papers(tmp_path, 
         0.01,
     )
     rc, _, err = run_cli(capsys, init[0], tmp_path / "t", *init[1:], "--prediction", "median")
-    assert rc == 1 and "prediction" in err and not (tmp_path / "t" / "session.json").exists()
+    assert rc == 2 and "--prediction: invalid choice" in err and not (tmp_path / "t").exists()
 
 
 def test_the_demonstration_folder_stands_alone(tmp_path):
