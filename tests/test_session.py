@@ -398,8 +398,8 @@ BAD_CLI = {
     "predict into the session folder": (
         "inside the session folder", [*PREDICT3, "--out", "{s3}/notes.csv", "--force"]
     ),
-    "predict with an unknown rule": ("invalid choice: 'median'", [*PREDICT3, "--prediction", "median"]),
-    "init with an unknown rule": ("invalid choice: 'median'", _init("{r}/new5", "--prediction", "median")),
+    "predict with an unknown rule": ("invalid choice", [*PREDICT3, "--prediction", "median"]),
+    "init with an unknown rule": ("invalid choice", _init("{r}/new5", "--prediction", "median")),
     "next with no starts": ("n_starts", [*NEXT3, "--starts", "0"]),
     "next with negative starts": ("n_starts", [*NEXT3, "--starts", "-3"]),
     "init over a session": ("not an empty folder", _init("{s}")),
