@@ -328,14 +328,13 @@ def _check_output(session: Path, out: Path, plot: bool, overwrite: bool) -> None
 def _predict(a: argparse.Namespace) -> None:
     from bpromp_jax import plotting
     from bpromp_jax.plotting import describe_context
-    from bpromp_jax.predictive import check_prediction
     from bpromp_jax.session import TeachingSession
     from bpromp_jax.trajectory_files import write_prediction_csv
 
     s = TeachingSession.open(a.session)
     context = s.check_context(a.context)  # before the name below is built from it
     own = s.settings["estimator"]["prediction"]
-    prediction = check_prediction(own if a.prediction is None else a.prediction)
+    prediction = own if a.prediction is None else a.prediction  # both checked: choices, settings
     out = a.out
     if out is None:
         tag = "_".join(repr(float(v)) for v in context)  # full precision: distinct contexts

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import inspect
 from typing import Any
 
 from bpromp_jax.strategies._base import Strategy
@@ -62,19 +61,14 @@ def make_strategy(name: str, n_context: int, **options) -> Strategy:
 
 def strategy_options(spec: str | type) -> frozenset[str]:
     """The options :func:`resolve_strategy` takes for ``spec``: a registered name, an import
-    path ``"package.module:Class"`` or a class (its dataclass fields, else its constructor's
-    keyword parameters), ``n_context`` aside; none for an object at an import path.
-    ValueError for an unknown name or path."""
+    path ``"package.module:Class"`` or a class, its dataclass fields but ``n_context`` (none for
+    a class that is not a dataclass, or an object at an import path). ValueError for an
+    unknown name or path."""
     if isinstance(spec, str):
         spec = _import(spec) if is_import_path(spec) else STRATEGIES[canonical_name(spec)]
-    if not isinstance(spec, type):  # an object at an import path: used as it is
+    if not (isinstance(spec, type) and dataclasses.is_dataclass(spec)):
         return frozenset()
-    if dataclasses.is_dataclass(spec):
-        names = {f.name for f in dataclasses.fields(spec) if f.init}
-    else:
-        params = inspect.signature(spec).parameters.values()
-        names = {p.name for p in params if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)}
-    return frozenset(names) - {"n_context"}
+    return frozenset(f.name for f in dataclasses.fields(spec) if f.init) - {"n_context"}
 
 
 #: What :class:`Strategy` asks of an object (its attributes and methods).
