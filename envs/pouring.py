@@ -51,7 +51,9 @@ Backends
     pours the rest on the host's threads meanwhile, so a GPU host can pour at up to the sum
     of the two rates (the measured rates: ``benchmarks/RESULTS.md``). Each environment's
     counts are exactly those of its backend (MJX float32 with caps, or MuJoCo C); the caps are
-    custom numerics, which MuJoCo C ignores.
+    custom numerics, which MuJoCo C ignores. An error of the MuJoCo C part is raised once the
+    MJX part has ended (an episode under way cannot be stopped), with the MJX part's error, if
+    it failed too, in a note.
 """
 
 from __future__ import annotations
@@ -584,13 +586,22 @@ class PouringEnv:
                 return self.mjx.start(*(a[on_mjx] for a in arrays), record_every)()
 
         with concurrent.futures.ThreadPoolExecutor(1) as pool:
-            if on_mjx.any():
-                mjx_part = pool.submit(pour_on_mjx)
-            if on_cpu.any():
-                cpu_part = mujoco_c.rollout(self.spec, *(a[on_cpu] for a in arrays), record_every)
-                parts.append((on_cpu, cpu_part))
-                progress.report(int(on_cpu.sum()))
-            if on_mjx.any():
+            mjx_part = pool.submit(pour_on_mjx) if on_mjx.any() else None
+            try:
+                if on_cpu.any():
+                    cpu_arrays = (a[on_cpu] for a in arrays)
+                    parts.append((on_cpu, mujoco_c.rollout(self.spec, *cpu_arrays, record_every)))
+                    progress.report(int(on_cpu.sum()))
+            except BaseException as cpu_error:
+                # an episode under way cannot be stopped: the error is raised once the MJX part
+                # has ended, and names that part's own error, which would be lost otherwise
+                mjx_error = None if mjx_part is None else mjx_part.exception()
+                if mjx_error is not None:
+                    cpu_error.add_note(
+                        f"the MJX part failed too: {type(mjx_error).__name__}: {mjx_error}"
+                    )
+                raise
+            if mjx_part is not None:
                 parts.append((on_mjx, mjx_part.result()))
                 progress.report(int(on_mjx.sum()))
         counts = np.empty((len(qpos0), 3), dtype=int)

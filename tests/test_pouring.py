@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -539,6 +540,38 @@ def test_hybrid_assembles_each_environment_from_its_backend(monkeypatch):
         np.testing.assert_array_equal(counts, alone_counts + offset[:, None])
         np.testing.assert_array_equal(got.qpos, alone_rec + offset[:, None, None])
         assert calls == ([] if on_cpu.all() else [int((~on_cpu).sum())])
+
+
+def test_a_hybrid_rollout_whose_parts_both_fail_reports_both(monkeypatch):
+    """MuJoCo C's error is raised once the MJX part has ended, with the MJX part's own error
+    in a note; an MJX part that fails alone raises its own error (both faked)."""
+    env = PouringEnv("1d", "hybrid", n_particles=4, duration=0.2)
+    c = np.array([[0.3], [1.0]])
+    x = np.deg2rad(np.linspace(0.0, 120.0, env.n_steps))[None, :, None].repeat(len(c), 0)
+    ended = []
+
+    def failing_mjx(*arrays):
+        def wait():
+            time.sleep(0.3)
+            ended.append(True)
+            raise FloatingPointError("MJX diverged")
+
+        return wait
+
+    def failing_c(*arrays):
+        raise MemoryError("MuJoCo C out of memory")
+
+    monkeypatch.setattr(env.mjx, "start", failing_mjx)
+    monkeypatch.setattr(mujoco_c, "rollout", failing_c)
+    on_cpu = np.array([True, False])
+    with pytest.raises(MemoryError, match="MuJoCo C out of memory") as err:
+        env.rollout(c, x, on_cpu=on_cpu)
+    assert ended == [True]  # raised after the MJX part ended
+    assert err.value.__notes__ == ["the MJX part failed too: FloatingPointError: MJX diverged"]
+    monkeypatch.undo()
+    monkeypatch.setattr(env.mjx, "start", failing_mjx)
+    with pytest.raises(FloatingPointError, match="MJX diverged"):
+        env.rollout(c, x, on_cpu=on_cpu)
 
 
 def test_physics_presets_replay_database_pours_near_the_default(tmp_path):
