@@ -8,7 +8,7 @@ import sys
 import threading
 from pathlib import Path
 
-# The suite is bound by XLA compiles: a persistent cache lets the two xdist workers and the
+# The suite is bound by XLA compiles: a persistent cache lets the xdist workers and the
 # subprocesses of the CLI tests reuse each other's programs (set before jax is imported; the
 # subprocesses inherit it).
 os.environ.setdefault(
@@ -18,7 +18,7 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
 
 # The tests compile hundreds of small programs and run each a few times, so XLA:CPU compiles
 # them cheaply: LLVM at -O0, the classic elemental emitters, one codegen thread per module (the
-# two workers already fill 2 cores) and the plain scheduler. Measured on 2 cores, a BGMM fit
+# workers already fill the cores) and the plain scheduler. Measured on 2 cores, a BGMM fit
 # compiles in 0.7 s instead of 2.7 s and runs in 1.4 instead of 0.7 ms; the last two flags take
 # another 20 % off the compile-bound tests/test_one_path.py and tests/test_batch_requests.py
 # (149 -> 120 s, both beside the same background job). The same code is computed (results
