@@ -108,6 +108,39 @@ def _native_stacks_before_timeout(request):
         timer.cancel()
 
 
+@pytest.fixture(scope="session")
+def computed_once(tmp_path_factory):
+    """``computed_once(name, compute)``: ``compute()``'s result, computed by the first xdist
+    worker of the run that asks for ``name`` and read back (pickled) by the others.
+
+    A module-scoped fixture runs once in every worker that runs a test of its module, and
+    worksteal spreads a module's tests over the workers: this keeps an expensive fixture (a
+    MuJoCo C demonstration, a whole run) to one computation per test run. The workers share the
+    parent of their base temporary folders; a lock file orders them, and the pickle is written
+    atomically.
+    """
+    import fcntl
+    import pickle
+
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # the folder all workers of this run share
+
+    def get(name: str, compute):
+        path = root / f"computed-once-{name}.pickle"
+        with open(root / f"computed-once-{name}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            if path.exists():
+                return pickle.loads(path.read_bytes())
+            value = compute()
+            partial = path.with_suffix(".partial")
+            partial.write_bytes(pickle.dumps(value))
+            partial.replace(path)
+            return value
+
+    return get
+
+
 @pytest.fixture
 def x64():
     """Run the test body with ``jax_enable_x64`` on (parity tests run in float64)."""

@@ -18,11 +18,14 @@ def _linear_demos(n, n_steps=60, seed=0, noise=0.01):
 
 
 @pytest.fixture(scope="module")
-def fitted():
-    with jax.enable_x64(True):
+def fitted(computed_once):
+    def compute():
         c, tr = _linear_demos(40)
         model = BayesianProMP(n_components=1, context_bounds=[[0.05, 1.0]], random_state=0)
         return model.fit(c, tr), c, tr
+
+    with jax.enable_x64(True):  # fitted, and read back by another worker, in float64
+        return computed_once("bayesian-promp-fitted", compute)
 
 
 def test_fitted_attributes(fitted):

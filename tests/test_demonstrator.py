@@ -20,9 +20,13 @@ TOLERANCE = 6
 
 
 @pytest.fixture(scope="module")
-def demos():
+def demos(computed_once):
     env = PouringEnv("2d", "cpu")
-    return env, demonstrate(env, CONTEXTS, seed=0), demonstrate(env, CONTEXTS, seed=1)
+    runs = computed_once(
+        "demonstrator-2d",
+        lambda: (demonstrate(env, CONTEXTS, seed=0), demonstrate(env, CONTEXTS, seed=1)),
+    )
+    return env, *runs
 
 
 def test_reaches_desired_count(demos):
@@ -60,9 +64,9 @@ CONTEXTS_3D = np.array([[0.5, 0.6, 0.0], [1.0, 0.4, 1.0], [0.7, 1.0, 0.5]])
 
 
 @pytest.fixture(scope="module")
-def demos_3d():
+def demos_3d(computed_once):
     env = PouringEnv("3d", "cpu")
-    return env, demonstrate(env, CONTEXTS_3D, seed=0)
+    return env, computed_once("demonstrator-3d", lambda: demonstrate(env, CONTEXTS_3D, seed=0))
 
 
 def test_3d_demonstrations_reach_desired_count_and_replay(demos_3d):
