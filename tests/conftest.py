@@ -109,7 +109,7 @@ def _native_stacks_before_timeout(request):
 
 
 @pytest.fixture(scope="session")
-def computed_once(tmp_path_factory):
+def computed_once(tmp_path_factory, pytestconfig):
     """``computed_once(name, compute)``: ``compute()``'s result, computed by the first xdist
     worker of the run that asks for ``name`` and read back (pickled) by the others.
 
@@ -117,19 +117,32 @@ def computed_once(tmp_path_factory):
     worksteal spreads a module's tests over the workers: this keeps an expensive fixture (a
     MuJoCo C demonstration, a whole run) to one computation per test run. The workers share the
     parent of their base temporary folders; a lock file orders them, and the pickle is written
-    atomically.
+    atomically. A worker that has waited for the lock until its test's timeout less twice
+    HANG_MARGIN_S (300 s of the suite's 600 s; the computing worker may hang) computes the value
+    itself and keeps it to itself, so that one hang costs one worker, not every waiting one.
     """
     import fcntl
     import pickle
+    import time
 
     root = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):
         root = root.parent  # the folder all workers of this run share
+    timeout = pytestconfig.getoption("timeout", None) or 0
+    wait_s = max(timeout - 2 * HANG_MARGIN_S, 60.0) if timeout else float("inf")
 
     def get(name: str, compute):
         path = root / f"computed-once-{name}.pickle"
         with open(root / f"computed-once-{name}.lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            deadline = time.monotonic() + wait_s
+            while True:
+                try:
+                    fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # released on close
+                    break
+                except BlockingIOError:
+                    if time.monotonic() > deadline:
+                        return compute()  # the computing worker hangs: no pickle from here
+                    time.sleep(0.2)
             if path.exists():
                 return pickle.loads(path.read_bytes())
             value = compute()
@@ -149,6 +162,6 @@ def x64():
 
 
 def pytest_collection_modifyitems(config, items):
-    """The ``slow`` tests (one to three minutes each) first: spread over both workers from the
+    """The ``slow`` tests (one to three minutes each) first: spread over the workers from the
     start instead of one of them running them alone at the end."""
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)

@@ -23,13 +23,9 @@ CASES = {
 
 
 @pytest.fixture(scope="module", params=sorted(CASES))
-def recorded(request, computed_once):
-    env, contexts = PouringEnv(request.param, "cpu", physics="faster"), CASES[request.param]
-    demo = computed_once(
-        f"recorded-demonstration-{request.param}",
-        lambda: demonstrate(env, contexts, record_states=True),
-    )
-    return env, contexts, demo
+def recorded(request):
+    env = PouringEnv(request.param, "cpu", physics="faster")
+    return env, CASES[request.param], demonstrate(env, CASES[request.param], record_states=True)
 
 
 def _replay_policy(env, contexts, demo):

@@ -24,7 +24,7 @@ def fitted(computed_once):
         model = BayesianProMP(n_components=1, context_bounds=[[0.05, 1.0]], random_state=0)
         return model.fit(c, tr), c, tr
 
-    with jax.enable_x64(True):  # fitted, and read back by another worker, in float64
+    with jax.enable_x64(True):  # fitted in float64
         return computed_once("bayesian-promp-fitted", compute)
 
 

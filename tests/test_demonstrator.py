@@ -64,9 +64,9 @@ CONTEXTS_3D = np.array([[0.5, 0.6, 0.0], [1.0, 0.4, 1.0], [0.7, 1.0, 0.5]])
 
 
 @pytest.fixture(scope="module")
-def demos_3d(computed_once):
+def demos_3d():
     env = PouringEnv("3d", "cpu")
-    return env, computed_once("demonstrator-3d", lambda: demonstrate(env, CONTEXTS_3D, seed=0))
+    return env, demonstrate(env, CONTEXTS_3D, seed=0)
 
 
 def test_3d_demonstrations_reach_desired_count_and_replay(demos_3d):

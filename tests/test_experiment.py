@@ -78,10 +78,13 @@ def run(tmp_path, name, config=CONFIG, **kw):
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory, computed_once):
     """CONFIG's run on the synthetic task (float64) and its folder (read only)."""
-    tmp = tmp_path_factory.mktemp("ref")
 
-    with jax.enable_x64(True):  # run, and read back by another worker, in float64
-        return computed_once("experiment-reference", lambda: (run(tmp, "a"), tmp / "a"))
+    def compute():
+        tmp = tmp_path_factory.mktemp("ref")
+        return run(tmp, "a"), tmp / "a"
+
+    with jax.enable_x64(True):  # computed in float64
+        return computed_once("experiment-reference", compute)
 
 
 def test_run_completes_and_writes_well_formed_results(reference):

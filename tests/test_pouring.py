@@ -566,7 +566,7 @@ def test_a_hybrid_rollout_whose_parts_both_fail_reports_both(monkeypatch):
     on_cpu = np.array([True, False])
     with pytest.raises(MemoryError, match="MuJoCo C out of memory") as err:
         env.rollout(c, x, on_cpu=on_cpu)
-    assert ended == [True]  # raised after the MJX part ended
+    assert ended == [True]  # the MJX part ran to its end first
     assert err.value.__notes__ == ["the MJX part failed too: FloatingPointError: MJX diverged"]
     monkeypatch.undo()
     monkeypatch.setattr(env.mjx, "start", failing_mjx)
