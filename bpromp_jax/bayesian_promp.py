@@ -395,7 +395,7 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
     def _strategy(self, n_context: int) -> Strategy:
         """The strategy object: a registered name, an import path or a class built with this
         estimator's settings (those it takes); an object as it is."""
-        spec = self.strategy
+        spec, options = self.strategy, {}
         if isinstance(spec, str | type):
             takes = strategies.strategy_options(spec)
             settings = {
@@ -406,8 +406,7 @@ class BayesianProMP(PreservesPrecision, BaseEstimator):
                 "mean_precision_prior": self.mean_precision_prior,
             }
             options = {k: v for k, v in settings.items() if k in takes}
-            return strategies.resolve_strategy(spec, n_context, **options)
-        return strategies.resolve_strategy(spec, n_context)
+        return strategies.resolve_strategy(spec, n_context, **options)
 
     def _fit_joint(self, c, w, basis, n_steps, n_dims, dtype):
         """The strategy's fit and the BGMM over rows [c, w] (N, D_c + D_w), padded."""

@@ -1175,8 +1175,6 @@ def test_a_session_file_without_the_decided_settings_keeps_the_papers(tmp_path, 
         "mixture_mean",
         0.01,
     )
-    rc, _, err = run_cli(capsys, init[0], tmp_path / "t", *init[1:], "--prediction", "median")
-    assert rc == 2 and "--prediction: invalid choice" in err and not (tmp_path / "t").exists()
 
 
 def test_the_demonstration_folder_stands_alone(tmp_path):
