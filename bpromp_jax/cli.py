@@ -105,7 +105,7 @@ _ESTIMATOR_OPTIONS = (
         "BETA0",
         "the BGMM's mean-precision prior beta_0: a number > 0, or 'auto' to choose it from "
         "1e-4 ... 1 by the full evidence lower bound at each fit (default: 0.01, the setting "
-        "that poured best, docs/method.md Sec. 15; the paper's: 1)",
+        "of the BGMM that poured best, docs/method.md Sec. 15; the paper's: 1)",
     ),
     (
         ("--strategy",),

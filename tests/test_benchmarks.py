@@ -121,3 +121,31 @@ def test_score_scales_of_the_shipped_density_run():
     assert 0.2 < out["log_density_range"] < 5.0
     with pytest.raises(SystemExit, match="no strategy 'gp'"):
         score_scales.score_scales(results, "gp", [6])
+
+
+def test_auto_refit_fits_each_arm_repetition_and_count(x64):
+    """benchmarks/auto_refit.py: the chosen beta_0 of repetition r at n demonstrations is that
+    of ``acquisition.fit_model`` with ``"auto"`` on the arm's first n rows (padding past n
+    ignored); an arm the run lacks is named."""
+    import jax
+    import jax.numpy as jnp
+
+    from benchmarks import auto_refit
+    from bpromp_jax import acquisition, bgmm
+    from bpromp_jax.bayesian_promp import paper_covariance_prior
+    from tests.helpers import blobs
+
+    X = np.stack([blobs(5, 4, 2, seed=s, spread=20.0).reshape(1, 5, 4) for s in (0, 1)])
+    X = np.repeat(X, 2, axis=1)  # (2 arms, 2 repetitions, 5 rows, 1 + 3)
+    X[1, 1, 3:] = 1e6  # rows a fit at n <= 3 must not see
+    results = {"strategies": np.array(["a", "b"]), "X": X, "test_contexts": np.zeros((3, 1))}
+    got = auto_refit.chosen_priors(results, "b")
+    assert got.shape == (2, 4) and set(np.unique(got)) <= set(bgmm.MEAN_PRECISION_GRID)
+    config = acquisition.AcquisitionConfig(n_context=1, mean_precision_prior="auto")
+    prior = jnp.asarray(paper_covariance_prior(1, 3))
+    for r, n in ((0, 2), (1, 3), (1, 5)):
+        x = jnp.asarray(X[1, r])
+        fit = acquisition.fit_model(jax.random.key(r), x, jnp.asarray(n), prior, config)[1]
+        assert got[r, n - 2] == float(fit.mean_precision_prior), (r, n)
+    with pytest.raises(ValueError, match=r"arm 'c' is not in the run"):
+        auto_refit.chosen_priors(results, "c")
