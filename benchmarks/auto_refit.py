@@ -37,16 +37,15 @@ def chosen_priors(results: dict, arm: str, seed: int = 0) -> np.ndarray:
     config = acquisition.AcquisitionConfig(n_context=dc, mean_precision_prior="auto")
     prior = jnp.asarray(paper_covariance_prior(dc, X.shape[-1] - dc))
 
-    @jax.jit
-    def choose(key, x, n):
-        return acquisition.fit_model(key, x, n, prior, config)[1].mean_precision_prior
-
     n_max = X.shape[1]
     out = np.zeros((X.shape[0], n_max - 1))
     for r in range(X.shape[0]):
         key = jax.random.key(seed + r)
         for j, n in enumerate(range(2, n_max + 1)):
-            out[r, j] = float(choose(key, jnp.asarray(X[r]), jnp.asarray(n)))
+            fit = acquisition.fit_model_compiled(
+                key, jnp.asarray(X[r]), jnp.asarray(n), prior, config
+            )
+            out[r, j] = float(fit[1].mean_precision_prior)
     return out
 
 

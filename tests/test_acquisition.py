@@ -111,9 +111,8 @@ def test_acquisition_step_is_one_compiled_function_for_every_size_and_vmaps(x64)
         np.testing.assert_allclose(batched.entropies[r], singles[r].entropies, rtol=1e-9)
     # The step equals the composition of the public pieces on the unpadded data.
     n = sizes[1]
-    model, result = acquisition.fit_model(
-        keys[1], jnp.asarray(data[1]), jnp.asarray(n), prior, config
-    )
+    fit_model = jax.jit(acquisition.fit_model, static_argnames="config")  # eager: ~6 s more
+    model, result = fit_model(keys[1], jnp.asarray(data[1]), jnp.asarray(n), prior, config=config)
     np.testing.assert_allclose(
         singles[1].entropies, entropy.epistemic_entropy(model, grid), rtol=1e-10
     )

@@ -143,9 +143,10 @@ def test_auto_refit_fits_each_arm_repetition_and_count(x64):
     assert got.shape == (2, 4) and set(np.unique(got)) <= set(bgmm.MEAN_PRECISION_GRID)
     config = acquisition.AcquisitionConfig(n_context=1, mean_precision_prior="auto")
     prior = jnp.asarray(paper_covariance_prior(1, 3))
+    fit_model = jax.jit(acquisition.fit_model, static_argnames="config")  # the plain fit
     for r, n in ((0, 2), (1, 3), (1, 5)):
         x = jnp.asarray(X[1, r])
-        fit = acquisition.fit_model(jax.random.key(r), x, jnp.asarray(n), prior, config)[1]
+        fit = fit_model(jax.random.key(r), x, jnp.asarray(n), prior, config=config)[1]
         assert got[r, n - 2] == float(fit.mean_precision_prior), (r, n)
     with pytest.raises(ValueError, match=r"arm 'c' is not in the run"):
         auto_refit.chosen_priors(results, "c")

@@ -220,7 +220,8 @@ def test_masked_components_get_no_weight(x64):
     pri = bgmm.default_priors(
         jnp.asarray(X), sm, cm, "full", covariance_prior=paper_covariance_prior(1, 4)
     )
-    result = bgmm.fit(jax.random.key(0), jnp.asarray(X), pri, sm, cm, config)
+    fit = jax.jit(bgmm.fit, static_argnames="config")
+    result = fit(jax.random.key(0), jnp.asarray(X), pri, sm, cm, config=config)
     model = predictive.conditional_model(result.state, config, n_context=1)
     cond = predictive.condition(model, jnp.asarray([0.4]))
     assert np.all(np.isneginf(np.asarray(cond.log_weights[2:])))
