@@ -107,6 +107,7 @@ def test_decide_follows_the_written_rules():
     np.testing.assert_allclose(float(t.theta), 2.2, rtol=1e-6)  # clipped at theta_max
 
 
+@pytest.mark.accelerator
 def test_mjx_environment_demonstrates_through_the_batched_policy():
     """``demonstrate`` on a ``backend="mjx"`` environment runs the JAX policy over MJX in one
     call: a short, small pour (6 particles, 0.3 s) gives the MuJoCo C demonstrator's result for

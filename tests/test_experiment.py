@@ -375,6 +375,7 @@ print("OK")
 
 
 @pytest.mark.slow
+@pytest.mark.accelerator
 def test_sharded_over_two_host_devices_equals_single_device(tmp_path, reference):
     """The repetitions split over 2 forced host devices give the one-device run's results."""
     code = SHARDED.format(root=str(ROOT), tests=str(ROOT / "tests"), out=str(tmp_path))

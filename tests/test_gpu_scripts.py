@@ -70,6 +70,7 @@ def packed(tmp_path) -> set[str]:
 
 
 @pytest.mark.slow
+@pytest.mark.accelerator
 def test_slices_run_to_completion_and_pack_one_file(tmp_path):
     # a slice far too short for the compile: the time limit is reported as such, status 0
     first = slice_(tmp_path, 2)

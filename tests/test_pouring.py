@@ -287,6 +287,7 @@ def test_mjx_caps_defaults_and_overrides():
 
 
 @pytest.mark.slow
+@pytest.mark.accelerator
 def test_mjx_contact_caps_drop_no_penetrating_contact(full_pour_states):
     """The default MJX caps (``MJX_CAPS``) of ``PouringEnv(backend="mjx")`` keep
     every contact MuJoCo C finds on full-pour states (same geom pair, depth within 1e-5 m)
@@ -354,6 +355,7 @@ def _short_pour(env):
 
 
 @pytest.mark.slow
+@pytest.mark.accelerator
 def test_warp_impl_matches_mujoco_c_on_a_short_pour():
     """MJX's Warp implementation (``impl="warp"``; on the CPU here, warp-lang's CPU kernels)
     pours the 6-particle short pour as MuJoCo C does: every count within 1 ball, every ball
@@ -454,6 +456,7 @@ def test_physics_config_presets_fields_and_errors():
 
 
 @pytest.mark.slow
+@pytest.mark.accelerator
 def test_mjx_matches_mujoco_c_and_hybrid_pours_its_cpu_part_as_mujoco_c_alone():
     """The short pour (``_short_pour``; 6 particles, 1.2 s, ``faster`` physics) with
     ``backend="hybrid"``: one environment poured by MuJoCo C, three by MJX (JAX impl,
