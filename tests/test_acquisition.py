@@ -33,7 +33,8 @@ def test_vmapped_grid_equals_a_plain_loop(x64, models):
     grid = jnp.asarray(_grid(2, 9))
     values = acquisition.grid_entropy(model, grid)
     geom = entropy.pair_geometry(model)
-    loop = [float(entropy.entropy_at(model, geom, grid[i])) for i in range(len(grid))]
+    at = jax.jit(entropy.entropy_at)  # one point per call: a loop, not a vmap
+    loop = [float(at(model, geom, grid[i])) for i in range(len(grid))]
     np.testing.assert_allclose(values, loop, rtol=1e-12)
 
 
