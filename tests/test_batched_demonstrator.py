@@ -112,7 +112,7 @@ def test_mjx_environment_demonstrates_through_the_batched_policy():
     """``demonstrate`` on a ``backend="mjx"`` environment runs the JAX policy over MJX in one
     call: a short, small pour (6 particles, 0.3 s) gives the MuJoCo C demonstrator's result for
     the same seed (same variability and, nothing having left the pitcher yet, the same phases
-    and tilts); ``demonstrate_mjx`` refuses an environment of another backend."""
+    and tilts)."""
     kw = dict(physics="faster", n_particles=6, mug_capacity=3, duration=0.3)
     c = np.array([[1.0], [0.5]])
     got = demonstrate(PouringEnv("1d", "mjx", **kw), c, seed=3)
@@ -124,5 +124,9 @@ def test_mjx_environment_demonstrates_through_the_batched_policy():
     np.testing.assert_array_equal(got.phase, ref.phase)
     np.testing.assert_allclose(got.tilt, ref.tilt, atol=1e-5)
     np.testing.assert_array_equal(got.in_mug + got.in_pitcher + got.spilled, [6, 3])
+
+
+def test_the_mjx_demonstrator_refuses_an_environment_of_another_backend():
+    env = PouringEnv("1d", "cpu", physics="faster", n_particles=6, duration=0.3)
     with pytest.raises(ValueError, match="backend='mjx'"):
-        bd.demonstrate_mjx(PouringEnv("1d", "cpu", **kw), c)
+        bd.demonstrate_mjx(env, np.array([[1.0], [0.5]]))
