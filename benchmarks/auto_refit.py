@@ -40,11 +40,9 @@ def chosen_priors(results: dict, arm: str, seed: int = 0) -> np.ndarray:
     n_max = X.shape[1]
     out = np.zeros((X.shape[0], n_max - 1))
     for r in range(X.shape[0]):
-        key = jax.random.key(seed + r)
+        key, x = jax.random.key(seed + r), jnp.asarray(X[r])  # one copy per repetition
         for j, n in enumerate(range(2, n_max + 1)):
-            fit = acquisition.fit_model_compiled(
-                key, jnp.asarray(X[r]), jnp.asarray(n), prior, config
-            )
+            fit = acquisition.fit_model_compiled(key, x, jnp.asarray(n), prior, config)
             out[r, j] = float(fit[1].mean_precision_prior)
     return out
 

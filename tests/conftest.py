@@ -121,9 +121,11 @@ def computed_once(tmp_path_factory, pytestconfig):
     HANG_MARGIN_S (300 s of the suite's 600 s; the computing worker may hang) computes the value
     itself and keeps it to itself, so that one hang costs one worker, not every waiting one.
     """
-    import fcntl
+    import contextlib
     import pickle
     import time
+
+    from bpromp_jax import io
 
     root = tmp_path_factory.getbasetemp()
     if os.environ.get("PYTEST_XDIST_WORKER"):
@@ -133,22 +135,21 @@ def computed_once(tmp_path_factory, pytestconfig):
 
     def get(name: str, compute):
         path = root / f"computed-once-{name}.pickle"
-        with open(root / f"computed-once-{name}.lock", "w") as lock:
-            deadline = time.monotonic() + wait_s
+        deadline = time.monotonic() + wait_s
+        with contextlib.ExitStack() as held:
             while True:
-                try:
-                    fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # released on close
+                try:  # only taking the lock is retried, not compute()'s own errors
+                    held.enter_context(io.folder_lock(root, f"computed-once-{name}.lock"))
                     break
-                except BlockingIOError:
+                except io.FolderInUse:
                     if time.monotonic() > deadline:
                         return compute()  # the computing worker hangs: no pickle from here
                     time.sleep(0.2)
             if path.exists():
                 return pickle.loads(path.read_bytes())
             value = compute()
-            partial = path.with_suffix(".partial")
-            partial.write_bytes(pickle.dumps(value))
-            partial.replace(path)
+            with io.atomic_write(path) as f:
+                pickle.dump(value, f)
             return value
 
     return get
