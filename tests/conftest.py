@@ -1,6 +1,7 @@
 """Shared fixtures. Float64 is switched on per test (``x64``), never globally."""
 
 import datetime
+import gc
 import os
 import shutil
 import subprocess
@@ -63,6 +64,13 @@ from bpromp_jax.runtime import configure_cpu_runtime  # noqa: E402
 
 # One XLA:CPU intra-op thread: the batched-LAPACK deadlock (bpromp_jax/runtime.py).
 configure_cpu_runtime()
+
+# Tracing a JAX program allocates millions of short-lived objects; at CPython's default
+# thresholds (700, 10, 10) the cyclic collector runs so often that it rescans the workers'
+# large, long-lived heaps (jax, MuJoCo, compiled-program caches) again and again, ~10 % of a
+# worker's CPU time. Collections a hundred times rarer leave the peak memory as it is.
+GC_THRESHOLDS = (50_000, 20, 100)
+gc.set_threshold(*GC_THRESHOLDS)
 
 # Native stacks of a hung test (a safety net: the one deadlock found is avoided above): pytest-
 # timeout kills the worker at its timeout (pyproject.toml) and prints Python frames only, so
