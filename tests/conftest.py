@@ -68,8 +68,8 @@ configure_cpu_runtime()
 # Tracing a JAX program allocates millions of short-lived objects; at CPython's default
 # thresholds (700, 10, 10) the cyclic collector rescans a worker's large, long-lived heap (jax,
 # MuJoCo, the compiled programs) again and again: 10 % of a profile of the runner's compiles.
-# Young collections 70 times rarer take ~10 % off the CPU time of the compile-bound tests at
-# the same peak memory (README "Development").
+# Young collections 70 times rarer take ~10 % off the CPU time of two compile-bound test files
+# at the same peak memory (README "Development").
 GC_THRESHOLDS = (50_000, 20, 100)
 gc.set_threshold(*GC_THRESHOLDS)
 
